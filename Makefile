@@ -1,0 +1,36 @@
+# Two-command entry point: `make demo` and `make test` (each bootstraps .venv when missing).
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# Isolate ROS 2 traffic of test runs; AMENT_PREFIX_PATH is unset in a plain venv.
+ROS_ENV := AMENT_PREFIX_PATH=$(abspath $(VENV)) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} \
+	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+
+.PHONY: all venv demo test bench lint clean
+
+all: test
+
+$(STAMP): requirements.txt setup.py package.xml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps -e .
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.start_pose
+
+test: $(STAMP)
+	$(ROS_ENV) $(PY) -m pytest test -q
+
+bench: $(STAMP)
+	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.bench --json runs/bench.json
+
+lint: $(STAMP)
+	$(ROS_ENV) $(PY) -m pytest test -q -m linter
+
+clean:
+	rm -rf $(VENV) runs build install log *.egg-info

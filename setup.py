@@ -1,0 +1,44 @@
+"""ament_python package definition: console scripts and the share/ data that ros2 run needs."""
+
+from glob import glob
+import os
+
+from setuptools import find_packages, setup
+
+package_name = 'vcs_ibvs'
+share = os.path.join('share', package_name)
+
+
+def bag_data_files():
+    """Install every rosbag2 folder under bags/ as share/vcs_ibvs/bags/<name>."""
+    entries = []
+    for folder in sorted(glob('bags/*/')):
+        files = sorted(p for p in glob(os.path.join(folder, '*')) if os.path.isfile(p))
+        if files:
+            entries.append((os.path.join(share, os.path.normpath(folder)), files))
+    return entries
+
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        (share, ['package.xml']),
+        (os.path.join(share, 'config'), glob('config/*.yaml')),
+        (os.path.join(share, 'launch'), glob('launch/*.launch.py')),
+    ] + bag_data_files(),
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='vcs_ibvs developers',
+    maintainer_email='vcs-ibvs@example.com',
+    description='Stereo 6D IBVS with the virtual composite camera model (rclpy).',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'vcs_ibvs_demo = vcs_ibvs.experiments.start_pose:main',
+        ],
+    },
+)

@@ -1,0 +1,375 @@
+"""
+The virtual composite camera model (Dean-Leon & Cheng 2014, Sec. III).
+
+The left camera and a virtual camera at the right camera's center, rotated about the left y
+axis, form the composite camera: X_s = [u_l, v_l, u_rv] (eq. 6). Right-image points reach the
+virtual camera through the pure-rotation homography H = K_r R_v R_lr K_r^-1 (Sec. III-A.1.a).
+Frame 0_w has the left camera's orientation; ``origin_in_left`` places it. The model is the
+general form: both cameras' full translations in 0_w, 0_w anywhere. Eq. (4)-(9) are the
+special case origin = (0, 0, z_l) on the left axis and the right center on 0_w's x axis.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vcs_ibvs.core.rig import load_yaml, StereoRig
+from vcs_ibvs.core.rotations import rot_y, skew, zyz_from_matrix
+from vcs_ibvs.core.validation import as_array, as_points, SingularConfigurationError
+
+#: ArUco corner indices (0 TL, 1 TR, 2 BR, 3 BL) used as the paper's p1, p2, p3. With them
+#: p1 - p2 runs along the marker's +x and p2 - p3 along its +y, so R_s (eq. 15) matches the
+#: marker frame (x right, y up, z out of the marker) when the visual map is a scaling.
+PAPER_CORNERS = (1, 0, 3)
+
+ANGULAR_MODES = ('paper', 'exact')
+MIN_DEPTH = 1e-6  # metres; a point this close to a principal plane has no projection
+
+
+def diagonal_intersection(corners):
+    """
+    Return the intersection of a quad's diagonals (0-2 and 1-3), shape (2,).
+
+    The image of a planar square's center is this point, not the mean of the corner images.
+    """
+    c = as_array(corners, (4, 2), 'corners')
+    h = np.hstack([c, np.ones((4, 1))])
+    x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
+    if abs(x[2]) < 1e-12 * np.abs(x).max():
+        raise ValueError('quad diagonals are parallel: corners are degenerate')
+    return x[:2] / x[2]
+
+
+def paper_points(corners):
+    """
+    Return the paper's four points [p1, p2, p3, p4] from four ArUco-ordered corners.
+
+    2-D corners (pixels) give p4 as the diagonal intersection; 3-D corners of a planar
+    square give p4 as their mean (the same point). Shape (4, 2) or (4, 3).
+    """
+    c = np.asarray(corners, dtype=float)
+    if c.shape == (4, 2):
+        center = diagonal_intersection(c)
+    else:
+        c = as_array(c, (4, 3), 'corners')
+        center = c.mean(axis=0)
+    return np.vstack([c[list(PAPER_CORNERS)], center])
+
+
+@dataclass(frozen=True)
+class VisualPose:
+    """
+    A 6-D visual pose (eq. 13-16).
+
+    ``position`` is X_s of p4 (pixels), ``rotation`` the orthonormalised R_s, ``zyz`` its
+    ZYZ Euler angles (rad), ``points_visual`` X_s of p1..p4 and ``points`` p1..p4 in 0_w
+    (metres, reconstructed from the pixels), which the Jacobians need.
+    """
+
+    position: np.ndarray
+    rotation: np.ndarray
+    zyz: np.ndarray
+    points_visual: np.ndarray
+    points: np.ndarray
+
+
+def visual_rotation_frame(Xs1, Xs2, Xs3):
+    """
+    Return (R_s, a, b) for eq. (15)-(16), orthonormalised by Gram-Schmidt.
+
+    a = X_s1 - X_s2 and b = -(X_s3 - X_s2) = X_s2 - X_s3. The paper's columns
+    [a/|a|, b/|b|, a/|a| x b/|b|] are not orthogonal in the anisotropic visual space; here
+    x = a/|a| is kept as printed, y is b made orthogonal to x, z = x cross y.
+    """
+    a = as_array(Xs1, (3,), 'Xs1') - as_array(Xs2, (3,), 'Xs2')
+    b = Xs2 - as_array(Xs3, (3,), 'Xs3')
+    na = np.linalg.norm(a)
+    if na < 1e-12:
+        raise SingularConfigurationError('visual rotation undefined: X_s1 equals X_s2')
+    x = a / na
+    b_perp = b - (x @ b) * x
+    nb = np.linalg.norm(b_perp)
+    if nb < 1e-9 * max(np.linalg.norm(b), 1e-300):
+        raise SingularConfigurationError('visual rotation undefined: edge vectors are parallel')
+    y = b_perp / nb
+    return np.column_stack([x, y, np.cross(x, y)]), a, b
+
+
+class VirtualCompositeCamera:
+    """
+    The composite camera of eq. (4)-(13) for a :class:`StereoRig`.
+
+    ``origin``: 0_w in the left camera frame (metres); ``None`` takes the paper's placement,
+    the intersection of the left optical axis with the virtual camera's axis, where the rig
+    allows it. ``virtual_rotation_deg``: rotation of the virtual camera about the left y axis;
+    a point p (left axes) has virtual coordinates q = R_y(angle) (p - c), c the right center.
+    With 90 deg q = (p_z - c_z, p_y - c_y, c_x - p_x): the virtual camera looks along -x.
+    """
+
+    def __init__(self, rig, origin=None, virtual_rotation_deg=90.0):
+        if not isinstance(rig, StereoRig):
+            raise ValueError('rig must be a StereoRig')
+        angle = float(virtual_rotation_deg)
+        if not np.isfinite(angle):
+            raise ValueError('virtual_rotation_deg must be finite')
+        self.rig = rig
+        self.virtual_rotation_deg = angle
+        self.R_v = rot_y(np.radians(angle))
+        self.center = rig.t_lr.copy()
+        if origin is None:
+            self.origin_in_left = self._paper_origin()
+        else:
+            self.origin_in_left = as_array(origin, (3,), 'origin')
+        Kl, Kr = rig.left.K, rig.right.K
+        self.H = Kr @ self.R_v @ rig.R_lr @ np.linalg.inv(Kr)
+        self.F = np.diag([Kl[0, 0], Kl[1, 1], Kr[0, 0]])
+        self.C = np.array([Kl[0, 2], Kl[1, 2], Kr[0, 2]])
+        self.z_l = float(self.origin_in_left[2])
+        self.z_r = float((self.R_v @ (self.origin_in_left - self.center))[2])
+
+    def _paper_origin(self):
+        """Place 0_w where the left optical axis meets the virtual camera's optical axis."""
+        c = self.center
+        sin_a = np.sin(np.radians(self.virtual_rotation_deg))
+        axis = self.R_v[2]  # virtual optical axis in left coordinates
+        if abs(c[1]) > 0.01 * np.linalg.norm(c) or abs(sin_a) < 1e-6:
+            raise ValueError(
+                'the paper placement of 0_w needs the virtual optical axis to meet the left '
+                'optical axis (right center on the left x-z plane, virtual rotation not 0 or '
+                '180 deg); pass origin= (e.g. the workspace_center of the rig)')
+        t = -c[0] / axis[0]
+        origin = np.array([0.0, 0.0, c[2] + t * axis[2]])
+        if origin[2] < 0.01 or t < 0.01:
+            raise ValueError(
+                f'the paper placement of 0_w lies {origin[2]:.3f} m in front of the left camera '
+                f'and {t:.3f} m in front of the virtual camera (z_l = 0 is singular); pass '
+                'origin= (e.g. the workspace_center of the rig)')
+        return origin
+
+    @classmethod
+    def from_yaml(cls, path, origin='config', virtual_rotation_deg=None):
+        """
+        Build the model from a rig file with an optional ``virtual_camera`` block.
+
+        The block holds ``origin`` (``paper``, ``workspace_center`` or [x, y, z] in the
+        left frame) and ``rotation_deg``; arguments other than the defaults override it.
+        """
+        rig = StereoRig.from_yaml(path)
+        block = load_yaml(path).get('virtual_camera') or {}
+        if not isinstance(block, dict):
+            raise ValueError(f'{path}: virtual_camera must be a mapping')
+        choice = block.get('origin', 'paper') if origin == 'config' else origin
+        if isinstance(choice, str):
+            if choice == 'paper':
+                choice = None
+            elif choice == 'workspace_center':
+                if rig.workspace_center is None:
+                    raise ValueError(f'{path}: origin workspace_center but no workspace_center')
+                choice = rig.workspace_center
+            else:
+                raise ValueError(f'{path}: virtual_camera.origin {choice!r} is not paper, '
+                                 'workspace_center or a 3-vector')
+        angle = (block.get('rotation_deg', 90.0) if virtual_rotation_deg is None
+                 else virtual_rotation_deg)
+        return cls(rig, origin=choice, virtual_rotation_deg=angle)
+
+    # -- projections ------------------------------------------------------------------------
+
+    def _left_and_virtual(self, p0):
+        """Return left-frame points and virtual-camera coordinates of (N, 3) points in 0_w."""
+        p_left = p0 + self.origin_in_left
+        q = (p_left - self.center) @ self.R_v.T
+        for name, depth in (('left', p_left[:, 2]), ('virtual', q[:, 2])):
+            bad = np.flatnonzero(depth < MIN_DEPTH)
+            if bad.size:
+                raise SingularConfigurationError(
+                    f'point {bad[0]} is behind or on the principal plane of the {name} camera '
+                    f'(depth {depth[bad[0]]:.3g} m)')
+        return p_left, q
+
+    def visual_position(self, p0):
+        """Return X_s = [u_l, v_l, u_rv] (eq. 6-7, general form) of (3,) or (N, 3) points."""
+        pts, single = as_points(p0, 3, 'p0')
+        p_left, q = self._left_and_virtual(pts)
+        Kl, Kr = self.rig.left.K, self.rig.right.K
+        uv = p_left @ Kl.T
+        u_rv = (q @ Kr[0]) / q[:, 2]
+        out = np.column_stack([uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2], u_rv])
+        return out[0] if single else out
+
+    def to_virtual(self, uv_right):
+        """Map undistorted right-image pixels into the virtual camera through H."""
+        uv, single = as_points(uv_right, 2, 'uv_right')
+        h = np.hstack([uv, np.ones((len(uv), 1))]) @ self.H.T
+        bad = np.flatnonzero(h[:, 2] <= 1e-9 * np.abs(h).max(axis=1))
+        if bad.size:
+            raise SingularConfigurationError(
+                f'right pixel {bad[0]} maps behind or onto the principal plane of the '
+                'virtual camera')
+        out = h[:, :2] / h[:, 2:]
+        return out[0] if single else out
+
+    def visual_position_from_pixels(self, uv_left, uv_right):
+        """Return X_s from undistorted left and right pixels (the measured path of eq. 6)."""
+        ul, single = as_points(uv_left, 2, 'uv_left')
+        ur, _ = as_points(uv_right, 2, 'uv_right')
+        if ul.shape != ur.shape:
+            raise ValueError(f'uv_left {ul.shape} and uv_right {ur.shape} differ in shape')
+        out = np.column_stack([ul, self.to_virtual(ur)[:, 0]])
+        return out[0] if single else out
+
+    def points_from_visual(self, Xs):
+        """
+        Return the 0_w points whose visual position is X_s (the inverse of eq. 6).
+
+        (u_l, v_l) fix the left ray p = lambda d; u_rv fixes lambda, linearly.
+        """
+        X, single = as_points(Xs, 3, 'Xs')
+        Kl, Kr = self.rig.left.K, self.rig.right.K
+        d = np.column_stack([X[:, :2], np.ones(len(X))]) @ np.linalg.inv(Kl).T
+        e = d @ self.R_v.T
+        g = self.R_v @ self.center
+        row = Kr[0] - X[:, 2:3] * np.array([0.0, 0.0, 1.0])  # (u_rv e_z - K_r row 0) . q = 0
+        num = row @ g
+        den = np.einsum('ij,ij->i', row, e)
+        scale = np.linalg.norm(row, axis=1) * np.linalg.norm(e, axis=1)
+        bad = np.flatnonzero(np.abs(den) < 1e-10 * scale)
+        if bad.size:
+            raise SingularConfigurationError(
+                f'visual point {bad[0]} lies on the singular set of J_v (depth unobservable)')
+        p0 = (num / den)[:, None] * d - self.origin_in_left
+        return p0[0] if single else p0
+
+    # -- Jacobians --------------------------------------------------------------------------
+
+    def linear_jacobian(self, p0):
+        """
+        Return J_img_v = F J_v (eq. 8-9, general form): dX_s/dp0, (3, 3) or (N, 3, 3).
+
+        det(J_v) = 0 off the principal planes exactly where p_x c_z = p_z c_x (left frame):
+        the left ray, seen from above, passes through the right center (the paper's
+        condition iii, x0 = z0 + z_l, is this set only when z_l = z_r).
+        """
+        pts, single = as_points(p0, 3, 'p0')
+        p_left, q = self._left_and_virtual(pts)
+        J = np.empty((len(pts), 3, 3))
+        J[:, :2] = _pinhole_jacobian(self.rig.left.K, p_left)
+        J[:, 2] = _pinhole_jacobian(self.rig.right.K, q)[:, 0] @ self.R_v
+        return J[0] if single else J
+
+    def visual_rotation(self, Xs1, Xs2, Xs3):
+        """Return the orthonormalised visual rotation R_s of eq. (15)-(16)."""
+        return visual_rotation_frame(Xs1, Xs2, Xs3)[0]
+
+    def paper_angular_jacobian(self):
+        """
+        Return eq. (12) as printed with the obvious fix: J_img_w = F_s^-1 F_0, constant.
+
+        F_s = diag(f_yl/(z_l+1), f_xl/(z_r+1), f_xl/z_l); F_0 is printed with two entries,
+        diag(f_xr/z_r, f_xl/z_l); its missing third entry is taken as f_xl/z_l, so that a
+        rotation about the left optical axis is not scaled, as in the left image. z_l and
+        z_r are 0_w's depths in the left and virtual cameras (metres: the +1 is in metres).
+        """
+        if self.z_l <= 0 or self.z_r <= 0:
+            raise SingularConfigurationError(
+                f'eq. (12) needs 0_w in front of both cameras (z_l = {self.z_l:.3f}, '
+                f'z_r = {self.z_r:.3f})')
+        fxl, fyl, fxr = np.diag(self.F)
+        F0 = np.array([fxr / self.z_r, fxl / self.z_l, fxl / self.z_l])
+        Fs = np.array([fyl / (self.z_l + 1.0), fxl / (self.z_r + 1.0), fxl / self.z_l])
+        return np.diag(F0 / Fs)
+
+    def rotation_jacobian(self, points):
+        """
+        Return the exact 3x6 derivative of the visual angular velocity w_s (dR_s = S(w_s) R_s).
+
+        The twist is [v, w]: v the velocity of p4, w the angular velocity, both in 0_w.
+        Corner velocities dp_k = v + w x (p_k - p4) pass through J_img_v (eq. 8) and the
+        derivative of the Gram-Schmidt frame of :func:`visual_rotation_frame`.
+        """
+        P = _paper_point_array(points)
+        Xs = self.visual_position(P)
+        J = self.linear_jacobian(P[:3])
+        G = np.concatenate([J, -J @ np.stack([skew(p - P[3]) for p in P[:3]])], axis=2)
+        R, a, b = visual_rotation_frame(*Xs[:3])
+        x, y, z = R.T
+        na = np.linalg.norm(a)
+        nb = np.linalg.norm(b - (x @ b) * x)
+        M_a = (np.outer(z, y) - np.outer(y, z)) / na - (x @ b) / (na * nb) * np.outer(x, z)
+        M_b = np.outer(x, z) / nb
+        return M_a @ (G[0] - G[1]) + M_b @ (G[1] - G[2])
+
+    def angular_jacobian(self, points=None, mode='exact'):
+        """Return J_img_w (3x3): eq. (12) (``paper``) or the exact dw_s/dw (``exact``)."""
+        if mode == 'paper':
+            return self.paper_angular_jacobian()
+        if mode == 'exact':
+            if points is None:
+                raise ValueError('the exact angular Jacobian needs the points p1..p4')
+            return self.rotation_jacobian(points)[:, 3:]
+        raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
+
+    def jacobian(self, points, mode='exact'):
+        """
+        Return the 6x6 visual Jacobian J_img of eq. (13) at p1..p4 (4x3 array or VisualPose).
+
+        ``paper``: blockdiag(J_img_v(p4), eq. 12). ``exact``: the true derivative of
+        [X_s, w_s], block lower-triangular: the visual rotation also moves when p4 translates.
+        """
+        P = _paper_point_array(points)
+        out = np.zeros((6, 6))
+        out[:3, :3] = self.linear_jacobian(P[3])
+        if mode == 'paper':
+            out[3:, 3:] = self.paper_angular_jacobian()
+        elif mode == 'exact':
+            out[3:] = self.rotation_jacobian(P)
+        else:
+            raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
+        return out
+
+    # -- visual pose ------------------------------------------------------------------------
+
+    def visual_pose(self, corners_left, corners_right):
+        """
+        Return the :class:`VisualPose` of a marker from its undistorted corner pixels.
+
+        Corners are (4, 2) each in ArUco order; p4 is the diagonal intersection in each image.
+        """
+        pl = paper_points(as_array(corners_left, (4, 2), 'corners_left'))
+        pr = paper_points(as_array(corners_right, (4, 2), 'corners_right'))
+        Xs = self.visual_position_from_pixels(pl, pr)
+        return self._pose(Xs, self.points_from_visual(Xs))
+
+    def visual_pose_of_corners(self, corners_0w):
+        """Return the :class:`VisualPose` of a square marker from its 3-D corners in 0_w."""
+        P = paper_points(as_array(corners_0w, (4, 3), 'corners_0w'))
+        return self._pose(self.visual_position(P), P)
+
+    def _pose(self, Xs, points):
+        R_s = self.visual_rotation(*Xs[:3])
+        return VisualPose(position=Xs[3].copy(), rotation=R_s, zyz=zyz_from_matrix(R_s),
+                          points_visual=Xs, points=points)
+
+    def __repr__(self):
+        return (f'VirtualCompositeCamera({self.rig.name!r}, virtual_rotation_deg='
+                f'{self.virtual_rotation_deg:g}, origin_in_left='
+                f'{np.round(self.origin_in_left, 4).tolist()})')
+
+
+def _pinhole_jacobian(K, p):
+    """Return d(u, v)/dp of the undistorted pinhole projection, (N, 2, 3)."""
+    z = p[:, 2]
+    uv_n = (p[:, :2] / z[:, None])
+    J = np.zeros((len(p), 2, 3))
+    J[:, 0, 0] = 1.0
+    J[:, 1, 1] = 1.0
+    J[:, :, 2] = -uv_n
+    J /= z[:, None, None]
+    return np.einsum('ij,njk->nik', K[:2, :2], J)
+
+
+def _paper_point_array(points):
+    """Return p1..p4 (4, 3) from an array or a :class:`VisualPose`."""
+    if isinstance(points, VisualPose):
+        return points.points
+    return as_array(points, (4, 3), 'points')

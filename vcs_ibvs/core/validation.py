@@ -1,0 +1,50 @@
+"""Input checks shared by the core: shapes, finiteness and geometric validity."""
+
+import numpy as np
+
+
+class SingularConfigurationError(ValueError):
+    """A configuration where a projection or a Jacobian is undefined or not invertible."""
+
+
+def as_array(value, shape, name):
+    """
+    Return ``value`` as a finite float array of ``shape``, or raise ValueError naming it.
+
+    ``shape`` may contain ``None`` for a free dimension.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{name} must be numeric, got {value!r}') from exc
+    if arr.ndim != len(shape) or any(
+            want is not None and got != want for got, want in zip(arr.shape, shape)):
+        want = 'x'.join('N' if s is None else str(s) for s in shape)
+        raise ValueError(f'{name} must have shape ({want}), got {arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f'{name} contains non-finite values')
+    return arr
+
+
+def as_points(value, dim, name):
+    """
+    Return ``(points, single)``: a finite (N, dim) array and whether a single (dim,) was given.
+
+    Lets every vectorised function accept one point or N points.
+    """
+    arr = np.asarray(value, dtype=float) if not isinstance(value, np.ndarray) else value
+    single = arr.ndim == 1
+    pts = as_array(arr[None, :] if single else arr, (None, dim), name)
+    return pts, single
+
+
+def as_rotation(value, name, tol=1e-6):
+    """Return ``value`` as a 3x3 rotation matrix, or raise ValueError if it is not one."""
+    R = as_array(value, (3, 3), name)
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    if err > tol:
+        raise ValueError(f'{name} is not orthonormal (max |R^T R - I| = {err:.2e})')
+    det = np.linalg.det(R)
+    if det < 0:
+        raise ValueError(f'{name} is a reflection (det = {det:.3f}), not a rotation')
+    return R

@@ -1,0 +1,1 @@
+"""Experiments: paper reproduction, studies and benchmarks, runnable with python -m."""

@@ -1,0 +1,79 @@
+"""
+Timing benchmarks, each stage beside its reference in the same run (``make bench``).
+
+Usage: ``python -m vcs_ibvs.experiments.bench [--repeat N] [--json FILE]``. Prints a table of
+median and p90 times per call and writes them as JSON.
+"""
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+from vcs_ibvs.core import classical
+from vcs_ibvs.core.composite import paper_points
+from vcs_ibvs.experiments.kinematic_sim import observe
+from vcs_ibvs.experiments.scenario import load_scenario
+
+
+def time_call(fn, repeat, inner=20):
+    """Return per-call times (seconds) of ``repeat`` batches of ``inner`` calls each."""
+    fn()
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        out.append((time.perf_counter() - t0) / inner)
+    return np.array(out)
+
+
+def core_stages(scenario):
+    """Return {stage: (callable, reference stage or None)} for the core math."""
+    camera = scenario.camera
+    R, t = scenario.start
+    obs = observe(camera.rig, camera.origin_in_left, scenario.model @ R.T + t)
+    pts = paper_points(scenario.model @ R.T + t)
+
+    def composite(mode):
+        def run():
+            camera.jacobian(camera.visual_pose(obs.left, obs.right), mode)
+        return run
+
+    def classical_matrix():
+        classical.stereo_interaction_matrix(camera.rig, camera.origin_in_left, pts)
+
+    return {
+        'classical stacked L (16x6)': (classical_matrix, None),
+        'composite pose + J_img (paper)': (composite('paper'), 'classical stacked L (16x6)'),
+        'composite pose + J_img (exact)': (composite('exact'), 'classical stacked L (16x6)'),
+    }
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--repeat', type=int, default=200, help='batches per stage')
+    parser.add_argument('--json', help='write the figures to this JSON file')
+    args = parser.parse_args(argv)
+    results = {}
+    for name, (fn, ref) in core_stages(load_scenario()).items():
+        times = time_call(fn, args.repeat)
+        results[name] = {'median_us': float(np.median(times) * 1e6),
+                         'p90_us': float(np.percentile(times, 90) * 1e6), 'reference': ref}
+    print(f'{"stage":34s} {"median us":>10s} {"p90 us":>10s} {"x reference":>12s}')
+    for name, r in results.items():
+        ratio = (f'{r["median_us"] / results[r["reference"]]["median_us"]:.2f}'
+                 if r['reference'] else '-')
+        print(f'{name:34s} {r["median_us"]:10.1f} {r["p90_us"]:10.1f} {ratio:>12s}')
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, 'w', encoding='utf-8') as f:
+            json.dump({'machine': platform.platform(), 'cpus': os.cpu_count(),
+                       'stages': results}, f, indent=2)
+        print(f'wrote {args.json}')
+
+
+if __name__ == '__main__':
+    main()
