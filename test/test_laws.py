@@ -38,9 +38,9 @@ def test_every_law_converges_on_a_small_motion(name):
     start, goal = small_motion(camera, 40)
     for label, law in laws_for(camera).items():
         run = run_servo(law, camera.rig, camera.origin_in_left, MODEL, start, goal,
-                        dt=0.02, t_max=8.0)
-        assert run.outcome == 'done', (label, run.reason)
-        assert run.position_error[-1] < 1e-4 and run.rotation_error[-1] < 1e-3, label
+                        dt=0.02, t_max=8.0, tolerance=(1e-4, 1e-3))
+        assert run.outcome == 'converged', (label, run.reason)
+        assert run.t[-1] < 8.0, label
 
 
 @pytest.mark.parametrize('name', ['paper', 'verged'])
@@ -51,9 +51,9 @@ def test_paper_eq12_converges_slower_than_the_exact_jacobian(name):
     for mode in ('paper', 'exact'):
         law = CompositeLaw(camera, 1.0, mode, 'axis_angle')
         run = run_servo(law, camera.rig, camera.origin_in_left, MODEL, start, goal,
-                        dt=0.02, t_max=8.0)
+                        dt=0.02, t_max=8.0, tolerance=None)
         rot = np.array(run.rotation_error)
-        assert run.outcome == 'done' and rot[-1] < 0.2 * rot[0], mode
+        assert run.outcome == 'timeout' and rot[-1] < 0.2 * rot[0], mode
         final[mode] = rot[-1]
     # eq. (12) is a constant diagonal guess of dw_s/dw: the true map is far from it
     assert final['paper'] > 10 * final['exact']
@@ -64,7 +64,7 @@ def test_exact_composite_error_decays_exponentially(composite):
     law = CompositeLaw(composite, gain=2.0, angular_jacobian='exact',
                        orientation_error='axis_angle')
     run = run_servo(law, composite.rig, composite.origin_in_left, MODEL, start, goal,
-                    dt=0.001, t_max=0.5)
+                    dt=0.001, t_max=0.5, tolerance=None)
     e = np.array(run.feature_error)
     # de/dt = -lambda e in visual space: after 0.5 s the error is exp(-1) of the start
     assert e[-1] / e[0] == pytest.approx(np.exp(-1.0), rel=2e-3)
@@ -105,6 +105,25 @@ def test_laws_refuse_bad_use():
         ClassicalLaw(camera.rig, camera.origin_in_left, inverse='transpose')
     with pytest.raises(ValueError, match='observation.left'):
         StereoObservation(np.zeros((4, 3)), np.zeros((4, 2)))
+
+
+def test_servo_reports_a_field_of_view_loss():
+    camera = VirtualCompositeCamera.from_yaml(rig_path('paper'))
+    start, _ = small_motion(camera, 44)
+    goal = (start[0], start[1] + [0.6, 0.0, 0.0])  # far outside the left image
+    run = run_servo(PBVSLaw(camera.rig, camera.origin_in_left, MODEL), camera.rig,
+                    camera.origin_in_left, MODEL, start, goal, dt=0.05, t_max=5.0)
+    assert run.outcome == 'fov' and run.position_error[-1] < run.position_error[0]
+
+
+def test_mean_pinv_refuses_a_near_singular_matrix():
+    camera = VirtualCompositeCamera.from_yaml(rig_path('paper'))
+    start, goal = small_motion(camera, 45)
+    law = ClassicalLaw(camera.rig, camera.origin_in_left, inverse='mean_pinv',
+                       max_condition=1.0)
+    law.set_desired(observe(camera.rig, camera.origin_in_left, marker_corners(*goal)))
+    with pytest.raises(SingularConfigurationError, match='condition number'):
+        law.command(observe(camera.rig, camera.origin_in_left, marker_corners(*start)))
 
 
 def test_near_singular_jacobian_is_refused():

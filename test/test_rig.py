@@ -98,6 +98,14 @@ def test_unreadable_files(tmp_path):
                                                    virtual_camera={'origin': 'workspace_center'})))
 
 
+def test_triangulation_refuses_points_behind_the_cameras():
+    rig = StereoRig.from_yaml(rig_path('parallel'))
+    uv_l = rig.left.project([0.0, 0.0, 1.0], distort=False)
+    uv_r = uv_l + [40.0, 0.0]  # negative disparity: the rays meet behind the pair
+    with pytest.raises(ValueError, match='behind'):
+        rig.triangulate(uv_l, uv_r)
+
+
 def test_zero_baseline_refused():
     rig = StereoRig.from_yaml(rig_path('paper'))
     with pytest.raises(ValueError, match='no baseline'):

@@ -34,9 +34,11 @@ def diagonal_intersection(corners):
     """
     c = as_array(corners, (4, 2), 'corners')
     h = np.hstack([c, np.ones((4, 1))])
-    x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
-    if abs(x[2]) < 1e-12 * np.abs(x).max():
-        raise ValueError('quad diagonals are parallel: corners are degenerate')
+    d1, d2 = np.cross(h[0], h[2]), np.cross(h[1], h[3])
+    x = np.cross(d1, d2)
+    if abs(x[2]) <= 1e-12 * np.linalg.norm(d1) * np.linalg.norm(d2):
+        raise SingularConfigurationError(
+            'quad diagonals are parallel or coincide: corners are degenerate')
     return x[:2] / x[2]
 
 
@@ -266,16 +268,17 @@ class VirtualCompositeCamera:
         Return eq. (12) as printed with the obvious fix: J_img_w = F_s^-1 F_0, constant.
 
         F_s = diag(f_yl/(z_l+1), f_xl/(z_r+1), f_xl/z_l); F_0 is printed with two entries,
-        diag(f_xr/z_r, f_xl/z_l); its missing third entry is taken as f_xl/z_l, so that a
-        rotation about the left optical axis is not scaled, as in the left image. z_l and
-        z_r are 0_w's depths in the left and virtual cameras (metres: the +1 is in metres).
+        diag(f_xr/z_r, f_xl/z_l); its missing third entry is taken as f_yl/z_l, which makes
+        the third scale f_yl/f_xl, the exact value at 0_w's origin (a rotation about the left
+        optical axis is seen in the left image only). z_l and z_r are 0_w's depths in the
+        left and virtual cameras (metres: the +1 is in metres).
         """
         if self.z_l <= 0 or self.z_r <= 0:
             raise SingularConfigurationError(
                 f'eq. (12) needs 0_w in front of both cameras (z_l = {self.z_l:.3f}, '
                 f'z_r = {self.z_r:.3f})')
         fxl, fyl, fxr = np.diag(self.F)
-        F0 = np.array([fxr / self.z_r, fxl / self.z_l, fxl / self.z_l])
+        F0 = np.array([fxr / self.z_r, fxl / self.z_l, fyl / self.z_l])
         Fs = np.array([fyl / (self.z_l + 1.0), fxl / (self.z_r + 1.0), fxl / self.z_l])
         return np.diag(F0 / Fs)
 

@@ -150,6 +150,10 @@ class ClassicalLaw(KinematicLaw):
         L, L_d = m[2], m_d[2]
         if self.inverse == 'mean_pinv':
             self.last_condition = max(condition_number(L), condition_number(L_d))
+            if self.last_condition > self.max_condition:
+                raise SingularConfigurationError(
+                    f'interaction matrix condition number {self.last_condition:.3g} exceeds '
+                    f'{self.max_condition:.3g}')
             u = classical.mean_pseudo_inverse(L, L_d) @ e
         else:
             J = {'mean_matrix': 0.5 * (L + L_d), 'current': L, 'desired': L_d}[self.inverse]

@@ -4,7 +4,8 @@ import os
 
 import numpy as np
 from vcs_ibvs.core.camera import PinholeCamera
-from vcs_ibvs.core.validation import as_array, as_points, as_rotation
+from vcs_ibvs.core.validation import (as_array, as_points, as_rotation,
+                                      SingularConfigurationError)
 import yaml
 
 
@@ -90,6 +91,11 @@ class StereoRig:
         if np.any(np.abs(X[:, 3]) < 1e-12):
             raise ValueError('triangulation failed: rays are parallel (point at infinity)')
         pts = X[:, :3] / X[:, 3:]
+        depth = np.minimum(pts[:, 2], self.to_right(pts)[:, 2])
+        bad = np.flatnonzero(depth <= 0)
+        if bad.size:
+            raise SingularConfigurationError(
+                f'triangulated point {bad[0]} lies behind a camera (rays do not meet in front)')
         return pts[0] if single else pts
 
     @classmethod

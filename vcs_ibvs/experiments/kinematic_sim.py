@@ -6,6 +6,7 @@ w in 0_w) and the pose is integrated exactly for one step: t += v dt, R = exp(w 
 """
 
 from dataclasses import dataclass, field
+import math
 
 import numpy as np
 from vcs_ibvs.core.laws import StereoObservation
@@ -37,13 +38,19 @@ class Run:
     reason: str = ''
 
 
-def run_servo(law, rig, origin_in_left, model, start, goal, dt=0.01, t_max=10.0):
+POSITION_TOLERANCE = 1e-3  # metres
+ROTATION_TOLERANCE = math.radians(0.5)
+
+
+def run_servo(law, rig, origin_in_left, model, start, goal, dt=0.01, t_max=10.0,
+              tolerance=(POSITION_TOLERANCE, ROTATION_TOLERANCE)):
     """
     Servo the marker from ``start`` to ``goal`` ((R, t) in 0_w) with ``law``; return a Run.
 
-    The law's desired observation is the goal's images. The run stops when the twist and
-    the error vanish, the marker leaves an image ('fov'), the geometry turns singular
-    ('singular') or the time is up.
+    The law's desired observation is the goal's images. The run ends 'converged' once the
+    Cartesian errors are within ``tolerance`` (metres, radians; None runs to ``t_max``),
+    'fov' when a corner leaves an image, 'singular' when the geometry or the law's
+    Jacobian turns singular, and 'timeout' at ``t_max``.
     """
     R, t = np.array(start[0], float), np.array(start[1], float)
     R_goal, t_goal = goal
@@ -54,12 +61,16 @@ def run_servo(law, rig, origin_in_left, model, start, goal, dt=0.01, t_max=10.0)
         run.t.append(k * dt)
         run.position_error.append(float(np.linalg.norm(t - t_goal)))
         run.rotation_error.append(float(rotation_angle(R @ R_goal.T)))
+        if tolerance and (run.position_error[-1] < tolerance[0]
+                          and run.rotation_error[-1] < tolerance[1]):
+            run.outcome = 'converged'
+            break
         if not in_view(rig, obs):
             run.outcome, run.reason = 'fov', 'a corner left an image'
             break
         try:
             u = law.command(obs)
-        except ValueError as exc:
+        except (ValueError, np.linalg.LinAlgError) as exc:
             run.outcome, run.reason = 'singular', str(exc)
             break
         run.twist.append(u)
@@ -67,5 +78,5 @@ def run_servo(law, rig, origin_in_left, model, start, goal, dt=0.01, t_max=10.0)
         t = t + u[:3] * dt
         R = exp_so3(u[3:] * dt) @ R
     else:
-        run.outcome = 'done'
+        run.outcome = 'timeout'
     return run
