@@ -21,7 +21,7 @@ $(STAMP): requirements.txt setup.py package.xml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.start_pose
+	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.demo
 
 test: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q

@@ -38,7 +38,7 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'vcs_ibvs_demo = vcs_ibvs.experiments.start_pose:main',
+            'vcs_ibvs_demo = vcs_ibvs.experiments.demo:main',
         ],
     },
 )

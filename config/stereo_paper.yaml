@@ -26,4 +26,4 @@ extrinsics:
 workspace_center: [0, 0, 1.25]
 virtual_camera:
   origin: paper  # paper | workspace_center | [x, y, z] in the left frame
-  rotation_deg: 90
+  rotation_deg: 90  # the paper's orthogonal virtual camera

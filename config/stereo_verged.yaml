@@ -24,4 +24,4 @@ extrinsics:
 workspace_center: [0, 0, 1.2]
 virtual_camera:
   origin: workspace_center  # paper | workspace_center | [x, y, z] in the left frame
-  rotation_deg: 90
+  rotation_deg: 45  # chosen for this rig by the Monte-Carlo sweep (README)

@@ -9,9 +9,18 @@ from vcs_ibvs.core.laws import (ClassicalLaw, CompositeLaw, condition_number, PB
 from vcs_ibvs.core.pbvs import fit_pose, square_marker_model
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.core.validation import SingularConfigurationError
-from vcs_ibvs.experiments.kinematic_sim import observe, run_servo
+from vcs_ibvs.experiments.kinematic_sim import observe, Settings, simulate
 
 MODEL = square_marker_model(0.1)
+
+
+def run_servo(law, camera, start, goal, dt, t_max, tolerance=(1e-3, np.radians(0.5))):
+    """Servo one marker; return the batch result of a batch of one, with its history."""
+    settings = Settings(dt=dt, t_max=t_max, tolerance=tolerance or (0.0, 0.0),
+                        stop_on_convergence=tolerance is not None, stall_time=np.inf)
+    batch = (lambda pose: (pose[0][None], np.asarray(pose[1])[None]))
+    return simulate(law, camera.rig, camera.origin_in_left, MODEL, batch(start), batch(goal),
+                    settings, record=True)
 
 
 def laws_for(camera):
@@ -37,10 +46,9 @@ def test_every_law_converges_on_a_small_motion(name):
     camera = VirtualCompositeCamera.from_yaml(rig_path(name))
     start, goal = small_motion(camera, 40)
     for label, law in laws_for(camera).items():
-        run = run_servo(law, camera.rig, camera.origin_in_left, MODEL, start, goal,
-                        dt=0.02, t_max=8.0, tolerance=(1e-4, 1e-3))
-        assert run.outcome == 'converged', (label, run.reason)
-        assert run.t[-1] < 8.0, label
+        run = run_servo(law, camera, start, goal, dt=0.02, t_max=8.0, tolerance=(1e-4, 1e-3))
+        assert run.outcome[0] == 'converged', (label, run.reason)
+        assert run.t_converged[0] < 8.0, label
 
 
 @pytest.mark.parametrize('name', ['paper', 'verged'])
@@ -50,10 +58,9 @@ def test_paper_eq12_converges_slower_than_the_exact_jacobian(name):
     final = {}
     for mode in ('paper', 'exact'):
         law = CompositeLaw(camera, 1.0, mode, 'axis_angle')
-        run = run_servo(law, camera.rig, camera.origin_in_left, MODEL, start, goal,
-                        dt=0.02, t_max=8.0, tolerance=None)
-        rot = np.array(run.rotation_error)
-        assert run.outcome == 'timeout' and rot[-1] < 0.2 * rot[0], mode
+        run = run_servo(law, camera, start, goal, dt=0.02, t_max=8.0, tolerance=None)
+        rot = np.linalg.norm(np.concatenate(run.history['cartesian_error'])[:, 3:], axis=1)
+        assert run.outcome[0] == 'timeout' and rot[-1] < 0.2 * rot[0], mode
         final[mode] = rot[-1]
     # eq. (12) is a constant diagonal guess of dw_s/dw: the true map is far from it
     assert final['paper'] > 10 * final['exact']
@@ -63,9 +70,8 @@ def test_exact_composite_error_decays_exponentially(composite):
     start, goal = small_motion(composite, 41)
     law = CompositeLaw(composite, gain=2.0, angular_jacobian='exact',
                        orientation_error='axis_angle')
-    run = run_servo(law, composite.rig, composite.origin_in_left, MODEL, start, goal,
-                    dt=0.001, t_max=0.5, tolerance=None)
-    e = np.array(run.feature_error)
+    run = run_servo(law, composite, start, goal, dt=0.001, t_max=0.5, tolerance=None)
+    e = np.linalg.norm(np.concatenate(run.history['law_error']), axis=1)
     # de/dt = -lambda e in visual space: after 0.5 s the error is exp(-1) of the start
     assert e[-1] / e[0] == pytest.approx(np.exp(-1.0), rel=2e-3)
 
@@ -111,9 +117,10 @@ def test_servo_reports_a_field_of_view_loss():
     camera = VirtualCompositeCamera.from_yaml(rig_path('paper'))
     start, _ = small_motion(camera, 44)
     goal = (start[0], start[1] + [0.6, 0.0, 0.0])  # far outside the left image
-    run = run_servo(PBVSLaw(camera.rig, camera.origin_in_left, MODEL), camera.rig,
-                    camera.origin_in_left, MODEL, start, goal, dt=0.05, t_max=5.0)
-    assert run.outcome == 'fov' and run.position_error[-1] < run.position_error[0]
+    law = PBVSLaw(camera.rig, camera.origin_in_left, MODEL)
+    run = run_servo(law, camera, start, goal, dt=0.05, t_max=5.0)
+    pos = np.linalg.norm(np.concatenate(run.history['cartesian_error'])[:, :3], axis=1)
+    assert run.outcome[0] == 'fov' and pos[-1] < pos[0]
 
 
 def test_mean_pinv_refuses_a_near_singular_matrix():

@@ -253,9 +253,192 @@ def test_bad_vector_inputs():
         vee(np.zeros(3))
     with pytest.raises(ValueError, match='non-finite'):
         rot_x(np.nan)
-    with pytest.raises(ValueError, match='must have shape'):
-        rot_y([0.1, 0.2])
+    with pytest.raises(ValueError, match='non-finite'):
+        rot_y([0.1, np.inf])  # a list of angles is a batch now, not a shape error
     with pytest.raises(ValueError, match='non-finite'):
         wrap_angle([0.0, np.nan])
     with pytest.raises(ValueError, match='numeric'):
         rot_z('abc')
+
+
+# ---------------------------------------------------------------------------- batches
+# A batch must give the stacked single-input results.  The single path uses the math
+# module and the batch numpy's ufuncs, whose atan2 and hypot may differ in the last ulp,
+# hence a tolerance of a few ulps instead of bitwise equality.
+BATCH_ATOL = 4e-15
+
+
+def edge_rotation_vectors(seed=20):
+    rng = np.random.default_rng(seed)
+    angles = [0.0, 1e-12, 1e-8, 1e-4 * (1 - 1e-12), 1e-4, 1e-4 * (1 + 1e-12), 0.3,
+              math.pi / 2 - 1e-12, math.pi / 2, math.pi / 2 + 1e-12, 2.0, math.pi - 1e-6,
+              math.pi - 1e-9, math.pi]
+    ws = [random_axis(rng) * a for a in angles for _ in range(3)]
+    ws += [math.pi * np.eye(3)[i] for i in range(3)] + [-math.pi * np.eye(3)[1]]
+    ws += [random_axis(rng) * rng.uniform(0, math.pi) for _ in range(40)]
+    return [ws[i] for i in rng.permutation(len(ws))]
+
+
+def edge_rotations(seed=21):
+    """Mix random rotations with angles near 0, pi/2 and pi, exactly pi, ZYZ singular ones."""
+    rng = np.random.default_rng(seed)
+    Rs = [exp_so3(w) for w in edge_rotation_vectors(seed)]
+    ties = [[1.0, 1.0, 0.0], [1.0, 1.0, 1.0], [0.0, 1.0, -1.0], [-1.0, 0.0, 1.0]]  # diag ties
+    axes = [np.eye(3)[i] for i in range(3)] + [random_axis(rng) for _ in range(4)]
+    for n in axes + [np.array(v) / np.linalg.norm(v) for v in ties]:
+        Rs.append(2.0 * np.outer(n, n) - np.eye(3))  # exactly symmetric rotation by pi
+    for theta in (0.0, 1e-10, 1e-8, math.pi / 2, math.pi - 1e-8, math.pi - 1e-10, math.pi):
+        for _ in range(2):
+            phi, psi = rng.uniform(-math.pi, math.pi, 2)
+            Rs.append(matrix_from_zyz([phi, theta, psi]))
+    Rs += random_rotations(20, seed=seed)
+    return [Rs[i] for i in rng.permutation(len(Rs))]
+
+
+def edge_angle_triples(seed=22):
+    rng = np.random.default_rng(seed)
+    out = [[rng.uniform(-4, 4), theta, rng.uniform(-4, 4)]
+           for theta in (0.0, 1e-9, math.pi / 2, math.pi - 1e-9, math.pi, -0.5, 4.0)]
+    out += [[math.pi, 1.0, -math.pi], [-math.pi, math.pi, math.pi], [0.0, 0.0, 0.0]]
+    return np.array(out + list(rng.uniform(-4, 4, (30, 3))))
+
+
+def assert_batch_matches(func, items, wrap=False):
+    """Check ``func`` on (N, ...) and (2, N / 2, ...) stacks against the single results."""
+    items = np.array(items)[:len(items) // 2 * 2]
+    single = [func(x) for x in items]
+    expected = np.array(single)
+    for batch in (items, items.reshape((2, -1) + items.shape[1:])):
+        got = func(batch)
+        assert isinstance(got, np.ndarray) and got.flags.c_contiguous
+        assert got.shape == batch.shape[:batch.ndim - items.ndim + 1] + np.shape(single[0])
+        diff = got.reshape(expected.shape) - expected
+        assert np.abs(wrap_angle(diff) if wrap else diff).max() <= BATCH_ATOL
+
+
+def test_batch_vector_functions_match_single():
+    ws = np.array(edge_rotation_vectors())
+    assert_batch_matches(skew, ws)
+    assert_batch_matches(exp_so3, ws)
+    assert_batch_matches(vee, [skew(w) + np.outer(w, w) for w in ws])
+    assert_batch_matches(matrix_from_zyz, edge_angle_triples())
+    assert_batch_matches(zyz_rate_matrix, edge_angle_triples())
+    assert_batch_matches(paper_zyz_rate_matrix, edge_angle_triples())
+    a = np.concatenate([[0.0, -0.0, math.pi, -math.pi, 1e-300], np.linspace(-9, 9, 41)])
+    for func in (rot_x, rot_y, rot_z):
+        assert_batch_matches(func, a)
+        assert func(a).shape == a.shape + (3, 3)
+        assert func(a.reshape(2, 1, 23)).shape == (2, 1, 23, 3, 3)
+
+
+def test_batch_rotation_functions_match_single():
+    Rs = edge_rotations()
+    assert_batch_matches(log_so3, Rs)
+    # phi and psi may land on either side of the (-pi, pi] cut only through an ulp of atan2
+    assert_batch_matches(zyz_from_matrix, Rs, wrap=True)
+    assert_batch_matches(rotation_angle, Rs)
+    assert isinstance(rotation_angle(Rs[0]), float)
+    assert rotation_angle(np.array(Rs[:1])).shape == (1,)
+
+
+def test_batch_log_edge_cases():
+    # exactly pi: the sign rule of the single path holds per element
+    axes = [np.eye(3)[i] for i in range(3)] + [random_axis(np.random.default_rng(23))]
+    R = np.array([2.0 * np.outer(n, n) - np.eye(3) for n in axes])
+    e = log_so3(R)
+    np.testing.assert_allclose(np.linalg.norm(e, axis=-1), math.pi, atol=1e-12)
+    for e_k, n in zip(e, axes):
+        assert e_k[np.argmax(np.abs(n))] > 0
+    np.testing.assert_allclose(exp_so3(e), R, atol=1e-12)
+    # the series branch, the c >= 0 branch and the symmetric-part branch in one batch
+    w = np.array([[1e-10, -2e-10, 3e-10], [0.0, 0.0, 0.0], [0.5, -0.4, 0.2],
+                  0.6 * (math.pi - 1e-9) * np.array([1.0, 0.0, 0.0]),
+                  -(math.pi - 1e-6) * np.array([0.6, -0.8, 0.0])])
+    np.testing.assert_allclose(log_so3(exp_so3(w)), w, atol=1e-12, rtol=1e-9)
+    assert log_so3(np.eye(3)[None]).tolist() == [[0.0, 0.0, 0.0]]
+    np.testing.assert_allclose(rotation_angle(exp_so3(w)), np.linalg.norm(w, axis=-1),
+                               atol=1e-12)
+
+
+def test_batch_zyz_round_trip():
+    Rs = np.array(edge_rotations())
+    a = zyz_from_matrix(Rs)
+    assert np.all((a[:, 1] >= 0.0) & (a[:, 1] <= math.pi))
+    assert np.all((a[:, [0, 2]] > -math.pi) & (a[:, [0, 2]] <= math.pi))
+    assert np.abs(matrix_from_zyz(a) - Rs).max() < 1e-9  # O(sin(theta)) on the singular set
+    singular = (a[:, 1] < 1e-9) | (a[:, 1] > math.pi - 1e-9)
+    assert singular.sum() >= 6 and np.all(a[singular, 2] == 0.0)
+
+
+@pytest.mark.parametrize('mode', ['axis_angle', 'zyz'])
+def test_batch_orientation_error_broadcasts(mode):
+    Rs = np.array(edge_rotations())[:40]
+    R, R_d = Rs[:20], Rs[20:]
+
+    def expected(A, B):
+        A, B = np.broadcast_arrays(A, B)
+        out = [orientation_error(a, b, mode) for a, b in zip(A.reshape(-1, 3, 3),
+                                                             B.reshape(-1, 3, 3))]
+        return np.array(out).reshape(A.shape[:-1])
+
+    for A, B in [(R, R_d), (R, R_d[0]), (R[0], R_d), (R.reshape(2, 10, 3, 3), R_d[:10]),
+                 (R[:4].reshape(4, 1, 3, 3), R_d[:5].reshape(1, 5, 3, 3))]:
+        got = orientation_error(A, B, mode)
+        want = expected(A, B)
+        assert got.shape == want.shape
+        diff = got - want
+        assert np.abs(wrap_angle(diff) if mode == 'zyz' else diff).max() <= BATCH_ATOL
+    if mode == 'axis_angle':
+        e = orientation_error(R, R_d)
+        np.testing.assert_allclose(exp_so3(e) @ R_d, R, atol=1e-12)
+    with pytest.raises(ValueError, match='do not broadcast'):
+        orientation_error(R[:3], R_d[:4], mode)
+
+
+@pytest.mark.parametrize('func', [zyz_from_matrix, log_so3, rotation_angle,
+                                  lambda R: orientation_error(R, np.eye(3)),
+                                  lambda R: orientation_error(np.eye(3), R, mode='zyz')])
+def test_batch_bad_rotation_element(func):
+    good = np.array(random_rotations(6, seed=24))
+    for bad, message in [(1.01 * rot_z(0.3), r'R(_d)?\[3\] is not orthonormal'),
+                         (np.diag([1.0, 1.0, -1.0]), r'R(_d)?\[3\] is a reflection'),
+                         (np.full((3, 3), np.nan), 'non-finite')]:
+        batch = good.copy()
+        batch[3] = bad
+        with pytest.raises(ValueError, match=message):
+            func(batch)
+        with pytest.raises(ValueError, match=message.replace('3', '1, 0')):
+            func(batch.reshape(2, 3, 3, 3))
+    with pytest.raises(ValueError, match=r'shape \(3x3\) or \(\.\.\., 3x3\)'):
+        func(np.zeros((2, 3, 4)))
+
+
+def test_batch_bad_vector_inputs():
+    w = np.zeros((4, 3))
+    w[2, 1] = np.nan
+    for func in (skew, exp_so3, matrix_from_zyz, zyz_rate_matrix, paper_zyz_rate_matrix):
+        with pytest.raises(ValueError, match='non-finite'):
+            func(w)
+        with pytest.raises(ValueError, match=r'must have shape \(3\) or \(\.\.\., 3\)'):
+            func(np.zeros((4, 2)))
+    for func in (rot_x, rot_y, rot_z):
+        with pytest.raises(ValueError, match='non-finite'):
+            func([0.1, np.nan, 0.2])
+    with pytest.raises(ValueError, match='non-finite'):
+        vee(np.stack([np.eye(3), np.full((3, 3), np.inf)]))
+    with pytest.raises(ValueError, match=r'S must have shape \(3x3\) or'):
+        vee(np.zeros((2, 3, 2)))
+
+
+def test_batch_empty_and_shapes():
+    assert skew(np.zeros((0, 3))).shape == (0, 3, 3)
+    assert exp_so3(np.zeros((2, 0, 3))).shape == (2, 0, 3, 3)
+    assert log_so3(np.zeros((0, 3, 3))).shape == (0, 3)
+    assert rotation_angle(np.zeros((0, 3, 3))).shape == (0,)
+    assert zyz_from_matrix(np.zeros((0, 3, 3))).shape == (0, 3)
+    assert orientation_error(np.zeros((0, 3, 3)), np.eye(3)).shape == (0, 3)
+    assert rot_x(np.zeros(0)).shape == (0, 3, 3)
+    assert rot_y([0.1, 0.2]).shape == (2, 3, 3)
+    w = np.random.default_rng(25).normal(size=(3, 4, 3))
+    assert exp_so3(w).shape == (3, 4, 3, 3) and log_so3(exp_so3(w)).shape == (3, 4, 3)
+    assert skew(w.tolist()).shape == (3, 4, 3, 3)  # nested lists are batches too

@@ -7,6 +7,9 @@ virtual camera through the pure-rotation homography H = K_r R_v R_lr K_r^-1 (Sec
 Frame 0_w has the left camera's orientation; ``origin_in_left`` places it. The model is the
 general form: both cameras' full translations in 0_w, 0_w anywhere. Eq. (4)-(9) are the
 special case origin = (0, 0, z_l) on the left axis and the right center on 0_w's x axis.
+
+Every method takes one point, marker or pose, or a batch of them in leading dimensions
+(e.g. (B, 4, 3) corners of B markers), so Monte-Carlo studies run vectorised.
 """
 
 from dataclasses import dataclass
@@ -15,7 +18,7 @@ import numpy as np
 
 from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.core.rotations import rot_y, skew, zyz_from_matrix
-from vcs_ibvs.core.validation import as_array, as_points, SingularConfigurationError
+from vcs_ibvs.core.validation import as_batch, first_index, SingularConfigurationError
 
 #: ArUco corner indices (0 TL, 1 TR, 2 BR, 3 BL) used as the paper's p1, p2, p3. With them
 #: p1 - p2 runs along the marker's +x and p2 - p3 along its +y, so R_s (eq. 15) matches the
@@ -28,18 +31,21 @@ MIN_DEPTH = 1e-6  # metres; a point this close to a principal plane has no proje
 
 def diagonal_intersection(corners):
     """
-    Return the intersection of a quad's diagonals (0-2 and 1-3), shape (2,).
+    Return the intersection of a quad's diagonals (0-2 and 1-3): (..., 4, 2) -> (..., 2).
 
     The image of a planar square's center is this point, not the mean of the corner images.
     """
-    c = as_array(corners, (4, 2), 'corners')
-    h = np.hstack([c, np.ones((4, 1))])
-    d1, d2 = np.cross(h[0], h[2]), np.cross(h[1], h[3])
+    c = as_batch(corners, (4, 2), 'corners')
+    h = np.concatenate([c, np.ones(c.shape[:-1] + (1,))], axis=-1)
+    d1 = np.cross(h[..., 0, :], h[..., 2, :])
+    d2 = np.cross(h[..., 1, :], h[..., 3, :])
     x = np.cross(d1, d2)
-    if abs(x[2]) <= 1e-12 * np.linalg.norm(d1) * np.linalg.norm(d2):
+    bad = np.abs(x[..., 2]) <= 1e-12 * np.linalg.norm(d1, axis=-1) * np.linalg.norm(d2, axis=-1)
+    if bad.any():
         raise SingularConfigurationError(
-            'quad diagonals are parallel or coincide: corners are degenerate')
-    return x[:2] / x[2]
+            f'quad {first_index(bad) if bad.ndim else 0}: diagonals are parallel or coincide, '
+            'corners are degenerate')
+    return x[..., :2] / x[..., 2:]
 
 
 def paper_points(corners):
@@ -47,21 +53,21 @@ def paper_points(corners):
     Return the paper's four points [p1, p2, p3, p4] from four ArUco-ordered corners.
 
     2-D corners (pixels) give p4 as the diagonal intersection; 3-D corners of a planar
-    square give p4 as their mean (the same point). Shape (4, 2) or (4, 3).
+    square give p4 as their mean (the same point). Shape (..., 4, 2) or (..., 4, 3).
     """
     c = np.asarray(corners, dtype=float)
-    if c.shape == (4, 2):
+    if c.shape[-1:] == (2,):
         center = diagonal_intersection(c)
     else:
-        c = as_array(c, (4, 3), 'corners')
-        center = c.mean(axis=0)
-    return np.vstack([c[list(PAPER_CORNERS)], center])
+        c = as_batch(c, (4, 3), 'corners')
+        center = c.mean(axis=-2)
+    return np.concatenate([c[..., list(PAPER_CORNERS), :], center[..., None, :]], axis=-2)
 
 
 @dataclass(frozen=True)
 class VisualPose:
     """
-    A 6-D visual pose (eq. 13-16).
+    A 6-D visual pose (eq. 13-16), or a batch of them in leading dimensions.
 
     ``position`` is X_s of p4 (pixels), ``rotation`` the orthonormalised R_s, ``zyz`` its
     ZYZ Euler angles (rad), ``points_visual`` X_s of p1..p4 and ``points`` p1..p4 in 0_w
@@ -83,18 +89,19 @@ def visual_rotation_frame(Xs1, Xs2, Xs3):
     [a/|a|, b/|b|, a/|a| x b/|b|] are not orthogonal in the anisotropic visual space; here
     x = a/|a| is kept as printed, y is b made orthogonal to x, z = x cross y.
     """
-    a = as_array(Xs1, (3,), 'Xs1') - as_array(Xs2, (3,), 'Xs2')
-    b = Xs2 - as_array(Xs3, (3,), 'Xs3')
-    na = np.linalg.norm(a)
-    if na < 1e-12:
+    X2 = as_batch(Xs2, (3,), 'Xs2')
+    a = as_batch(Xs1, (3,), 'Xs1') - X2
+    b = X2 - as_batch(Xs3, (3,), 'Xs3')
+    na = np.linalg.norm(a, axis=-1, keepdims=True)
+    if np.any(na < 1e-12):
         raise SingularConfigurationError('visual rotation undefined: X_s1 equals X_s2')
     x = a / na
-    b_perp = b - (x @ b) * x
-    nb = np.linalg.norm(b_perp)
-    if nb < 1e-9 * max(np.linalg.norm(b), 1e-300):
+    b_perp = b - np.sum(x * b, axis=-1, keepdims=True) * x
+    nb = np.linalg.norm(b_perp, axis=-1, keepdims=True)
+    if np.any(nb < 1e-9 * np.linalg.norm(b, axis=-1, keepdims=True)) or np.any(nb == 0):
         raise SingularConfigurationError('visual rotation undefined: edge vectors are parallel')
     y = b_perp / nb
-    return np.column_stack([x, y, np.cross(x, y)]), a, b
+    return np.stack([x, y, np.cross(x, y)], axis=-1), a, b
 
 
 class VirtualCompositeCamera:
@@ -121,7 +128,9 @@ class VirtualCompositeCamera:
         if origin is None:
             self.origin_in_left = self._paper_origin()
         else:
-            self.origin_in_left = as_array(origin, (3,), 'origin')
+            self.origin_in_left = as_batch(origin, (3,), 'origin')
+            if self.origin_in_left.shape != (3,):
+                raise ValueError(f'origin must have shape (3,), got {self.origin_in_left.shape}')
         Kl, Kr = rig.left.K, rig.right.K
         self.H = Kr @ self.R_v @ rig.R_lr @ np.linalg.inv(Kr)
         self.F = np.diag([Kl[0, 0], Kl[1, 1], Kr[0, 0]])
@@ -177,48 +186,49 @@ class VirtualCompositeCamera:
 
     # -- projections ------------------------------------------------------------------------
 
+    def depths(self, p0):
+        """Return the depths of points in 0_w in the left and the virtual camera, (..., 2)."""
+        p_left = as_batch(p0, (3,), 'p0') + self.origin_in_left
+        return np.stack([p_left[..., 2], (p_left - self.center) @ self.R_v[2]], axis=-1)
+
     def _left_and_virtual(self, p0):
-        """Return left-frame points and virtual-camera coordinates of (N, 3) points in 0_w."""
+        """Return left-frame points and virtual-camera coordinates of (..., 3) points in 0_w."""
         p_left = p0 + self.origin_in_left
         q = (p_left - self.center) @ self.R_v.T
-        for name, depth in (('left', p_left[:, 2]), ('virtual', q[:, 2])):
-            bad = np.flatnonzero(depth < MIN_DEPTH)
-            if bad.size:
+        for name, depth in (('left', p_left[..., 2]), ('virtual', q[..., 2])):
+            bad = depth < MIN_DEPTH
+            if bad.any():
+                i = first_index(bad) if bad.ndim else 0
                 raise SingularConfigurationError(
-                    f'point {bad[0]} is behind or on the principal plane of the {name} camera '
-                    f'(depth {depth[bad[0]]:.3g} m)')
+                    f'point {i} is behind or on the principal plane of the {name} camera '
+                    f'(depth {depth[i] if bad.ndim else depth:.3g} m)')
         return p_left, q
 
     def visual_position(self, p0):
-        """Return X_s = [u_l, v_l, u_rv] (eq. 6-7, general form) of (3,) or (N, 3) points."""
-        pts, single = as_points(p0, 3, 'p0')
-        p_left, q = self._left_and_virtual(pts)
+        """Return X_s = [u_l, v_l, u_rv] (eq. 6-7, general form) of (..., 3) points."""
+        p_left, q = self._left_and_virtual(as_batch(p0, (3,), 'p0'))
         Kl, Kr = self.rig.left.K, self.rig.right.K
-        uv = p_left @ Kl.T
-        u_rv = (q @ Kr[0]) / q[:, 2]
-        out = np.column_stack([uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2], u_rv])
-        return out[0] if single else out
+        uv = p_left @ Kl[:2].T / p_left[..., 2:]
+        return np.concatenate([uv, ((q @ Kr[0]) / q[..., 2])[..., None]], axis=-1)
 
     def to_virtual(self, uv_right):
-        """Map undistorted right-image pixels into the virtual camera through H."""
-        uv, single = as_points(uv_right, 2, 'uv_right')
-        h = np.hstack([uv, np.ones((len(uv), 1))]) @ self.H.T
-        bad = np.flatnonzero(h[:, 2] <= 1e-9 * np.abs(h).max(axis=1))
-        if bad.size:
+        """Map undistorted right-image pixels (..., 2) into the virtual camera through H."""
+        uv = as_batch(uv_right, (2,), 'uv_right')
+        h = uv @ self.H[:, :2].T + self.H[:, 2]
+        bad = h[..., 2] <= 1e-9 * np.abs(h).max(axis=-1)
+        if bad.any():
             raise SingularConfigurationError(
-                f'right pixel {bad[0]} maps behind or onto the principal plane of the '
-                'virtual camera')
-        out = h[:, :2] / h[:, 2:]
-        return out[0] if single else out
+                f'right pixel {first_index(bad) if bad.ndim else 0} maps behind or onto the '
+                'principal plane of the virtual camera')
+        return h[..., :2] / h[..., 2:]
 
     def visual_position_from_pixels(self, uv_left, uv_right):
         """Return X_s from undistorted left and right pixels (the measured path of eq. 6)."""
-        ul, single = as_points(uv_left, 2, 'uv_left')
-        ur, _ = as_points(uv_right, 2, 'uv_right')
+        ul = as_batch(uv_left, (2,), 'uv_left')
+        ur = as_batch(uv_right, (2,), 'uv_right')
         if ul.shape != ur.shape:
             raise ValueError(f'uv_left {ul.shape} and uv_right {ur.shape} differ in shape')
-        out = np.column_stack([ul, self.to_virtual(ur)[:, 0]])
-        return out[0] if single else out
+        return np.concatenate([ul, self.to_virtual(ur)[..., :1]], axis=-1)
 
     def points_from_visual(self, Xs):
         """
@@ -226,21 +236,23 @@ class VirtualCompositeCamera:
 
         (u_l, v_l) fix the left ray p = lambda d; u_rv fixes lambda, linearly.
         """
-        X, single = as_points(Xs, 3, 'Xs')
+        X = as_batch(Xs, (3,), 'Xs')
         Kl, Kr = self.rig.left.K, self.rig.right.K
-        d = np.column_stack([X[:, :2], np.ones(len(X))]) @ np.linalg.inv(Kl).T
+        K_inv = np.linalg.inv(Kl)
+        d = X[..., :2] @ K_inv[:, :2].T + K_inv[:, 2]
         e = d @ self.R_v.T
         g = self.R_v @ self.center
-        row = Kr[0] - X[:, 2:3] * np.array([0.0, 0.0, 1.0])  # (u_rv e_z - K_r row 0) . q = 0
+        row = np.broadcast_to(Kr[0], X.shape).copy()  # (K_r row 0 - u_rv e_z) . q = 0
+        row[..., 2] -= X[..., 2]
         num = row @ g
-        den = np.einsum('ij,ij->i', row, e)
-        scale = np.linalg.norm(row, axis=1) * np.linalg.norm(e, axis=1)
-        bad = np.flatnonzero(np.abs(den) < 1e-10 * scale)
-        if bad.size:
+        den = np.sum(row * e, axis=-1)
+        scale = np.linalg.norm(row, axis=-1) * np.linalg.norm(e, axis=-1)
+        bad = np.abs(den) < 1e-10 * scale
+        if bad.any():
             raise SingularConfigurationError(
-                f'visual point {bad[0]} lies on the singular set of J_v (depth unobservable)')
-        p0 = (num / den)[:, None] * d - self.origin_in_left
-        return p0[0] if single else p0
+                f'visual point {first_index(bad) if bad.ndim else 0} lies on the singular set '
+                'of J_v (depth unobservable)')
+        return (num / den)[..., None] * d - self.origin_in_left
 
     # -- Jacobians --------------------------------------------------------------------------
 
@@ -252,15 +264,14 @@ class VirtualCompositeCamera:
         the left ray, seen from above, passes through the right center (the paper's
         condition iii, x0 = z0 + z_l, is this set only when z_l = z_r).
         """
-        pts, single = as_points(p0, 3, 'p0')
-        p_left, q = self._left_and_virtual(pts)
-        J = np.empty((len(pts), 3, 3))
-        J[:, :2] = _pinhole_jacobian(self.rig.left.K, p_left)
-        J[:, 2] = _pinhole_jacobian(self.rig.right.K, q)[:, 0] @ self.R_v
-        return J[0] if single else J
+        p_left, q = self._left_and_virtual(as_batch(p0, (3,), 'p0'))
+        J = np.empty(p_left.shape + (3,))
+        J[..., :2, :] = _pinhole_jacobian(self.rig.left.K, p_left)
+        J[..., 2, :] = _pinhole_jacobian(self.rig.right.K, q)[..., 0, :] @ self.R_v
+        return J
 
     def visual_rotation(self, Xs1, Xs2, Xs3):
-        """Return the orthonormalised visual rotation R_s of eq. (15)-(16)."""
+        """Return the orthonormalised visual rotation R_s of eq. (15)-(16), (..., 3, 3)."""
         return visual_rotation_frame(Xs1, Xs2, Xs3)[0]
 
     def paper_angular_jacobian(self):
@@ -292,15 +303,18 @@ class VirtualCompositeCamera:
         """
         P = _paper_point_array(points)
         Xs = self.visual_position(P)
-        J = self.linear_jacobian(P[:3])
-        G = np.concatenate([J, -J @ np.stack([skew(p - P[3]) for p in P[:3]])], axis=2)
-        R, a, b = visual_rotation_frame(*Xs[:3])
-        x, y, z = R.T
-        na = np.linalg.norm(a)
-        nb = np.linalg.norm(b - (x @ b) * x)
-        M_a = (np.outer(z, y) - np.outer(y, z)) / na - (x @ b) / (na * nb) * np.outer(x, z)
-        M_b = np.outer(x, z) / nb
-        return M_a @ (G[0] - G[1]) + M_b @ (G[1] - G[2])
+        J = self.linear_jacobian(P[..., :3, :])
+        G = np.concatenate([J, -J @ skew(P[..., :3, :] - P[..., 3:, :])], axis=-1)
+        R, a, b = visual_rotation_frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
+        x, y, z = R[..., 0], R[..., 1], R[..., 2]
+        xb = np.sum(x * b, axis=-1)[..., None, None]
+        na = np.linalg.norm(a, axis=-1)[..., None, None]
+        nb = np.linalg.norm(b - xb[..., 0] * x, axis=-1)[..., None, None]
+        xz, zy, yz = _outer(x, z), _outer(z, y), _outer(y, z)
+        M_a = (zy - yz) / na - xb / (na * nb) * xz
+        M_b = xz / nb
+        G0, G1, G2 = G[..., 0, :, :], G[..., 1, :, :], G[..., 2, :, :]
+        return M_a @ (G0 - G1) + M_b @ (G1 - G2)
 
     def angular_jacobian(self, points=None, mode='exact'):
         """Return J_img_w (3x3): eq. (12) (``paper``) or the exact dw_s/dw (``exact``)."""
@@ -309,7 +323,7 @@ class VirtualCompositeCamera:
         if mode == 'exact':
             if points is None:
                 raise ValueError('the exact angular Jacobian needs the points p1..p4')
-            return self.rotation_jacobian(points)[:, 3:]
+            return self.rotation_jacobian(points)[..., 3:]
         raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
 
     def jacobian(self, points, mode='exact'):
@@ -320,12 +334,12 @@ class VirtualCompositeCamera:
         [X_s, w_s], block lower-triangular: the visual rotation also moves when p4 translates.
         """
         P = _paper_point_array(points)
-        out = np.zeros((6, 6))
-        out[:3, :3] = self.linear_jacobian(P[3])
+        out = np.zeros(P.shape[:-2] + (6, 6))
+        out[..., :3, :3] = self.linear_jacobian(P[..., 3, :])
         if mode == 'paper':
-            out[3:, 3:] = self.paper_angular_jacobian()
+            out[..., 3:, 3:] = self.paper_angular_jacobian()
         elif mode == 'exact':
-            out[3:] = self.rotation_jacobian(P)
+            out[..., 3:, :] = self.rotation_jacobian(P)
         else:
             raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
         return out
@@ -336,22 +350,23 @@ class VirtualCompositeCamera:
         """
         Return the :class:`VisualPose` of a marker from its undistorted corner pixels.
 
-        Corners are (4, 2) each in ArUco order; p4 is the diagonal intersection in each image.
+        Corners are (..., 4, 2) each in ArUco order; p4 is the diagonal intersection in each
+        image.
         """
-        pl = paper_points(as_array(corners_left, (4, 2), 'corners_left'))
-        pr = paper_points(as_array(corners_right, (4, 2), 'corners_right'))
+        pl = paper_points(as_batch(corners_left, (4, 2), 'corners_left'))
+        pr = paper_points(as_batch(corners_right, (4, 2), 'corners_right'))
         Xs = self.visual_position_from_pixels(pl, pr)
         return self._pose(Xs, self.points_from_visual(Xs))
 
     def visual_pose_of_corners(self, corners_0w):
-        """Return the :class:`VisualPose` of a square marker from its 3-D corners in 0_w."""
-        P = paper_points(as_array(corners_0w, (4, 3), 'corners_0w'))
+        """Return the :class:`VisualPose` of square markers from 3-D corners (..., 4, 3)."""
+        P = paper_points(as_batch(corners_0w, (4, 3), 'corners_0w'))
         return self._pose(self.visual_position(P), P)
 
     def _pose(self, Xs, points):
-        R_s = self.visual_rotation(*Xs[:3])
-        return VisualPose(position=Xs[3].copy(), rotation=R_s, zyz=zyz_from_matrix(R_s),
-                          points_visual=Xs, points=points)
+        R_s = visual_rotation_frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])[0]
+        return VisualPose(position=Xs[..., 3, :].copy(), rotation=R_s,
+                          zyz=zyz_from_matrix(R_s), points_visual=Xs, points=points)
 
     def __repr__(self):
         return (f'VirtualCompositeCamera({self.rig.name!r}, virtual_rotation_deg='
@@ -360,19 +375,22 @@ class VirtualCompositeCamera:
 
 
 def _pinhole_jacobian(K, p):
-    """Return d(u, v)/dp of the undistorted pinhole projection, (N, 2, 3)."""
-    z = p[:, 2]
-    uv_n = (p[:, :2] / z[:, None])
-    J = np.zeros((len(p), 2, 3))
-    J[:, 0, 0] = 1.0
-    J[:, 1, 1] = 1.0
-    J[:, :, 2] = -uv_n
-    J /= z[:, None, None]
-    return np.einsum('ij,njk->nik', K[:2, :2], J)
+    """Return d(u, v)/dp of the undistorted pinhole projection, (..., 2, 3)."""
+    z = p[..., 2, None, None]
+    J = np.zeros(p.shape[:-1] + (2, 3))
+    J[..., 0, 0] = 1.0
+    J[..., 1, 1] = 1.0
+    J[..., :, 2] = -p[..., :2] / p[..., 2:]
+    return K[:2, :2] @ (J / z)
+
+
+def _outer(a, b):
+    """Return the outer products of (..., 3) vectors, (..., 3, 3)."""
+    return a[..., :, None] * b[..., None, :]
 
 
 def _paper_point_array(points):
-    """Return p1..p4 (4, 3) from an array or a :class:`VisualPose`."""
+    """Return p1..p4 (..., 4, 3) from an array or a :class:`VisualPose`."""
     if isinstance(points, VisualPose):
         return points.points
-    return as_array(points, (4, 3), 'points')
+    return as_batch(points, (4, 3), 'points')

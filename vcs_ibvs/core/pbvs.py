@@ -2,27 +2,29 @@
 
 import numpy as np
 
-from vcs_ibvs.core.validation import as_points
+from vcs_ibvs.core.validation import as_batch
 
 
 def fit_pose(model_points, measured_points):
     """
     Return (R, t) minimising sum |R m_i + t - p_i|^2 (Kabsch, proper rotation).
 
-    ``model_points`` are in the object frame, ``measured_points`` in the target frame, both
-    (N, 3) with N >= 3 not collinear.
+    ``model_points`` (N, 3) are in the object frame, ``measured_points`` (..., N, 3) in the
+    target frame, N >= 3 not collinear; a batch of point sets gives batches of (R, t).
     """
-    m, _ = as_points(model_points, 3, 'model_points')
-    p, _ = as_points(measured_points, 3, 'measured_points')
-    if m.shape != p.shape or len(m) < 3:
-        raise ValueError(f'need matching (N>=3, 3) point sets, got {m.shape} and {p.shape}')
-    mc, pc = m.mean(axis=0), p.mean(axis=0)
-    U, sv, Vt = np.linalg.svd((p - pc).T @ (m - mc))
-    if sv[1] < 1e-12 * max(sv[0], 1e-300):
+    m = as_batch(model_points, (3,), 'model_points')
+    p = as_batch(measured_points, (3,), 'measured_points')
+    if m.ndim != 2 or p.shape[-2] != len(m) or len(m) < 3:
+        raise ValueError(f'need (N>=3, 3) model and (..., N, 3) points, got {m.shape} and '
+                         f'{p.shape}')
+    mc, pc = m.mean(axis=0), p.mean(axis=-2)
+    U, sv, Vt = np.linalg.svd(np.swapaxes(p - pc[..., None, :], -1, -2) @ (m - mc))
+    if np.any(sv[..., 1] <= 1e-12 * sv[..., 0]):
         raise ValueError('pose fit is undefined: points are collinear')
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    return R, pc - R @ mc
+    D = np.ones(sv.shape)
+    D[..., 2] = np.sign(np.linalg.det(U @ Vt))
+    R = (U * D[..., None, :]) @ Vt
+    return R, pc - (R @ mc[:, None])[..., 0]
 
 
 def square_marker_model(side):

@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 from vcs_ibvs.core.camera import PinholeCamera
-from vcs_ibvs.core.validation import (as_array, as_points, as_rotation,
+from vcs_ibvs.core.validation import (as_array, as_batch, as_rotation, first_index,
                                       SingularConfigurationError)
 import yaml
 
@@ -59,44 +59,48 @@ class StereoRig:
         return float(np.linalg.norm(self.t_lr))
 
     def to_right(self, points_left):
-        """Return points given in the left camera frame in the right camera frame."""
-        pts, single = as_points(points_left, 3, 'points_left')
-        out = (pts - self.t_lr) @ self.R_lr
-        return out[0] if single else out
+        """Return points (..., 3) given in the left camera frame in the right camera frame."""
+        return (as_batch(points_left, (3,), 'points_left') - self.t_lr) @ self.R_lr
 
     def project(self, points_left, distort=False):
-        """Return (uv_left, uv_right) pixels of points given in the left camera frame."""
-        return (self.left.project(points_left, distort=distort),
-                self.right.project(self.to_right(points_left), distort=distort))
+        """Return (uv_left, uv_right) pixels, (..., 2), of left-frame points (..., 3)."""
+        pts = as_batch(points_left, (3,), 'points_left')
+        flat = pts.reshape(-1, 3)
+        out = (self.left.project(flat, distort=distort),
+               self.right.project(self.to_right(flat), distort=distort))
+        return tuple(uv.reshape(pts.shape[:-1] + (2,)) for uv in out)
 
     def triangulate(self, uv_left, uv_right):
         """
         Return left-frame 3-D points from undistorted pixel pairs (linear least squares, DLT).
 
-        Accepts (2,) or (N, 2) each; the smallest right singular vector of the stacked
-        projection constraints of both cameras gives each point.
+        Accepts (..., 2) each. The four row-normalised projection constraints of both cameras
+        are solved for the inhomogeneous point by least squares (normal equations, cheap in
+        batches; the rays of a calibrated pair are never near parallel in its workspace).
         """
-        ul, single = as_points(uv_left, 2, 'uv_left')
-        ur, _ = as_points(uv_right, 2, 'uv_right')
+        ul = as_batch(uv_left, (2,), 'uv_left')
+        ur = as_batch(uv_right, (2,), 'uv_right')
         if ul.shape != ur.shape:
             raise ValueError(f'uv_left {ul.shape} and uv_right {ur.shape} differ in shape')
         P_l = self.left.K @ np.hstack([np.eye(3), np.zeros((3, 1))])
         R_rl = self.R_lr.T
         P_r = self.right.K @ np.hstack([R_rl, (-R_rl @ self.t_lr)[:, None]])
         A = np.stack([
-            ul[:, 0, None] * P_l[2] - P_l[0], ul[:, 1, None] * P_l[2] - P_l[1],
-            ur[:, 0, None] * P_r[2] - P_r[0], ur[:, 1, None] * P_r[2] - P_r[1]], axis=1)
-        A /= np.linalg.norm(A, axis=2, keepdims=True)
-        X = np.linalg.svd(A)[2][:, -1, :]
-        if np.any(np.abs(X[:, 3]) < 1e-12):
-            raise ValueError('triangulation failed: rays are parallel (point at infinity)')
-        pts = X[:, :3] / X[:, 3:]
-        depth = np.minimum(pts[:, 2], self.to_right(pts)[:, 2])
-        bad = np.flatnonzero(depth <= 0)
-        if bad.size:
+            ul[..., 0, None] * P_l[2] - P_l[0], ul[..., 1, None] * P_l[2] - P_l[1],
+            ur[..., 0, None] * P_r[2] - P_r[0], ur[..., 1, None] * P_r[2] - P_r[1]], axis=-2)
+        A /= np.linalg.norm(A, axis=-1, keepdims=True)
+        At = np.swapaxes(A[..., :3], -1, -2)
+        M = At @ A[..., :3]
+        if np.any(np.linalg.det(M) < 1e-14 * np.trace(M, axis1=-2, axis2=-1) ** 3):
             raise SingularConfigurationError(
-                f'triangulated point {bad[0]} lies behind a camera (rays do not meet in front)')
-        return pts[0] if single else pts
+                'triangulation failed: rays are parallel (point at infinity)')
+        pts = np.linalg.solve(M, -(At @ A[..., 3:]))[..., 0]
+        bad = np.minimum(pts[..., 2], self.to_right(pts)[..., 2]) <= 0
+        if bad.any():
+            raise SingularConfigurationError(
+                f'triangulated point {first_index(bad) if bad.ndim else 0} lies behind a camera '
+                '(rays do not meet in front)')
+        return pts
 
     @classmethod
     def from_yaml(cls, path):

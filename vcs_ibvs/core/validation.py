@@ -48,3 +48,28 @@ def as_rotation(value, name, tol=1e-6):
     if det < 0:
         raise ValueError(f'{name} is a reflection (det = {det:.3f}), not a rotation')
     return R
+
+
+def as_batch(value, tail, name):
+    """
+    Return ``value`` as a finite float array whose trailing dimensions are ``tail``.
+
+    Leading dimensions are a batch: (3,) and (N, 3) and (B, 4, 3) all pass ``tail=(3,)``.
+    """
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{name} must be numeric, got {value!r}') from exc
+    n = len(tail)
+    if arr.ndim < n or arr.shape[arr.ndim - n:] != tuple(tail):
+        want = 'x'.join(str(s) for s in tail)
+        raise ValueError(f'{name} must have shape (..., {want}), got {arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f'{name} contains non-finite values')
+    return arr
+
+
+def first_index(mask):
+    """Return the first True index of a boolean array as an int or a tuple, for messages."""
+    idx = tuple(int(i) for i in np.argwhere(mask)[0])
+    return idx[0] if len(idx) == 1 else idx
