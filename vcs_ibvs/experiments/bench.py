@@ -14,8 +14,12 @@ import time
 import numpy as np
 from vcs_ibvs.core import classical
 from vcs_ibvs.core.composite import paper_points
+from vcs_ibvs.core.laws import CompositeLaw, StereoObservation
 from vcs_ibvs.experiments.kinematic_sim import observe
 from vcs_ibvs.experiments.scenario import load_scenario
+
+
+BATCH = 1000
 
 
 def time_call(fn, repeat, inner=20):
@@ -45,10 +49,26 @@ def core_stages(scenario):
     def classical_matrix():
         classical.stereo_interaction_matrix(camera.rig, camera.origin_in_left, pts)
 
+    law = CompositeLaw(camera, 1.0, 'exact', 'axis_angle')
+    R_g, t_g = scenario.goal
+    law.set_desired(observe(camera.rig, camera.origin_in_left, scenario.model @ R_g.T + t_g))
+    batch = StereoObservation(np.repeat(obs.left[None], BATCH, 0),
+                              np.repeat(obs.right[None], BATCH, 0))
+    desired = type(law.desired)(**{k: np.repeat(np.asarray(v)[None], BATCH, 0)
+                                   for k, v in law.desired.__dict__.items()})
+
+    def law_single():
+        law.command(obs)
+
+    def law_batch():  # reported per trial
+        law.command(batch, desired)
+
     return {
         'classical stacked L (16x6)': (classical_matrix, None),
         'composite pose + J_img (paper)': (composite('paper'), 'classical stacked L (16x6)'),
         'composite pose + J_img (exact)': (composite('exact'), 'classical stacked L (16x6)'),
+        'composite law step, one trial': (law_single, None),
+        f'composite law step, per trial of {BATCH}': (law_batch, 'composite law step, one trial'),
     }
 
 
@@ -59,14 +79,16 @@ def main(argv=None):
     args = parser.parse_args(argv)
     results = {}
     for name, (fn, ref) in core_stages(load_scenario()).items():
-        times = time_call(fn, args.repeat)
+        per_trial = BATCH if 'per trial' in name else 1
+        times = time_call(fn, max(args.repeat // per_trial * 5, 5),
+                          inner=1 if per_trial > 1 else 20) / per_trial
         results[name] = {'median_us': float(np.median(times) * 1e6),
                          'p90_us': float(np.percentile(times, 90) * 1e6), 'reference': ref}
-    print(f'{"stage":34s} {"median us":>10s} {"p90 us":>10s} {"x reference":>12s}')
+    print(f'{"stage":38s} {"median us":>10s} {"p90 us":>10s} {"x reference":>12s}')
     for name, r in results.items():
         ratio = (f'{r["median_us"] / results[r["reference"]]["median_us"]:.2f}'
                  if r['reference'] else '-')
-        print(f'{name:34s} {r["median_us"]:10.1f} {r["p90_us"]:10.1f} {ratio:>12s}')
+        print(f'{name:38s} {r["median_us"]:10.2f} {r["p90_us"]:10.2f} {ratio:>12s}')
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, 'w', encoding='utf-8') as f:

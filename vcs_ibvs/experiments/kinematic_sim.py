@@ -58,6 +58,13 @@ class BatchResult:
     history: dict = field(default_factory=dict)
 
 
+def finite_or_none(x, digits=None):
+    """Return float(x) (rounded to ``digits`` significant digits), or None if not finite."""
+    if x is None or not np.isfinite(x):
+        return None
+    return float(f'{x:.{digits}g}') if digits else float(x)
+
+
 def corners_of(model, R, t):
     """Return marker corners (..., 4, 3) in 0_w of poses R (..., 3, 3), t (..., 3)."""
     return np.einsum('...ij,kj->...ki', R, model) + t[..., None, :]
@@ -115,8 +122,8 @@ def simulate(law, rig, origin_in_left, model, starts, goals, settings=Settings()
 
     The cameras are ``rig``; the law may hold another model of them (a miscalibrated copy,
     say). ``settings.pixel_noise`` adds Gaussian noise (``rng``) to the current images the
-    law sees; the goal images stay clean (a desired view is typically averaged). ``record`` keeps every step's errors and twists (for plots) in
-    ``history``; that is meant for small batches.
+    law sees; the goal images stay clean (a desired view is typically averaged). ``record``
+    keeps every step's errors and twists (for plots) in ``history``, for small batches.
     """
     rng = rng or np.random.default_rng(0)
     R = np.array(starts[0], float)
@@ -125,8 +132,10 @@ def simulate(law, rig, origin_in_left, model, starts, goals, settings=Settings()
     B = len(t)
     goal_obs = observe(rig, origin_in_left, corners_of(model, R_goal, t_goal))
     res = BatchResult(outcome=np.full(B, 'timeout', dtype=object), t_end=np.full(B, np.nan),
-                      t_converged=np.full(B, np.nan), position_error=np.zeros(B),
-                      rotation_error=np.zeros(B), image_error=np.zeros(B),
+                      t_converged=np.full(B, np.nan),
+                      position_error=np.linalg.norm(t - t_goal, axis=1),
+                      rotation_error=rotation_angle(R @ np.swapaxes(R_goal, -1, -2)),
+                      image_error=np.full(B, np.nan),
                       law_error=np.full(B, np.nan), control_norm=np.full(B, np.nan),
                       reason=[''] * B)
     desired_all, failed = batch_call(lambda i: law.measure(select(goal_obs, i)), B)
@@ -134,7 +143,7 @@ def simulate(law, rig, origin_in_left, model, starts, goals, settings=Settings()
         res.outcome[i], res.reason[i], res.t_end[i] = 'singular', 'goal: ' + reason, 0.0
     slot = np.full(B, -1)
     slot[np.setdiff1d(np.arange(B), list(failed))] = np.arange(B - len(failed))
-    initial_error = np.linalg.norm(t - t_goal, axis=1)
+    initial_error = res.position_error.copy()
     still = np.zeros(B)
     active = np.flatnonzero(slot >= 0)
     steps = int(round(settings.t_max / settings.dt))

@@ -11,35 +11,33 @@ from vcs_ibvs.core.laws import ClassicalLaw, CompositeLaw, PBVSLaw
 
 PAPER_VIRTUAL_ROTATION = 90.0
 
-#: name -> (label, builder(camera, rig_rotation_camera, model, gain))
+#: name -> (label, law class, keyword arguments); 'virtual' picks the composite camera
 METHODS = {
     'classical_mean': (
         'classical stereo IBVS, mean interaction matrix (Sec. IV-A.1)',
-        lambda cam, _, model, gain: ClassicalLaw(cam.rig, cam.origin_in_left, gain,
-                                                 'mean_matrix')),
+        ClassicalLaw, {'inverse': 'mean_matrix'}),
     'classical_mean_pinv': (
         'classical stereo IBVS, mean of the two pseudo-inverses (the 6x16 notation)',
-        lambda cam, _, model, gain: ClassicalLaw(cam.rig, cam.origin_in_left, gain,
-                                                 'mean_pinv')),
+        ClassicalLaw, {'inverse': 'mean_pinv'}),
     'classical_no_lever_arm': (
         'ABLATION: classical mean matrix without the lever-arm term S(t)R',
-        lambda cam, _, model, gain: ClassicalLaw(cam.rig, cam.origin_in_left, gain,
-                                                 'mean_matrix', lever_arm=False)),
+        ClassicalLaw, {'inverse': 'mean_matrix', 'lever_arm': False}),
     'composite_paper': (
         'composite, eq. 12 angular Jacobian, ZYZ error (the paper)',
-        lambda cam, _, model, gain: CompositeLaw(cam, gain, 'paper', 'zyz')),
+        CompositeLaw, {'angular_jacobian': 'paper', 'orientation_error': 'zyz'}),
     'composite_exact': (
         'composite, exact angular Jacobian, ZYZ error',
-        lambda cam, _, model, gain: CompositeLaw(cam, gain, 'exact', 'zyz')),
+        CompositeLaw, {'angular_jacobian': 'exact', 'orientation_error': 'zyz'}),
     'composite_axis_angle': (
         'composite, exact angular Jacobian, axis-angle error',
-        lambda cam, _, model, gain: CompositeLaw(cam, gain, 'exact', 'axis_angle')),
+        CompositeLaw, {'angular_jacobian': 'exact', 'orientation_error': 'axis_angle'}),
     'composite_rig_rotation': (
         'composite, exact Jacobian, axis-angle error, virtual rotation chosen for the rig',
-        lambda _, rig_cam, model, gain: CompositeLaw(rig_cam, gain, 'exact', 'axis_angle')),
+        CompositeLaw, {'angular_jacobian': 'exact', 'orientation_error': 'axis_angle',
+                       'virtual': 'rig'}),
     'pbvs': (
         'PBVS: triangulated corners, Kabsch pose, [p - p_d, log(R R_d^T)]',
-        lambda cam, _, model, gain: PBVSLaw(cam.rig, cam.origin_in_left, model, gain)),
+        PBVSLaw, {}),
 }
 
 
@@ -58,5 +56,12 @@ def build_law(name, rig_camera, model, gain=1.0):
     """Return the law of method ``name`` for the rig of ``rig_camera``."""
     if name not in METHODS:
         raise ValueError(f'unknown method {name!r}; known: {", ".join(METHODS)}')
+    _, cls, kwargs = METHODS[name]
+    kwargs = dict(kwargs)
     paper, rig_cam = cameras_for(rig_camera)
-    return METHODS[name][1](paper, rig_cam, model, gain)
+    if cls is CompositeLaw:
+        camera = rig_cam if kwargs.pop('virtual', 'paper') == 'rig' else paper
+        return CompositeLaw(camera, gain, **kwargs)
+    if cls is PBVSLaw:
+        return PBVSLaw(rig_camera.rig, rig_camera.origin_in_left, model, gain)
+    return cls(rig_camera.rig, rig_camera.origin_in_left, gain, **kwargs)

@@ -29,8 +29,8 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.pbvs import square_marker_model
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3
-from vcs_ibvs.experiments.kinematic_sim import (corners_of, OUTCOMES, Settings, simulate,
-                                                visibility)
+from vcs_ibvs.experiments.kinematic_sim import (corners_of, finite_or_none, OUTCOMES, Settings,
+                                                simulate, visibility)
 from vcs_ibvs.experiments.methods import build_law, METHODS
 from vcs_ibvs.resources import config_path
 
@@ -142,7 +142,7 @@ def _rig_key(rig_name):
 
 
 def _floats(x):
-    return [None if not np.isfinite(v) else float(f'{v:.4g}') for v in x]
+    return [finite_or_none(v, 4) for v in x]
 
 
 def wilson_interval(k, n, z=1.96):
@@ -188,10 +188,11 @@ def tasks_for(args):
     return tasks
 
 
-def collect(done):
-    """Merge finished chunks into {set: {rig: {method: trials}}} in chunk order."""
+def collect(done, order):
+    """Merge finished chunks into {set: {rig: {method: trials}}} in the task ``order``."""
+    rank = {task: i for i, task in enumerate(order)}
     merged = {}
-    for task in sorted(done, key=lambda t: t[:4]):
+    for task in sorted(done, key=rank.__getitem__):
         set_name, rig, method = task[:3]
         slot = merged.setdefault(set_name, {}).setdefault(rig, {}).setdefault(method, {})
         for k, v in done[task].items():
@@ -199,22 +200,25 @@ def collect(done):
     return merged
 
 
-def write_json(path, args, done, partial, wall):
-    """Write the summaries and per-trial figures atomically."""
-    merged = collect(done)
-    report = {'partial': partial, 'wall_time_s': wall, 'trials_per_group': args.trials,
-              'seed': args.seed, 'settings': {**SETTINGS.__dict__, 'cube_m': CUBE,
-                                              'marker_side_m': MARKER_SIDE},
-              'sets': {s: SETS[s] for s in args.sets},
-              'summary': {s: {r: {m: summarise(t) for m, t in rigs_.items()}
-                              for r, rigs_ in rigs.items()} for s, rigs in merged.items()},
-              'trials': merged}
+def build_report(args, done, partial, wall):
+    """Return the report: settings, summaries and per-trial figures of the chunks done."""
+    merged = collect(done, tasks_for(args))
+    return {'partial': partial, 'wall_time_s': wall, 'trials_per_group': args.trials,
+            'seed': args.seed, 'settings': {**SETTINGS.__dict__, 'cube_m': CUBE,
+                                            'marker_side_m': MARKER_SIDE},
+            'sets': {s: SETS[s] for s in args.sets},
+            'summary': {s: {r: {m: summarise(t) for m, t in rigs_.items()}
+                            for r, rigs_ in rigs.items()} for s, rigs in merged.items()},
+            'trials': merged}
+
+
+def write_json(path, report):
+    """Write the report atomically (a reader never sees half a file)."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = path + '.tmp'
     with open(tmp, 'w', encoding='utf-8') as f:
         json.dump(report, f)
     os.replace(tmp, path)
-    return report
 
 
 def format_tables(summary):
@@ -258,25 +262,28 @@ def _fmt(x):
 
 
 def plot(report, directory):
-    """Write histograms of final position errors per rig and set; return the paths."""
+    """Write histograms of final position and orientation errors per set; return the paths."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     os.makedirs(directory, exist_ok=True)
     paths = []
     for set_name, rigs in report['trials'].items():
-        fig, axes = plt.subplots(1, len(rigs), figsize=(5 * len(rigs), 4), squeeze=False)
-        for ax, (rig, methods) in zip(axes[0], rigs.items()):
-            bins = np.linspace(-4, 3, 36)
-            for m, trials in methods.items():
-                err = np.array([e if e is not None else np.nan
-                                for e in trials['position_error_mm']], float)
-                err = np.log10(np.clip(err[np.isfinite(err)], 1e-4, 1e3))
-                ax.hist(err, bins=bins, histtype='step', label=m)
-            ax.axvline(0.0, color='k', lw=0.8, ls=':')
-            ax.set_title(f'{set_name}: {rig}')
-            ax.set_xlabel('log10 final position error (mm)')
-            ax.set_ylabel('trials')
+        fig, axes = plt.subplots(2, len(rigs), figsize=(5 * len(rigs), 7), squeeze=False)
+        rows = (('position_error_mm', 'log10 final position error (mm)', 0.0),
+                ('orientation_error_deg', 'log10 final orientation error (deg)',
+                 np.log10(0.5)))
+        for col, (rig, methods) in enumerate(rigs.items()):
+            for row, (key, label, tolerance) in enumerate(rows):
+                ax = axes[row][col]
+                for m, trials in methods.items():
+                    err = np.array([np.nan if e is None else e for e in trials[key]], float)
+                    err = np.log10(np.clip(err[np.isfinite(err)], 1e-4, 1e3))
+                    ax.hist(err, bins=np.linspace(-4, 3, 36), histtype='step', label=m)
+                ax.axvline(tolerance, color='k', lw=0.8, ls=':')
+                ax.set_title(f'{set_name}: {rig}')
+                ax.set_xlabel(label)
+                ax.set_ylabel('trials')
         axes[0][-1].legend(fontsize=7)
         fig.tight_layout()
         path = os.path.join(directory, f'monte_carlo_{set_name}.png')
@@ -338,7 +345,7 @@ def main(argv=None):
                   f'{(total - finished) / rate:.0f} s left   ', end='', file=sys.stderr,
                   flush=True)
             if args.json and time.monotonic() - last_write > 5.0:
-                write_json(args.json, args, done, True, elapsed)
+                write_json(args.json, build_report(args, done, True, elapsed))
                 last_write = time.monotonic()
     finally:
         partial = bool(interrupted) or len(done) < len(tasks)
@@ -348,10 +355,9 @@ def main(argv=None):
         signal.signal(signal.SIGINT, previous)
     wall = time.monotonic() - t0
     print(file=sys.stderr)
-    report = (write_json(args.json, args, done, partial, wall) if args.json else
-              {'summary': {s: {r: {m: summarise(t) for m, t in rs.items()}
-                               for r, rs in rigs.items()} for s, rigs in collect(done).items()},
-               'trials': collect(done)})
+    report = build_report(args, done, partial, wall)
+    if args.json:
+        write_json(args.json, report)
     print(f'{sum(t[4] for t in done)} trials in {wall:.1f} s on {args.workers} workers'
           + (' (partial)' if partial else ''))
     print(format_tables(report['summary']))

@@ -12,12 +12,12 @@ import json
 import os
 
 import numpy as np
-from vcs_ibvs.experiments.kinematic_sim import Settings, simulate
+from vcs_ibvs.experiments.kinematic_sim import finite_or_none, Settings, simulate
 from vcs_ibvs.experiments.methods import build_law, METHODS
 from vcs_ibvs.experiments.scenario import load_scenario
 
 
-def run_methods(scenario, methods=tuple(METHODS), gain=1.0, settings=Settings(dt=0.01,
+def run_methods(scenario, methods=tuple(METHODS), gain=1.0, settings=Settings(dt=0.04,
                                                                               t_max=15.0)):
     """Return {method: BatchResult of one trial with its history}."""
     cam = scenario.camera
@@ -36,13 +36,14 @@ def summary(results):
     rows = {}
     for name, r in results.items():
         rows[name] = {
-            'label': METHODS[name][0], 'outcome': str(r.outcome[0]),
-            'reason': r.reason[0], 'position_error_mm': float(r.position_error[0] * 1e3),
-            'orientation_error_deg': float(np.degrees(r.rotation_error[0])),
-            'image_error_px': float(r.image_error[0]),
-            'law_error': float(r.law_error[0]), 'control_norm': float(r.control_norm[0]),
-            't_converged_s': None if np.isnan(r.t_converged[0]) else float(r.t_converged[0]),
-            't_end_s': float(r.t_end[0])}
+            'label': METHODS[name][0], 'outcome': str(r.outcome[0]), 'reason': r.reason[0],
+            'position_error_mm': finite_or_none(r.position_error[0] * 1e3),
+            'orientation_error_deg': finite_or_none(np.degrees(r.rotation_error[0])),
+            'image_error_px': finite_or_none(r.image_error[0]),
+            'law_error': finite_or_none(r.law_error[0]),
+            'control_norm': finite_or_none(r.control_norm[0]),
+            't_converged_s': finite_or_none(r.t_converged[0]),
+            't_end_s': finite_or_none(r.t_end[0])}
     return rows
 
 
@@ -51,11 +52,13 @@ def format_table(rows):
     head = ('| method | outcome | position error (mm) | orientation error (deg) | '
             'image error (px) | control norm | converged at (s) |\n|---|---|---|---|---|---|---|')
     lines = [head]
+
+    def cell(x, fmt='.3g'):
+        return '-' if x is None else format(x, fmt)
     for name, r in rows.items():
-        t = '-' if r['t_converged_s'] is None else f'{r["t_converged_s"]:.2f}'
-        lines.append(f'| {name} | {r["outcome"]} | {r["position_error_mm"]:.3g} | '
-                     f'{r["orientation_error_deg"]:.3g} | {r["image_error_px"]:.3g} | '
-                     f'{r["control_norm"]:.3g} | {t} |')
+        lines.append(f'| {name} | {r["outcome"]} | {cell(r["position_error_mm"])} | '
+                     f'{cell(r["orientation_error_deg"])} | {cell(r["image_error_px"])} | '
+                     f'{cell(r["control_norm"])} | {cell(r["t_converged_s"], ".2f")} |')
     return '\n'.join(lines)
 
 
@@ -70,6 +73,8 @@ def plot(results, directory):
     for name, r in results.items():
         h = r.history
         t = h['t']
+        if not len(t):  # the law refused even the goal images: nothing to draw
+            continue
         fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
         axes[0].plot(t, np.concatenate(h['law_error']))
         axes[0].set_ylabel('visual error (law units)')
@@ -111,7 +116,7 @@ def main(argv=None):
     parser.add_argument('--json', help='write the summary to this JSON file')
     parser.add_argument('--plots', help='write PNG plots to this directory')
     parser.add_argument('--gain', type=float, default=1.0, help='lambda of the P-laws (1/s)')
-    parser.add_argument('--dt', type=float, default=0.01, help='fixed step (s)')
+    parser.add_argument('--dt', type=float, default=0.04, help='fixed step (s)')
     parser.add_argument('--t-max', type=float, default=15.0, help='horizon (s)')
     parser.add_argument('--methods', default=','.join(METHODS),
                         help='comma-separated subset of: ' + ', '.join(METHODS))
