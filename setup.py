@@ -38,6 +38,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
+            'stereo_tracker = vcs_ibvs.nodes.stereo_tracker:main',
+            'virtual_composite = vcs_ibvs.nodes.virtual_composite:main',
             'vcs_ibvs_demo = vcs_ibvs.experiments.demo:main',
         ],
     },

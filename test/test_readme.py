@@ -29,3 +29,30 @@ def test_console_scripts_are_documented():
 def test_two_command_setup_is_documented():
     text = readme()
     assert 'make demo' in text and 'make test' in text and 'colcon build' in text
+
+
+def test_node_parameters_and_topics_are_documented():
+    from rclpy.parameter import Parameter
+    from ros_harness import Harness
+    from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
+    from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
+    harness = Harness(
+        lambda ctx, _: StereoTrackerNode(context=ctx),
+        lambda ctx, _: StereoTrackerNode(context=ctx, parameter_overrides=[
+            Parameter('image_transport', value='compressed')]),
+        lambda ctx, _: VirtualCompositeNode(context=ctx, parameter_overrides=[
+            Parameter('intrinsics_from_camera_info', value=True)]))
+    text = readme()
+    try:
+        for node in harness.nodes:
+            params = [p for p in node._parameters
+                      if p not in ('use_sim_time', 'start_type_description_service')]
+            topics = [e.topic_name for e in list(node.publishers) + list(node.subscriptions)
+                      if not e.topic_name.startswith('/parameter_events')
+                      and not e.topic_name.startswith('/rosout')]
+            missing = [p for p in params if f'`{p}`' not in text]
+            missing += [t for t in topics
+                        if f'`{t}`' not in text and f'`{t.rsplit("/", 1)[0]}/<role>`' not in text]
+            assert not missing, f'{node.get_name()}: undocumented {missing}'
+    finally:
+        harness.close()

@@ -442,3 +442,19 @@ def test_batch_empty_and_shapes():
     w = np.random.default_rng(25).normal(size=(3, 4, 3))
     assert exp_so3(w).shape == (3, 4, 3, 3) and log_so3(exp_so3(w)).shape == (3, 4, 3)
     assert skew(w.tolist()).shape == (3, 4, 3, 3)  # nested lists are batches too
+
+
+def test_quaternion_round_trip_and_convention():
+    from vcs_ibvs.core.rotations import matrix_from_quaternion, quaternion_from_matrix
+    rng = np.random.default_rng(77)
+    cases = [exp_so3(rng.normal(size=3)) for _ in range(50)]
+    cases += [np.eye(3), rot_x(np.pi), rot_y(np.pi), rot_z(np.pi), rot_z(np.pi - 1e-9)]
+    for R in cases:
+        q = quaternion_from_matrix(R)
+        assert abs(np.linalg.norm(q) - 1) < 1e-12 and q[3] >= 0
+        assert np.allclose(matrix_from_quaternion(q), R, atol=1e-12)
+    # (x, y, z, w): a quarter turn about z
+    q = quaternion_from_matrix(rot_z(np.pi / 2))
+    assert np.allclose(q, [0, 0, np.sqrt(0.5), np.sqrt(0.5)])
+    with pytest.raises(ValueError, match='zero norm'):
+        matrix_from_quaternion([0, 0, 0, 0])

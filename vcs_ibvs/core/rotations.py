@@ -457,3 +457,37 @@ def _orientation_error_batch(R, batch, R_d, batch_d, mode):
     z = np.array(_zyz(R.reshape(3, 3, -1))).reshape((3,) + pad + b)
     z_d = np.array(_zyz(R_d.reshape(3, 3, -1))).reshape((3,) + pad_d + b_d)
     return _vectors(wrap_angle(z - z_d).reshape(3, -1), shape)
+
+
+def quaternion_from_matrix(R):
+    """Return the unit quaternion (x, y, z, w) of a rotation matrix, w >= 0 (ROS order)."""
+    R = as_rotation(R, 'R')
+    trace = R[0, 0] + R[1, 1] + R[2, 2]
+    i = int(np.argmax([trace, R[0, 0], R[1, 1], R[2, 2]]))
+    if i == 0:  # Shepperd: divide by the largest of the four candidates
+        w = 0.5 * math.sqrt(1.0 + trace)
+        q = [(R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w),
+             (R[1, 0] - R[0, 1]) / (4 * w), w]
+    else:
+        a = i - 1
+        b, c = (a + 1) % 3, (a + 2) % 3
+        r = math.sqrt(max(1.0 + R[a, a] - R[b, b] - R[c, c], 0.0))
+        q = [0.0, 0.0, 0.0, (R[c, b] - R[b, c]) / (2 * r)]
+        q[a] = 0.5 * r
+        q[b] = (R[a, b] + R[b, a]) / (2 * r)
+        q[c] = (R[a, c] + R[c, a]) / (2 * r)
+    q = np.array(q)
+    return -q if q[3] < 0 else q
+
+
+def matrix_from_quaternion(q):
+    """Return the rotation matrix of a quaternion (x, y, z, w); it is normalised first."""
+    q = as_array(q, (4,), 'quaternion')
+    n = np.linalg.norm(q)
+    if n < 1e-9:
+        raise ValueError('quaternion has zero norm')
+    x, y, z, w = q / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])

@@ -1,0 +1,130 @@
+"""The stereo_tracker and virtual_composite nodes in-process on rendered stereo images."""
+
+from conftest import rig_path
+from geometry_msgs.msg import PolygonStamped, PoseStamped
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from ros_harness import Harness
+from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Float64MultiArray
+from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.rotations import exp_so3, rot_y, rotation_angle
+from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
+from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
+from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
+
+FACING = rot_y(np.radians(-22.5)) @ np.diag([1.0, -1.0, -1.0])  # between the cameras
+RIG = rig_path('verged')
+
+
+def node(cls, **params):
+    return lambda ctx, _: cls(context=ctx, parameter_overrides=[
+        Parameter(k, value=v) for k, v in params.items()])
+
+
+@pytest.fixture(scope='module')
+def model():
+    return VirtualCompositeCamera.from_yaml(RIG)
+
+
+@pytest.fixture(scope='module')
+def renderer(model):
+    return StereoRenderer(model.rig, supersample=3)
+
+
+def scene(model, seed=0):
+    rng = np.random.default_rng(seed)
+    c = model.rig.workspace_center
+    return [Marker(1, 0.1, exp_so3(rng.normal(size=3) * 0.3) @ FACING, c + [0.02, 0.12, -0.1]),
+            Marker(2, 0.1, exp_so3(rng.normal(size=3) * 0.3) @ FACING, c + [-0.02, -0.12, 0.1])]
+
+
+@pytest.fixture
+def harness():
+    h = Harness(node(StereoTrackerNode), node(VirtualCompositeNode, rig_config=RIG))
+    for role in ('end_effector', 'target'):
+        h.listen(PolygonStamped, f'/vcs/features/{role}')
+        h.listen(PoseStamped, f'/vcs/visual_pose/{role}')
+        h.listen(Float64MultiArray, f'/vcs/jacobian/{role}')
+    pubs = {f'{side}/{kind}': h.publisher(t, f'/stereo/{side}/{kind}')
+            for side in ('left', 'right')
+            for kind, t in (('image_raw', Image), ('camera_info', CameraInfo))}
+    for p in pubs.values():
+        h.wait_for_subscribers(p)
+    h.pubs = pubs
+    yield h
+    h.close()
+
+
+def send(h, model, left, right, stamp_ns, infos=None, encoding=None):
+    cams = {'left': model.rig.left, 'right': model.rig.right}
+    infos = infos or {s: ros.camera_info_msg(c, stamp_ns, f'{s}_optical') for s, c in cams.items()}
+    for side, img in (('left', left), ('right', right)):
+        if infos.get(side) is not None:
+            h.pubs[f'{side}/camera_info'].publish(infos[side])
+    h.spin_for(0.05)
+    for side, img in (('left', left), ('right', right)):
+        msg = ros.array_to_image(img, stamp_ns, f'{side}_optical')
+        if side == 'right' and encoding:
+            msg.encoding = encoding
+        h.pubs[f'{side}/image_raw'].publish(msg)
+
+
+def test_features_pose_and_jacobian_from_rendered_images(harness, model, renderer):
+    markers = scene(model)
+    left, right, truth = renderer.render(markers, rng=np.random.default_rng(1))
+    send(harness, model, left, right, 1_000_000_123)
+    topics = [f'/vcs/{k}/{r}' for k in ('features', 'visual_pose', 'jacobian')
+              for r in ('end_effector', 'target')]
+    assert harness.spin_until(lambda: all(harness.received[t] for t in topics), 10.0)
+    for marker, role in zip(markers, ('end_effector', 'target')):
+        feat = harness.received[f'/vcs/features/{role}'][0]
+        assert ros.to_ns(feat.header.stamp) == 1_000_000_123
+        cl, cr = ros.features_from_msg(feat)
+        gl = model.rig.left.undistort_pixels(truth[marker.marker_id][0])
+        gr = model.rig.right.undistort_pixels(truth[marker.marker_id][1])
+        rms = np.sqrt(np.mean(np.sum(np.vstack([cl - gl, cr - gr]) ** 2, axis=1)))
+        assert rms < 0.3
+        position, rotation = ros.pose_from_msg(harness.received[f'/vcs/visual_pose/{role}'][0])
+        true_pose = model.visual_pose_of_corners(marker.corners() - model.origin_in_left)
+        assert np.abs(position - true_pose.position).max() < 0.5
+        assert np.degrees(rotation_angle(rotation @ true_pose.rotation.T)) < 0.3
+        J = ros.matrix_from_msg(harness.received[f'/vcs/jacobian/{role}'][0], (6, 6))
+        assert np.allclose(J, model.jacobian(true_pose, 'exact'), rtol=0.05, atol=0.05)
+
+
+def test_marker_seen_by_one_camera_is_not_published(harness, model, renderer):
+    markers = scene(model, 2)
+    uv = model.rig.right.project(model.rig.to_right(markers[1].corners()), distort=True)
+    x0, y0 = uv.min(axis=0) - 15
+    x1, y1 = uv.max(axis=0) + 15
+    left, right, _ = renderer.render(markers, Effects(occlusion=(('right', x0, y0, x1, y1),)))
+    send(harness, model, left, right, 2_000_000_000)
+    assert harness.spin_until(lambda: harness.received['/vcs/features/end_effector'], 10.0)
+    harness.spin_for(0.3)
+    assert harness.received['/vcs/features/target'] == []
+
+
+@pytest.mark.parametrize('fault', ['encoding', 'size', 'no_info', 'uncalibrated'])
+def test_bad_input_publishes_nothing(harness, model, renderer, fault):
+    left, right, _ = renderer.render(scene(model))
+    infos = {s: ros.camera_info_msg(c, 5, s) for s, c in
+             (('left', model.rig.left), ('right', model.rig.right))}
+    if fault == 'no_info':
+        infos['right'] = None
+    if fault == 'uncalibrated':
+        infos['right'].k = [0.0] * 9
+    if fault == 'size':
+        right = right[:-8]
+    send(harness, model, left, right, 3_000_000_000, infos,
+         encoding='yuv422' if fault == 'encoding' else None)
+    tracker = harness.nodes[0]
+    assert harness.spin_until(lambda: tracker.errors, 5.0)
+    harness.spin_for(0.2)
+    assert harness.received['/vcs/features/end_effector'] == []
+    text = ' '.join(tracker.errors)
+    expected = {'encoding': 'encoding', 'size': 'camera_info says', 'no_info': 'no camera_info',
+                'uncalibrated': 'uncalibrated'}[fault]
+    assert expected in text

@@ -1,0 +1,151 @@
+"""
+ROS message <-> numpy conversions for the nodes (no cv_bridge: numpy and OpenCV only).
+
+The message contract is DESIGN.md section 3: features are PolygonStamped (4 left corners,
+then 4 right corners, undistorted pixels, z = 0), visual poses PoseStamped (X_s in pixels,
+R_s as a quaternion), Jacobians Float64MultiArray (row-major with a filled layout).
+"""
+
+from builtin_interfaces.msg import Time
+import cv2
+from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
+import numpy as np
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
+from vcs_ibvs.core.rotations import matrix_from_quaternion, quaternion_from_matrix
+from vcs_ibvs.core.validation import as_array
+
+ENCODINGS = {'mono8': (np.uint8, 1), 'bgr8': (np.uint8, 3), 'rgb8': (np.uint8, 3),
+             'mono16': (np.uint16, 1)}
+
+
+def to_ns(stamp):
+    """Return a builtin_interfaces/Time (or anything with sec/nanosec) as int nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def from_ns(ns):
+    """Return int nanoseconds as a builtin_interfaces/Time."""
+    ns = int(ns)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def image_to_array(msg):
+    """Return a sensor_msgs/Image as a numpy array (H, W) or (H, W, 3) in BGR order."""
+    if msg.encoding not in ENCODINGS:
+        raise ValueError(f'unsupported image encoding {msg.encoding!r} (supported: '
+                         f'{", ".join(ENCODINGS)})')
+    dtype, channels = ENCODINGS[msg.encoding]
+    row = msg.width * channels * np.dtype(dtype).itemsize
+    if msg.step < row or len(msg.data) < msg.step * msg.height:
+        raise ValueError(f'image data too short: {len(msg.data)} bytes for {msg.height} rows '
+                         f'of step {msg.step} ({msg.width}x{msg.height} {msg.encoding})')
+    buf = np.frombuffer(bytes(msg.data), np.uint8)[:msg.step * msg.height]
+    arr = buf.reshape(msg.height, msg.step)[:, :row].copy().view(dtype)
+    if msg.is_bigendian and np.dtype(dtype).itemsize > 1:
+        arr = arr.byteswap()
+    arr = arr.reshape(msg.height, msg.width, channels) if channels > 1 else arr
+    return arr[..., ::-1].copy() if msg.encoding == 'rgb8' else arr
+
+
+def compressed_to_array(msg):
+    """Decode a sensor_msgs/CompressedImage (png or jpeg) into a numpy array."""
+    arr = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise ValueError(f'cannot decode compressed image (format {msg.format!r}, '
+                         f'{len(msg.data)} bytes)')
+    return arr
+
+
+def array_to_image(arr, stamp_ns, frame_id):
+    """Return a mono8 or bgr8 sensor_msgs/Image of a uint8 array."""
+    arr = np.ascontiguousarray(arr, np.uint8)
+    encoding = 'mono8' if arr.ndim == 2 else 'bgr8'
+    return Image(header=_header(stamp_ns, frame_id), height=arr.shape[0], width=arr.shape[1],
+                 encoding=encoding, is_bigendian=0, step=arr.strides[0], data=arr.tobytes())
+
+
+def array_to_compressed(arr, stamp_ns, frame_id, fmt='png'):
+    """Return a sensor_msgs/CompressedImage (``png`` lossless or ``jpeg``) of a uint8 array."""
+    ok, buf = cv2.imencode('.' + fmt, np.asarray(arr, np.uint8))
+    if not ok:
+        raise ValueError(f'cannot encode image as {fmt}')
+    encoding = 'mono8' if np.ndim(arr) == 2 else 'bgr8'
+    return CompressedImage(header=_header(stamp_ns, frame_id),
+                           format=f'{encoding}; {fmt} compressed {encoding}', data=buf.tobytes())
+
+
+def camera_info_msg(camera, stamp_ns, frame_id):
+    """Return the sensor_msgs/CameraInfo of a :class:`PinholeCamera`."""
+    d = camera.to_camera_info_dict()
+    return CameraInfo(header=_header(stamp_ns, frame_id), height=d['height'], width=d['width'],
+                      distortion_model=d['distortion_model'], d=list(d['d']), k=list(d['k']),
+                      r=list(d['r']), p=list(d['p']))
+
+
+def features_msg(stamp_ns, frame_id, corners_left, corners_right):
+    """Return the PolygonStamped feature message: 4 left then 4 right undistorted corners."""
+    pts = np.vstack([as_array(corners_left, (4, 2), 'corners_left'),
+                     as_array(corners_right, (4, 2), 'corners_right')])
+    poly = PolygonStamped(header=_header(stamp_ns, frame_id))
+    poly.polygon.points = [Point32(x=float(u), y=float(v), z=0.0) for u, v in pts]
+    return poly
+
+
+def features_from_msg(msg):
+    """Return (corners_left, corners_right), (4, 2) each, of a feature message."""
+    pts = msg.polygon.points
+    if len(pts) != 8:
+        raise ValueError(f'feature polygon must have 8 points (4 left, 4 right), got {len(pts)}')
+    arr = as_array([[p.x, p.y] for p in pts], (8, 2), 'feature points')
+    return arr[:4], arr[4:]
+
+
+def pose_msg(stamp_ns, frame_id, position, rotation):
+    """Return a PoseStamped with position X_s (pixels) and orientation R_s as a quaternion."""
+    msg = PoseStamped(header=_header(stamp_ns, frame_id))
+    p = as_array(position, (3,), 'position')
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p)
+    q = quaternion_from_matrix(rotation)
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    return msg
+
+
+def pose_from_msg(msg):
+    """Return (position (3,), rotation (3, 3)) of a visual pose message."""
+    p, o = msg.pose.position, msg.pose.orientation
+    return (as_array([p.x, p.y, p.z], (3,), 'pose position'),
+            matrix_from_quaternion([o.x, o.y, o.z, o.w]))
+
+
+def matrix_msg(matrix):
+    """Return a Float64MultiArray of a 2-D matrix, row-major, with its layout filled."""
+    M = np.asarray(matrix, float)
+    if M.ndim != 2:
+        raise ValueError(f'matrix must be 2-D, got shape {M.shape}')
+    msg = Float64MultiArray(data=M.ravel().tolist())
+    rows, cols = M.shape
+    msg.layout.dim = [MultiArrayDimension(label='rows', size=rows, stride=rows * cols),
+                      MultiArrayDimension(label='cols', size=cols, stride=cols)]
+    return msg
+
+
+def matrix_from_msg(msg, shape=None):
+    """Return the matrix of a Float64MultiArray from its layout (checked against ``shape``)."""
+    dims = msg.layout.dim
+    if len(dims) != 2:
+        raise ValueError(f'matrix message needs a 2-D layout, got {len(dims)} dimensions')
+    rows, cols = dims[0].size, dims[1].size
+    if shape is not None and (rows, cols) != tuple(shape):
+        raise ValueError(f'matrix is {rows}x{cols}, expected {shape[0]}x{shape[1]}')
+    data = np.asarray(msg.data, float)
+    offset = msg.layout.data_offset
+    if data.size < offset + rows * cols:
+        raise ValueError(f'matrix data has {data.size} values, layout needs {rows * cols}')
+    return as_array(data[offset:offset + rows * cols].reshape(rows, cols), (rows, cols),
+                    'matrix')
+
+
+def _header(stamp_ns, frame_id):
+    return Header(stamp=from_ns(stamp_ns), frame_id=frame_id)

@@ -1,0 +1,1 @@
+"""rclpy nodes, one per file, thin: parameters, topics and timers around core objects."""

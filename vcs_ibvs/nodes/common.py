@@ -1,0 +1,43 @@
+"""What every node shares: its main loop, parameter declaration and diagnostics messages."""
+
+import os
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
+          'error': DiagnosticStatus.ERROR, 'stale': DiagnosticStatus.STALE}
+
+
+def declare(node, name, default, description, read_only=False):
+    """Declare a parameter with a descriptor and return its value."""
+    node.declare_parameter(name, default, ParameterDescriptor(description=description,
+                                                              read_only=read_only))
+    return node.get_parameter(name).value
+
+
+def diagnostics(node, name, level, message, values):
+    """Return a DiagnosticArray with one status of ``values`` ({key: value})."""
+    status = DiagnosticStatus(level=LEVELS[level], name=name, message=message,
+                              hardware_id=node.get_fully_qualified_name())
+    status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = node.get_clock().now().to_msg()
+    return msg
+
+
+def run(node_class, args=None):
+    """Init rclpy, spin one node of ``node_class`` until shutdown, then clean up."""
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    rclpy.init(args=args)
+    node = node_class()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

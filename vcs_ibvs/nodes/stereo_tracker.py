@@ -1,0 +1,132 @@
+"""
+Node ``stereo_tracker``: stereo ArUco tracking to role features.
+
+Subscribes the two image topics (raw or compressed) and camera_info, pairs the images by
+stamp and publishes ``/vcs/features/<role>`` (PolygonStamped: 4 left then 4 right undistorted
+corners, the pair's stamp) for markers both cameras see, an optional annotated
+``/vcs/debug/image`` and diagnostics on ``/vcs/tracker/status``.
+"""
+
+import cv2
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PolygonStamped
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from vcs_ibvs.core.camera import PinholeCamera
+from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.common import declare, diagnostics, run
+from vcs_ibvs.vision.sync import CameraInfoCache, stamp_of, StereoSynchronizer
+from vcs_ibvs.vision.tracker import StereoTracker
+
+
+class StereoTrackerNode(Node):
+    """Pair stereo images, detect the role markers, publish their corner features."""
+
+    def __init__(self, **kwargs):
+        super().__init__('stereo_tracker', **kwargs)
+        transport = declare(self, 'image_transport', 'raw',
+                            "'raw' (sensor_msgs/Image) or 'compressed' (CompressedImage)", True)
+        if transport not in ('raw', 'compressed'):
+            raise ValueError(f"image_transport must be 'raw' or 'compressed', not {transport!r}")
+        ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of left/ and right/ topics',
+                     True)
+        names = declare(self, 'role_names', ['end_effector', 'target'], 'marker roles', True)
+        ids = declare(self, 'role_ids', [1, 2], 'ArUco id of each role, same order', True)
+        if len(names) != len(ids):
+            raise ValueError('role_names and role_ids must have the same length')
+        dictionary = declare(self, 'dictionary', 'DICT_4X4_50', 'OpenCV ArUco dictionary', True)
+        refine = declare(self, 'refine_edges', True, 'edge-line corner refinement', True)
+        slop = declare(self, 'sync_slop', 0.0, 'stereo pairing tolerance in s (0 = exact)', True)
+        queue = declare(self, 'queue_size', 10, 'images kept per camera while pairing', True)
+        self.debug = declare(self, 'publish_debug_image', False, 'annotated /vcs/debug/image')
+        period = declare(self, 'diagnostics_period', 1.0, 'status publishing period in s', True)
+        self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine)
+        self.sync = StereoSynchronizer(int(round(slop * 1e9)), queue, self._on_pair)
+        self.infos = CameraInfoCache()
+        self.cameras = {}
+        self.errors = {}
+        self.published = 0
+        self.pubs = {r: self.create_publisher(PolygonStamped, f'/vcs/features/{r}', 10)
+                     for r in names}
+        self.debug_pub = self.create_publisher(Image, '/vcs/debug/image', 2)
+        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/tracker/status', 10)
+        msg_type = Image if transport == 'raw' else CompressedImage
+        suffix = 'image_raw' if transport == 'raw' else 'image_raw/compressed'
+        self.decode = ros.image_to_array if transport == 'raw' else ros.compressed_to_array
+        for side in ('left', 'right'):
+            self.create_subscription(msg_type, f'{ns}/{side}/{suffix}',
+                                     lambda m, s=side: self._on_image(s, m),
+                                     qos_profile_sensor_data)
+            self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
+                                     lambda m, s=side: self.infos.update_msg(s, m),
+                                     qos_profile_sensor_data)
+        self.create_timer(period, self._publish_status)
+
+    def _on_image(self, side, msg):
+        try:
+            self.sync.add(side, stamp_of(msg), msg)
+        except ValueError as exc:  # a pair that cannot be used is dropped, never half-used
+            self._error(str(exc))
+
+    def _camera(self, side):
+        info = self.infos.get(side)
+        if info is None:
+            raise ValueError(f'no camera_info received yet for the {side} camera')
+        key = (tuple(info.k), tuple(info.d), info.width, info.height)
+        if self.cameras.get(side, (None,))[0] != key:
+            self.cameras[side] = (key, PinholeCamera.from_camera_info(info))
+        return self.cameras[side][1]
+
+    def _on_pair(self, left, right, stamp_left, stamp_right):
+        cams = (self._camera('left'), self._camera('right'))
+        images = (self.decode(left), self.decode(right))
+        found, views = self.tracker.process(images[0], images[1], *cams)
+        for role, (corners_l, corners_r) in found.items():
+            self.pubs[role].publish(ros.features_msg(stamp_left, left.header.frame_id,
+                                                     corners_l, corners_r))
+            self.published += 1
+        if self.debug:
+            self.debug_pub.publish(ros.array_to_image(annotate(images[0], views[0]), stamp_left,
+                                                      left.header.frame_id))
+
+    def _error(self, text):
+        self.errors[text] = self.errors.get(text, 0) + 1
+        self.get_logger().warn(text, throttle_duration_sec=5.0)
+
+    def _publish_status(self):
+        s = self.tracker.stats
+        median, worst = s.processing_ms()
+        values = {'pairs': s.pairs, 'features_published': self.published,
+                  'processing_ms_median': f'{median:.2f}', 'processing_ms_max': f'{worst:.2f}',
+                  **{f'detection_rate/{r}': f'{s.detections.get(r, 0) / max(s.pairs, 1):.3f}'
+                     for r in self.tracker.roles},
+                  **{f'one_camera_only/{r}': n for r, n in s.one_camera.items()},
+                  **{f'rejected/{k}': n for k, n in s.rejected.items()},
+                  **self.sync.stats(),
+                  **{f'error/{k}': n for k, n in self.errors.items()}}
+        level = 'warn' if self.errors else 'ok'
+        self.status_pub.publish(diagnostics(self, 'stereo_tracker', level,
+                                            'errors: see values' if self.errors else 'ok',
+                                            values))
+
+
+def annotate(image, detections):
+    """Return a BGR copy of ``image`` with the detected quads and roles drawn."""
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    for role, d in detections.items():
+        quad = np.round(d.corners_raw).astype(np.int32)
+        cv2.polylines(out, [quad], True, (0, 255, 0), 1)
+        cv2.putText(out, role, tuple(int(v) for v in quad[0]), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (0, 0, 255), 1)
+    return out
+
+
+def main(args=None):
+    """Run the node."""
+    run(StereoTrackerNode, args)
+
+
+if __name__ == '__main__':
+    main()

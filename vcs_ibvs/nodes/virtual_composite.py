@@ -1,0 +1,125 @@
+"""
+Node ``virtual_composite``: features to the 6-D visual pose and the 6x6 visual Jacobian.
+
+Subscribes ``/vcs/features/<role>``; publishes ``/vcs/visual_pose/<role>`` (PoseStamped: X_s
+in pixels, R_s as a quaternion, the features' stamp) and ``/vcs/jacobian/<role>`` (6x6
+row-major Float64MultiArray), with the core :class:`VirtualCompositeCamera`. The rig file
+gives the extrinsics and 0_w; with ``intrinsics_from_camera_info`` the cameras' K and
+distortion come from camera_info instead. Diagnostics on ``/vcs/composite/status``.
+"""
+
+import math
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PolygonStamped, PoseStamped
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo
+from std_msgs.msg import Float64MultiArray
+from vcs_ibvs.core.camera import PinholeCamera
+from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
+from vcs_ibvs.core.rig import StereoRig
+from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.common import declare, diagnostics, run
+from vcs_ibvs.resources import config_path
+
+
+class VirtualCompositeNode(Node):
+    """Turn stereo corner features into visual poses and Jacobians."""
+
+    def __init__(self, **kwargs):
+        super().__init__('virtual_composite', **kwargs)
+        rig_file = declare(self, 'rig_config', '', 'rig YAML (default: shipped '
+                           'config/stereo_paper.yaml)', True) or config_path('stereo_paper.yaml')
+        origin = declare(self, 'origin', 'config', "0_w: 'config' (the rig file's), 'paper', "
+                         "'workspace_center' or 'x,y,z' in the left camera frame (m)", True)
+        angle = declare(self, 'virtual_rotation_deg', math.nan,
+                        'virtual camera rotation about the left y axis; NaN: the rig file', True)
+        self.mode = declare(self, 'angular_jacobian', 'exact', "'exact' or 'paper' (eq. 12)")
+        if self.mode not in ANGULAR_MODES:
+            raise ValueError(f'angular_jacobian must be one of {ANGULAR_MODES}')
+        roles = declare(self, 'role_names', ['end_effector', 'target'], 'marker roles', True)
+        self.use_info = declare(self, 'intrinsics_from_camera_info', False,
+                                'take K and distortion from camera_info', True)
+        self.frame_id = declare(self, 'frame_id', 'vcs_visual_space', 'frame of the poses', True)
+        period = declare(self, 'diagnostics_period', 1.0, 'status period in s', True)
+        choice = {'config': 'config', 'paper': None}.get(origin, origin)
+        if isinstance(choice, str) and choice not in ('config', 'workspace_center'):
+            try:
+                choice = [float(v) for v in choice.split(',')]
+            except ValueError:
+                raise ValueError(f'origin {origin!r} is not config, paper, workspace_center '
+                                 'or x,y,z') from None
+        self.model = VirtualCompositeCamera.from_yaml(
+            rig_file, origin=choice, virtual_rotation_deg=None if math.isnan(angle) else angle)
+        self.infos = {}
+        self.counts = {'poses': 0, 'refused': 0}
+        self.last_error = ''
+        self.pose_pubs = {r: self.create_publisher(PoseStamped, f'/vcs/visual_pose/{r}', 10)
+                          for r in roles}
+        self.jac_pubs = {r: self.create_publisher(Float64MultiArray, f'/vcs/jacobian/{r}', 10)
+                         for r in roles}
+        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/composite/status', 10)
+        for r in roles:
+            self.create_subscription(PolygonStamped, f'/vcs/features/{r}',
+                                     lambda m, role=r: self._on_features(role, m), 10)
+        if self.use_info:
+            for side in ('left', 'right'):
+                self.create_subscription(CameraInfo, f'/stereo/{side}/camera_info',
+                                         lambda m, s=side: self._on_info(s, m),
+                                         qos_profile_sensor_data)
+        self.create_timer(period, self._publish_status)
+
+    def _on_info(self, side, msg):
+        key = (tuple(msg.k), tuple(msg.d))
+        if self.infos.get(side) == key:
+            return
+        try:
+            cam = PinholeCamera.from_camera_info(msg)
+        except ValueError as exc:
+            self._refuse(f'{side} camera_info: {exc}')
+            return
+        self.infos[side] = key
+        rig = self.model.rig
+        left, right = (cam, rig.right) if side == 'left' else (rig.left, cam)
+        self.model = VirtualCompositeCamera(
+            StereoRig(left, right, rig.R_lr, rig.t_lr, rig.workspace_center, rig.name),
+            self.model.origin_in_left, self.model.virtual_rotation_deg)
+
+    def _on_features(self, role, msg):
+        try:
+            left, right = ros.features_from_msg(msg)
+            pose = self.model.visual_pose(left, right)
+            J = self.model.jacobian(pose, self.mode)
+        except ValueError as exc:
+            self._refuse(f'{role}: {exc}')
+            return
+        stamp = ros.to_ns(msg.header.stamp)
+        self.pose_pubs[role].publish(ros.pose_msg(stamp, self.frame_id, pose.position,
+                                                  pose.rotation))
+        self.jac_pubs[role].publish(ros.matrix_msg(J))
+        self.counts['poses'] += 1
+
+    def _refuse(self, text):
+        self.counts['refused'] += 1
+        self.last_error = text
+        self.get_logger().warn(text, throttle_duration_sec=5.0)
+
+    def _publish_status(self):
+        level = 'warn' if self.counts['refused'] else 'ok'
+        values = {**self.counts, 'angular_jacobian': self.mode,
+                  'origin_in_left': np.round(self.model.origin_in_left, 4).tolist(),
+                  'virtual_rotation_deg': self.model.virtual_rotation_deg,
+                  'last_error': self.last_error}
+        self.status_pub.publish(diagnostics(self, 'virtual_composite', level,
+                                            self.last_error or 'ok', values))
+
+
+def main(args=None):
+    """Run the node."""
+    run(VirtualCompositeNode, args)
+
+
+if __name__ == '__main__':
+    main()

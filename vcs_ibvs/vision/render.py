@@ -1,0 +1,183 @@
+"""
+A synthetic stereo camera: ArUco markers rendered as a real lens would image them.
+
+Each marker (with a white quiet zone) is warped into an undistorted, supersampled canvas by
+the homography of its plane, over a textured background; the canvas is then resampled
+through the camera's lens distortion (every output pixel looks up where its ray lands in the
+ideal image), area-averaged down to the sensor, blurred, lit and made noisy. The exact
+corner pixels come from :meth:`PinholeCamera.project` with distortion, so the tracker's
+undistortion is exercised for real.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco)
+                if name.startswith('DICT_')}
+
+
+@dataclass(frozen=True)
+class Marker:
+    """An ArUco marker: id, side (m, outer black border) and pose in the left camera frame."""
+
+    marker_id: int
+    side: float
+    R: np.ndarray
+    t: np.ndarray
+
+    def corners(self):
+        """Return the four corner points in the left camera frame in ArUco order, (4, 3)."""
+        h = 0.5 * self.side
+        local = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+        return local @ np.asarray(self.R, float).T + np.asarray(self.t, float)
+
+
+@dataclass(frozen=True)
+class Effects:
+    """Image effects: Gaussian blur sigma (px), motion blur (length px, angle deg), noise, gain."""
+
+    blur_sigma: float = 0.0
+    motion_blur: tuple = (0.0, 0.0)
+    noise_sigma: float = 0.0
+    gain: float = 1.0
+    occlusion: tuple = ()  # (side, x0, y0, x1, y1) boxes in final pixels, side 'left'/'right'
+
+
+class StereoRenderer:
+    """
+    Render both images of a :class:`StereoRig` viewing ArUco markers.
+
+    ``supersample`` renders at that many times the resolution before area averaging, so
+    marker edges are antialiased like a real sensor's. ``background_seed`` fixes the texture.
+    """
+
+    def __init__(self, rig, dictionary='DICT_4X4_50', supersample=3, background_seed=0,
+                 quiet_zone=0.25, texture_px=240):
+        if dictionary not in DICTIONARIES:
+            raise ValueError(f'unknown ArUco dictionary {dictionary!r}')
+        self.rig = rig
+        self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[dictionary])
+        self.supersample = int(supersample)
+        self.quiet_zone = float(quiet_zone)
+        self.texture_px = int(texture_px)
+        self._textures = {}
+        self._cameras = {}
+        rng = np.random.default_rng(background_seed)
+        for side, cam in (('left', rig.left), ('right', rig.right)):
+            self._cameras[side] = self._camera_setup(cam, rng)
+
+    def _camera_setup(self, cam, rng):
+        """Precompute the distortion lookup maps and the background of one camera."""
+        s = self.supersample
+        w, h = cam.width * s, cam.height * s
+        # undistort a coarse grid of sensor pixels (distortion is smooth), then interpolate it
+        # to the supersampled pixel centres (in sensor pixel units)
+        step = 4
+        gu = np.arange(-step, cam.width + 2 * step, step, dtype=float)
+        gv = np.arange(-step, cam.height + 2 * step, step, dtype=float)
+        coarse = cam.undistort_pixels(np.stack(np.meshgrid(gu, gv), -1).reshape(-1, 2))
+        coarse = coarse.reshape(len(gv), len(gu), 2)
+        u = (np.arange(w) + 0.5) / s - 0.5
+        v = (np.arange(h) + 0.5) / s - 0.5
+        ideal = _bilinear(coarse, (v - gv[0]) / step, (u - gu[0]) / step)
+        pad = np.ceil(np.maximum(0, np.max([-ideal.min(axis=(0, 1)),
+                                            ideal.max(axis=(0, 1)) - [cam.width, cam.height]],
+                                           axis=0)) + 2).astype(int)
+        canvas = ((cam.width + 2 * pad[0]) * s, (cam.height + 2 * pad[1]) * s)
+        maps = ((ideal + pad + 0.5) * s - 0.5).astype(np.float32)
+        low = rng.uniform(60, 190, (canvas[1] // (24 * s) + 2, canvas[0] // (24 * s) + 2))
+        background = cv2.resize(low, canvas, interpolation=cv2.INTER_CUBIC)
+        background += rng.normal(0, 12, (canvas[1], canvas[0]))
+        return {'camera': cam, 'pad': pad, 'canvas': canvas, 'map_x': maps[..., 0],
+                'map_y': maps[..., 1], 'background': np.clip(background, 0, 255)}
+
+    def texture(self, marker_id):
+        """Return the marker image with its white quiet zone, and its black-border size (px)."""
+        if marker_id not in self._textures:
+            inner = self.texture_px
+            img = cv2.aruco.generateImageMarker(self.dictionary, int(marker_id), inner)
+            m = int(round(self.quiet_zone * inner))
+            self._textures[marker_id] = (cv2.copyMakeBorder(img, m, m, m, m,
+                                                            cv2.BORDER_CONSTANT, value=255),
+                                         inner, m)
+        return self._textures[marker_id]
+
+    def render(self, markers, effects=Effects(), rng=None):
+        """
+        Return (left image, right image, {marker_id: (corners_left, corners_right)}).
+
+        Images are uint8 mono8; corners are the exact distorted pixel positions of each
+        marker's outer corners (ArUco order), for markers in front of both cameras.
+        """
+        rng = rng or np.random.default_rng()
+        images, truth = {}, {}
+        for side in ('left', 'right'):
+            images[side] = self._render_side(side, markers, effects, rng, truth)
+        truth = {k: (v['left'], v['right']) for k, v in truth.items()
+                 if 'left' in v and 'right' in v}
+        return images['left'], images['right'], truth
+
+    def _render_side(self, side, markers, effects, rng, truth):
+        setup = self._cameras[side]
+        cam, pad, s = setup['camera'], setup['pad'], self.supersample
+        canvas = setup['background'].copy()
+        views = [(m, m.corners() if side == 'left' else self.rig.to_right(m.corners()))
+                 for m in markers]
+        for marker, pts in sorted(views, key=lambda v: -v[1][:, 2].mean()):  # far ones first
+            if np.any(pts[:, 2] <= 0.05):
+                continue
+            tex, inner, m = self.texture(marker.marker_id)
+            scale = (inner + 2 * m) / inner  # the textured square includes the quiet zone
+            center = pts.mean(axis=0)
+            outer = center + (pts - center) * scale
+            uv = cam.project(outer, distort=False)
+            dst = ((uv + pad + 0.5) * s - 0.5).astype(np.float32)
+            n = tex.shape[0]
+            src = np.array([[-0.5, -0.5], [n - 0.5, -0.5], [n - 0.5, n - 0.5], [-0.5, n - 0.5]],
+                           np.float32)
+            H = cv2.getPerspectiveTransform(src, dst)
+            size = setup['canvas']
+            warped = cv2.warpPerspective(tex.astype(np.float32), H, size, flags=cv2.INTER_LINEAR)
+            mask = cv2.warpPerspective(np.ones_like(tex, np.float32), H, size,
+                                       flags=cv2.INTER_LINEAR)
+            canvas = canvas * (1 - mask) + warped
+            truth.setdefault(marker.marker_id, {})[side] = cam.project(pts, distort=True)
+        image = cv2.remap(canvas.astype(np.float32), setup['map_x'], setup['map_y'],
+                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        image = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+        return self._effects(image, side, effects, rng)
+
+    @staticmethod
+    def _effects(image, side, effects, rng):
+        if effects.blur_sigma > 0:
+            image = cv2.GaussianBlur(image, (0, 0), effects.blur_sigma)
+        length, angle = effects.motion_blur
+        if length > 1:
+            k = int(np.ceil(length)) | 1
+            kernel = np.zeros((k, k), np.float32)
+            c = k // 2
+            d = np.array([np.cos(np.radians(angle)), np.sin(np.radians(angle))]) * length / 2
+            cv2.line(kernel, (int(round(c - d[0])), int(round(c - d[1]))),
+                     (int(round(c + d[0])), int(round(c + d[1]))), 1.0, 1)
+            image = cv2.filter2D(image, -1, kernel / kernel.sum())
+        image = image * effects.gain
+        if effects.noise_sigma > 0:
+            image = image + rng.normal(0, effects.noise_sigma, image.shape)
+        for box in effects.occlusion:
+            if box[0] == side:
+                x0, y0, x1, y1 = (int(v) for v in box[1:])
+                image[y0:y1, x0:x1] = 90.0
+        return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def _bilinear(table, rows, cols):
+    """Sample a (H, W, C) table at the outer product of fractional rows and cols (float64)."""
+    r0 = np.clip(np.floor(rows).astype(int), 0, table.shape[0] - 2)
+    c0 = np.clip(np.floor(cols).astype(int), 0, table.shape[1] - 2)
+    fr = (rows - r0)[:, None, None]
+    fc = (cols - c0)[None, :, None]
+    top = table[r0][:, c0] * (1 - fc) + table[r0][:, c0 + 1] * fc
+    bottom = table[r0 + 1][:, c0] * (1 - fc) + table[r0 + 1][:, c0 + 1] * fc
+    return top * (1 - fr) + bottom * fr
