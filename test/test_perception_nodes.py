@@ -5,12 +5,12 @@ from geometry_msgs.msg import PolygonStamped, PoseStamped
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_harness import Harness
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64MultiArray
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3, rot_y, rotation_angle
 from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer

@@ -33,7 +33,7 @@ def test_two_command_setup_is_documented():
 
 def test_node_parameters_and_topics_are_documented():
     from rclpy.parameter import Parameter
-    from ros_harness import Harness
+    from vcs_ibvs.nodes.inprocess import Harness
     from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
     from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
     harness = Harness(

@@ -17,14 +17,22 @@ from vcs_ibvs.core.composite import paper_points
 from vcs_ibvs.core.laws import CompositeLaw, StereoObservation
 from vcs_ibvs.experiments.kinematic_sim import observe
 from vcs_ibvs.experiments.scenario import load_scenario
+from vcs_ibvs.resources import config_path
 
 
 BATCH = 1000
 
 
-def time_call(fn, repeat, inner=20):
-    """Return per-call times (seconds) of ``repeat`` batches of ``inner`` calls each."""
+def time_call(fn, repeat, inner=20, budget_s=2.0):
+    """
+    Return per-call times (seconds) of up to ``repeat`` batches of ``inner`` calls each.
+
+    Slow stages get fewer batches so that each stage takes about ``budget_s``.
+    """
+    t0 = time.perf_counter()
     fn()
+    first = time.perf_counter() - t0
+    repeat = int(max(5, min(repeat, budget_s / max(first * inner, 1e-9))))
     out = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -72,16 +80,59 @@ def core_stages(scenario):
     }
 
 
+def perception_stages(rig_file):
+    """Return the tracker and composite-node stages on one rendered 640x480 stereo pair."""
+    import cv2
+    from vcs_ibvs.core.composite import VirtualCompositeCamera
+    from vcs_ibvs.core.rotations import rot_y
+    from vcs_ibvs.io import ros
+    from vcs_ibvs.vision.render import Marker, StereoRenderer
+    from vcs_ibvs.vision.tracker import StereoTracker
+    camera = VirtualCompositeCamera.from_yaml(rig_file)
+    rig = camera.rig
+    facing = rot_y(np.radians(-22.5)) @ np.diag([1.0, -1.0, -1.0])  # between the cameras
+    markers = [Marker(i + 1, 0.1, facing, rig.workspace_center + [0.0, dy, 0.0])
+               for i, dy in enumerate((0.12, -0.12))]
+    left, right, _ = StereoRenderer(rig, supersample=2).render(markers,
+                                                               rng=np.random.default_rng(0))
+    tracker = StereoTracker({'end_effector': 1, 'target': 2})
+    found, _ = tracker.process(left, right, rig.left, rig.right)
+    feature = ros.features_msg(0, 'left', *found['end_effector'])
+    bare = cv2.aruco.ArucoDetector(tracker.detector.detector.getDictionary(),
+                                   cv2.aruco.DetectorParameters())
+
+    def two_bare_detect_markers():
+        bare.detectMarkers(left)
+        bare.detectMarkers(right)
+
+    def tracker_pair():
+        tracker.process(left, right, rig.left, rig.right)
+
+    def composite_node_work():
+        cl, cr = ros.features_from_msg(feature)
+        pose = camera.visual_pose(cl, cr)
+        ros.pose_msg(0, 'v', pose.position, pose.rotation)
+        ros.matrix_msg(camera.jacobian(pose, 'exact'))
+
+    return {
+        'two bare detectMarkers (640x480 pair)': (two_bare_detect_markers, None),
+        'stereo tracker per pair': (tracker_pair, 'two bare detectMarkers (640x480 pair)'),
+        'composite node work per features msg': (composite_node_work, None),
+    }
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--repeat', type=int, default=200, help='batches per stage')
     parser.add_argument('--json', help='write the figures to this JSON file')
     args = parser.parse_args(argv)
     results = {}
-    for name, (fn, ref) in core_stages(load_scenario()).items():
+    scenario = load_scenario()
+    stages = {**core_stages(scenario),
+              **perception_stages(config_path('stereo_verged.yaml'))}
+    for name, (fn, ref) in stages.items():
         per_trial = BATCH if 'per trial' in name else 1
-        times = time_call(fn, max(args.repeat // per_trial * 5, 5),
-                          inner=1 if per_trial > 1 else 20) / per_trial
+        times = time_call(fn, args.repeat, inner=1 if per_trial > 1 else 20) / per_trial
         results[name] = {'median_us': float(np.median(times) * 1e6),
                          'p90_us': float(np.percentile(times, 90) * 1e6), 'reference': ref}
     print(f'{"stage":38s} {"median us":>10s} {"p90 us":>10s} {"x reference":>12s}')

@@ -118,7 +118,7 @@ def refine_corners(gray, camera, quad_raw, quad_undistorted, samples=24, step=0.
     Return undistorted corners from lines fitted to the four outer edges, or None.
 
     Along each edge (away from the corners) the intensity profile across the edge is sampled
-    in the raw image; the centroid of its squared gradient is the edge point. The points are
+    in the raw image; the centroid of its gradient magnitude is the edge point. The points are
     undistorted and a total-least-squares line is fitted per edge; neighbouring lines meet at
     the corners. ``None`` (keep the detector's corners) when an edge has too little contrast,
     its points do not lie on a line, or the result strays from the detector's corners.
@@ -136,8 +136,10 @@ def refine_corners(gray, camera, quad_raw, quad_undistorted, samples=24, step=0.
         base = a + along[:, None] * (b - a)
         pts = base[:, None, :] + offsets[None, :, None] * normal
         profile = _sample(img, pts)
-        grad = np.diff(profile, axis=1)
-        weight = grad * grad
+        # the centroid of |gradient|: with linear interpolation between pixels it moves
+        # linearly with the edge's sub-pixel position (a squared weight would snap it to
+        # pixel centres)
+        weight = np.abs(np.diff(profile, axis=1))
         total = weight.sum(axis=1)
         contrast = np.abs(profile[:, -1] - profile[:, 0])
         good = (total > 0) & (contrast > 20.0)

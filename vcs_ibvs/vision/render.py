@@ -50,11 +50,15 @@ class StereoRenderer:
     Render both images of a :class:`StereoRig` viewing ArUco markers.
 
     ``supersample`` renders at that many times the resolution before area averaging, so
-    marker edges are antialiased like a real sensor's. ``background_seed`` fixes the texture.
+    marker edges are antialiased like a real sensor's. ``background_seed`` fixes the texture:
+    a smooth random field of grey levels in ``background_range`` with one random value every
+    ``background_cell`` sensor pixels, plus per-pixel noise of sigma ``background_noise``
+    (grey levels, at the supersampled resolution). A smoother background compresses better.
     """
 
     def __init__(self, rig, dictionary='DICT_4X4_50', supersample=3, background_seed=0,
-                 quiet_zone=0.25, texture_px=240):
+                 quiet_zone=0.25, texture_px=240, background_range=(60.0, 190.0),
+                 background_cell=24, background_noise=12.0):
         if dictionary not in DICTIONARIES:
             raise ValueError(f'unknown ArUco dictionary {dictionary!r}')
         self.rig = rig
@@ -62,6 +66,13 @@ class StereoRenderer:
         self.supersample = int(supersample)
         self.quiet_zone = float(quiet_zone)
         self.texture_px = int(texture_px)
+        self.background_range = tuple(float(v) for v in background_range)
+        self.background_cell = int(background_cell)
+        self.background_noise = float(background_noise)
+        if len(self.background_range) != 2 or self.background_cell < 1 \
+                or self.background_noise < 0:
+            raise ValueError('background_range must be (low, high), background_cell >= 1 and '
+                             'background_noise >= 0')
         self._textures = {}
         self._cameras = {}
         rng = np.random.default_rng(background_seed)
@@ -87,9 +98,11 @@ class StereoRenderer:
                                            axis=0)) + 2).astype(int)
         canvas = ((cam.width + 2 * pad[0]) * s, (cam.height + 2 * pad[1]) * s)
         maps = ((ideal + pad + 0.5) * s - 0.5).astype(np.float32)
-        low = rng.uniform(60, 190, (canvas[1] // (24 * s) + 2, canvas[0] // (24 * s) + 2))
+        cell = self.background_cell * s
+        low = rng.uniform(*self.background_range, (canvas[1] // cell + 2, canvas[0] // cell + 2))
         background = cv2.resize(low, canvas, interpolation=cv2.INTER_CUBIC)
-        background += rng.normal(0, 12, (canvas[1], canvas[0]))
+        if self.background_noise > 0:
+            background += rng.normal(0, self.background_noise, (canvas[1], canvas[0]))
         return {'camera': cam, 'pad': pad, 'canvas': canvas, 'map_x': maps[..., 0],
                 'map_y': maps[..., 1], 'background': np.clip(background, 0, 255)}
 

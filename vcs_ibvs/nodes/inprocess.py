@@ -1,4 +1,8 @@
-"""In-process ROS 2 test harness: nodes on one executor, a probe node to publish and listen."""
+"""
+Run several nodes in one process on one executor, with a probe node to publish and listen.
+
+Used by the tests, the bag-accuracy experiment and (later) the single-process bringup.
+"""
 
 import time
 

@@ -1,0 +1,29 @@
+"""The perception nodes replaying the shipped bags, against the bags' ground truth."""
+
+import os
+
+from conftest import rig_path
+import numpy as np
+import pytest
+from vcs_ibvs.experiments.bag_accuracy import evaluate
+from vcs_ibvs.resources import SOURCE_ROOT
+
+#: corner RMS limits (px) of the issue: clean bags and the noisy one
+LIMITS = {'static': 0.3, 'moving_target': 0.3, 'blur_noise_occlusion': 0.8}
+
+
+@pytest.mark.parametrize('name', sorted(LIMITS))
+def test_replayed_bag_matches_ground_truth(name):
+    figures, stats = evaluate(os.path.join(SOURCE_ROOT, 'bags', name), rig_path('verged'))
+    for role, f in figures.items():
+        assert f['features'] >= 0.8 * f['frames_with_truth'], role
+        assert f['features_without_truth'] == 0, 'a feature from a frame without both views'
+        assert f['corner_rms_px'] < LIMITS[name], role
+        # clean bags: every frame within 0.5 px and 0.3 deg of the model on the true pose;
+        # the noisy bag: its typical frame (blurred, noisy frames stray further, see README)
+        summary = np.max if LIMITS[name] < 0.5 else np.median
+        assert summary(f['position_errors_px']) < 0.5, role
+        assert summary(f['rotation_errors_deg']) < 0.3, role
+    assert stats.pairs >= 25
+    if name == 'blur_noise_occlusion':  # the target hidden in the right image for 0.3 s
+        assert stats.one_camera.get('target', 0) >= 1
