@@ -27,3 +27,25 @@ def test_replayed_bag_matches_ground_truth(name):
     assert stats.pairs >= 25
     if name == 'blur_noise_occlusion':  # the target hidden in the right image for 0.3 s
         assert stats.one_camera.get('target', 0) >= 1
+
+
+@pytest.mark.parametrize('name', sorted(LIMITS))
+def test_shipped_bag_opens_with_independent_readers(name):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import get_typestore, Stores
+    from vcs_ibvs.io.bag import BagReader
+    bag = os.path.join(SOURCE_ROOT, 'bags', name)
+    ours = BagReader(bag)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(bag) as reader:
+        assert reader.message_count == ours.message_count
+        decoded = [typestore.deserialize_cdr(raw, c.msgtype)
+                   for c, _, raw in reader.messages()]
+    assert len(decoded) == ours.message_count
+    mcap_file = os.path.join(bag, f'{name}_0.mcap')
+    with open(mcap_file, 'rb') as f:  # decoded with the bag's own ros2msg schemas
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        topics = [channel.topic for _, channel, _, _ in reader.iter_decoded_messages()]
+    assert len(topics) == ours.message_count and set(topics) == set(ours.topics())

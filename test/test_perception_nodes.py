@@ -128,3 +128,14 @@ def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     expected = {'encoding': 'encoding', 'size': 'camera_info says', 'no_info': 'no camera_info',
                 'uncalibrated': 'uncalibrated'}[fault]
     assert expected in text
+
+
+def test_unknown_ids_are_ignored(harness, model, renderer):
+    markers = scene(model, 3)
+    stranger = Marker(7, 0.1, markers[1].R, markers[1].t)  # an id no role is bound to
+    left, right, _ = renderer.render([markers[0], stranger])
+    send(harness, model, left, right, 4_000_000_000)
+    assert harness.spin_until(lambda: harness.received['/vcs/features/end_effector'], 10.0)
+    harness.spin_for(0.3)
+    assert harness.received['/vcs/features/target'] == []
+    assert not harness.nodes[0].errors

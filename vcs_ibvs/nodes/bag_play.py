@@ -15,6 +15,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from vcs_ibvs.io.bag import BagReader, message_class
+from vcs_ibvs.nodes.common import split_ros_args
 
 
 class BagPlayer(Node):
@@ -65,11 +66,7 @@ class BagPlayer(Node):
 
 def parse(argv):
     """Return (options, ROS arguments) of a command line."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = []
-    if '--ros-args' in argv:
-        i = argv.index('--ros-args')
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(argv)
     parser = argparse.ArgumentParser(prog='bag_play', description=__doc__.splitlines()[1])
     parser.add_argument('bag', help='bag folder (with metadata.yaml) or .mcap file')
     parser.add_argument('--rate', type=float, default=1.0, help='playback speed factor')

@@ -16,6 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from vcs_ibvs.io.bag import BagWriter, message_class
+from vcs_ibvs.nodes.common import split_ros_args
 
 
 class BagRecorder(Node):
@@ -53,11 +54,7 @@ class BagRecorder(Node):
 
 def main(argv=None):
     """Record until Ctrl-C or SIGTERM, then close the bag; return the exit code."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    ros_args = []
-    if '--ros-args' in argv:
-        i = argv.index('--ros-args')
-        argv, ros_args = argv[:i], argv[i:]
+    argv, ros_args = split_ros_args(argv)
     parser = argparse.ArgumentParser(prog='bag_record', description=__doc__.splitlines()[1])
     parser.add_argument('bag', help='output bag folder (must not exist)')
     parser.add_argument('topics', nargs='+', help='topics to record')

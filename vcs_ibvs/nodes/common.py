@@ -19,6 +19,15 @@ def declare(node, name, default, description, read_only=False):
     return node.get_parameter(name).value
 
 
+def split_ros_args(argv):
+    """Return (own arguments, ROS arguments from ``--ros-args`` on) of a command line."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if '--ros-args' in argv:
+        i = argv.index('--ros-args')
+        return argv[:i], argv[i:]
+    return argv, []
+
+
 def diagnostics(node, name, level, message, values):
     """Return a DiagnosticArray with one status of ``values`` ({key: value})."""
     status = DiagnosticStatus(level=LEVELS[level], name=name, message=message,
