@@ -252,3 +252,30 @@ def test_bad_input_is_named(composite):
         diagonal_intersection(np.zeros((4, 2)))
     with pytest.raises(ValueError, match='StereoRig'):
         VirtualCompositeCamera('rig')
+
+
+def general_rig(seed):
+    """Return a rig whose right camera is rotated about all three axes and offset in y."""
+    rng = np.random.default_rng(seed)
+    base = StereoRig.from_yaml(rig_path('verged'))
+    R_lr = base.R_lr @ exp_so3(rng.normal(size=3) * 0.05)
+    t_lr = base.t_lr + [0.0, 0.03, 0.0]
+    return StereoRig(base.left, base.right, R_lr, t_lr, base.workspace_center, 'general')
+
+
+@pytest.mark.parametrize('angle', [90.0, 45.0])
+def test_jacobians_on_a_general_rig(angle):
+    rig = general_rig(13)
+    camera = VirtualCompositeCamera(rig, rig.workspace_center, angle)
+    rng = np.random.default_rng(14)
+    for R, t in valid_poses(camera, rng, 10):
+        for p in marker_corners(R, t):
+            assert rel_err(camera.linear_jacobian(p), numeric_linear_jacobian(camera, p)) < 1e-6
+        pose = camera.visual_pose_of_corners(marker_corners(R, t))
+        assert block_rel_err(camera.jacobian(pose, 'exact'),
+                             numeric_pose_jacobian(camera, R, t)) < 1e-6
+        uv_l, uv_r = rig.project(marker_corners(R, t) + camera.origin_in_left)
+        measured = camera.visual_pose(uv_l, uv_r)
+        assert np.abs(measured.position - pose.position).max() < 1e-9
+    with pytest.raises(ValueError, match='origin='):
+        VirtualCompositeCamera(rig)  # the right center is off the left x-z plane

@@ -139,3 +139,30 @@ def test_unknown_ids_are_ignored(harness, model, renderer):
     harness.spin_for(0.3)
     assert harness.received['/vcs/features/target'] == []
     assert not harness.nodes[0].errors
+
+
+def test_debug_image_and_status(model, renderer):
+    from diagnostic_msgs.msg import DiagnosticArray
+    h = Harness(node(StereoTrackerNode, publish_debug_image=True, diagnostics_period=0.2))
+    h.listen(Image, '/vcs/debug/image')
+    h.listen(DiagnosticArray, '/vcs/tracker/status')
+    pubs = {f'{side}/{kind}': h.publisher(t, f'/stereo/{side}/{kind}')
+            for side in ('left', 'right')
+            for kind, t in (('image_raw', Image), ('camera_info', CameraInfo))}
+    for p in pubs.values():
+        h.wait_for_subscribers(p)
+    h.pubs = pubs
+    try:
+        left, right, _ = renderer.render(scene(model))
+        send(h, model, left, right, 5_000_000_000)
+        assert h.spin_until(lambda: h.received['/vcs/debug/image'], 10.0)
+        debug = ros.image_to_array(h.received['/vcs/debug/image'][0])
+        assert debug.shape == (480, 640, 3) and ros.to_ns(
+            h.received['/vcs/debug/image'][0].header.stamp) == 5_000_000_000
+        green = (debug[..., 1] == 255) & (debug[..., 0] == 0) & (debug[..., 2] == 0)
+        assert green.sum() > 50  # the quads are drawn in pure green
+        assert h.spin_until(lambda: any(
+            kv.key == 'detection_rate/end_effector' and kv.value == '1.000'
+            for m in h.received['/vcs/tracker/status'] for kv in m.status[0].values), 5.0)
+    finally:
+        h.close()
