@@ -107,7 +107,7 @@ def test_marker_seen_by_one_camera_is_not_published(harness, model, renderer):
     assert harness.received['/vcs/features/target'] == []
 
 
-@pytest.mark.parametrize('fault', ['encoding', 'size', 'no_info', 'uncalibrated'])
+@pytest.mark.parametrize('fault', ['encoding', 'size', 'no_info', 'uncalibrated', 'empty'])
 def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     left, right, _ = renderer.render(scene(model))
     infos = {s: ros.camera_info_msg(c, 5, s) for s, c in
@@ -119,14 +119,14 @@ def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     if fault == 'size':
         right = right[:-8]
     send(harness, model, left, right, 3_000_000_000, infos,
-         encoding='yuv422' if fault == 'encoding' else None)
+         encoding={'encoding': 'yuv422', 'empty': 'bgr8'}.get(fault))
     tracker = harness.nodes[0]
     assert harness.spin_until(lambda: tracker.errors, 5.0)
     harness.spin_for(0.2)
     assert harness.received['/vcs/features/end_effector'] == []
     text = ' '.join(tracker.errors)
     expected = {'encoding': 'encoding', 'size': 'camera_info says', 'no_info': 'no camera_info',
-                'uncalibrated': 'uncalibrated'}[fault]
+                'uncalibrated': 'uncalibrated', 'empty': 'too short'}[fault]
     assert expected in text
 
 
@@ -166,3 +166,20 @@ def test_debug_image_and_status(model, renderer):
             for m in h.received['/vcs/tracker/status'] for kv in m.status[0].values), 5.0)
     finally:
         h.close()
+
+
+def test_mono16_images_are_tracked(harness, model, renderer):
+    from sensor_msgs.msg import Image as ImageMsg
+    left, right, _ = renderer.render(scene(model))
+    infos = {s: ros.camera_info_msg(c, 6, s) for s, c in
+             (('left', model.rig.left), ('right', model.rig.right))}
+    for side, info in infos.items():
+        harness.pubs[f'{side}/camera_info'].publish(info)
+    harness.spin_for(0.05)
+    for side, img in (('left', left), ('right', right)):
+        wide = img.astype('>u2') * 257  # big-endian mono16, as some drivers send it
+        harness.pubs[f'{side}/image_raw'].publish(ImageMsg(
+            header=ros.array_to_image(img, 6_000_000_000, side).header, height=480, width=640,
+            encoding='mono16', is_bigendian=1, step=1280, data=wide.tobytes()))
+    assert harness.spin_until(lambda: harness.received['/vcs/features/target'], 10.0)
+    assert not harness.nodes[0].errors

@@ -43,6 +43,9 @@ def test_bad_images_are_named():
     bad.data = b'not an image'
     with pytest.raises(ValueError, match='cannot decode'):
         ros.compressed_to_array(bad)
+    bad.data = b''
+    with pytest.raises(ValueError, match='no data'):
+        ros.compressed_to_array(bad)
 
 
 def test_camera_info_round_trip():

@@ -50,6 +50,8 @@ def image_to_array(msg):
 
 def compressed_to_array(msg):
     """Decode a sensor_msgs/CompressedImage (png or jpeg) into a numpy array."""
+    if not len(msg.data):
+        raise ValueError('compressed image has no data')
     arr = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_UNCHANGED)
     if arr is None:
         raise ValueError(f'cannot decode compressed image (format {msg.format!r}, '

@@ -37,6 +37,9 @@ class BagPlayer(Node):
                 continue
             self.pubs[topic] = self.create_publisher(message_class(msg_type),
                                                      remap.get(topic, topic), 10)
+        if not self.pubs:
+            raise ValueError(f'{path}: none of the topics {topics} is in the bag '
+                             f'({", ".join(self.reader.topics())})')
         self.played = 0
         self.done = False
         self._restart()

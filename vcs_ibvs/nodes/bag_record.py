@@ -25,7 +25,7 @@ class BagRecorder(Node):
     def __init__(self, path, topics, **kwargs):
         super().__init__('bag_record', **kwargs)
         self.writer = BagWriter(path)
-        self.wanted = list(topics)
+        self.wanted = [t if t.startswith('/') else '/' + t for t in topics]
         self.subs = {}
         self.recorded = 0
         # best effort subscribes to reliable and best-effort publishers alike

@@ -7,6 +7,8 @@ corners, the pair's stamp) for markers both cameras see, an optional annotated
 ``/vcs/debug/image`` and diagnostics on ``/vcs/tracker/status``.
 """
 
+import re
+
 import cv2
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
@@ -40,7 +42,8 @@ class StereoTrackerNode(Node):
         refine = declare(self, 'refine_edges', True, 'edge-line corner refinement', True)
         slop = declare(self, 'sync_slop', 0.0, 'stereo pairing tolerance in s (0 = exact)', True)
         queue = declare(self, 'queue_size', 10, 'images kept per camera while pairing', True)
-        self.debug = declare(self, 'publish_debug_image', False, 'annotated /vcs/debug/image')
+        self.debug = declare(self, 'publish_debug_image', False, 'annotated /vcs/debug/image',
+                             True)
         period = declare(self, 'diagnostics_period', 1.0, 'status publishing period in s', True)
         self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine)
         self.sync = StereoSynchronizer(int(round(slop * 1e9)), queue, self._on_pair)
@@ -67,7 +70,7 @@ class StereoTrackerNode(Node):
     def _on_image(self, side, msg):
         try:
             self.sync.add(side, stamp_of(msg), msg)
-        except ValueError as exc:  # a pair that cannot be used is dropped, never half-used
+        except (ValueError, cv2.error) as exc:  # an unusable pair is dropped, never half-used
             self._error(str(exc))
 
     def _camera(self, side):
@@ -92,7 +95,8 @@ class StereoTrackerNode(Node):
                                                       left.header.frame_id))
 
     def _error(self, text):
-        self.errors[text] = self.errors.get(text, 0) + 1
+        key = re.sub(r'\d+', 'N', text.splitlines()[0] if text else 'error')[:120]
+        self.errors[key] = self.errors.get(key, 0) + 1  # numbers folded: a bounded set of keys
         self.get_logger().warn(text, throttle_duration_sec=5.0)
 
     def _publish_status(self):

@@ -36,13 +36,15 @@ class VirtualCompositeNode(Node):
                          "'workspace_center' or 'x,y,z' in the left camera frame (m)", True)
         angle = declare(self, 'virtual_rotation_deg', math.nan,
                         'virtual camera rotation about the left y axis; NaN: the rig file', True)
-        self.mode = declare(self, 'angular_jacobian', 'exact', "'exact' or 'paper' (eq. 12)")
+        self.mode = declare(self, 'angular_jacobian', 'exact', "'exact' or 'paper' (eq. 12)",
+                            True)
         if self.mode not in ANGULAR_MODES:
             raise ValueError(f'angular_jacobian must be one of {ANGULAR_MODES}')
         roles = declare(self, 'role_names', ['end_effector', 'target'], 'marker roles', True)
         self.use_info = declare(self, 'intrinsics_from_camera_info', False,
                                 'take K and distortion from camera_info', True)
         self.frame_id = declare(self, 'frame_id', 'vcs_visual_space', 'frame of the poses', True)
+        ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of the camera_info topics', True)
         period = declare(self, 'diagnostics_period', 1.0, 'status period in s', True)
         choice = {'config': 'config', 'paper': None}.get(origin, origin)
         if isinstance(choice, str) and choice not in ('config', 'workspace_center'):
@@ -66,26 +68,27 @@ class VirtualCompositeNode(Node):
                                      lambda m, role=r: self._on_features(role, m), 10)
         if self.use_info:
             for side in ('left', 'right'):
-                self.create_subscription(CameraInfo, f'/stereo/{side}/camera_info',
+                self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
                                          lambda m, s=side: self._on_info(s, m),
                                          qos_profile_sensor_data)
         self.create_timer(period, self._publish_status)
 
     def _on_info(self, side, msg):
-        key = (tuple(msg.k), tuple(msg.d))
+        key = (tuple(msg.k), tuple(msg.d), msg.width, msg.height)
         if self.infos.get(side) == key:
             return
         try:
             cam = PinholeCamera.from_camera_info(msg)
+            rig = self.model.rig
+            left, right = (cam, rig.right) if side == 'left' else (rig.left, cam)
+            model = VirtualCompositeCamera(
+                StereoRig(left, right, rig.R_lr, rig.t_lr, rig.workspace_center, rig.name),
+                self.model.origin_in_left, self.model.virtual_rotation_deg)
         except ValueError as exc:
             self._refuse(f'{side} camera_info: {exc}')
             return
         self.infos[side] = key
-        rig = self.model.rig
-        left, right = (cam, rig.right) if side == 'left' else (rig.left, cam)
-        self.model = VirtualCompositeCamera(
-            StereoRig(left, right, rig.R_lr, rig.t_lr, rig.workspace_center, rig.name),
-            self.model.origin_in_left, self.model.virtual_rotation_deg)
+        self.model = model
 
     def _on_features(self, role, msg):
         try:

@@ -65,6 +65,9 @@ class MarkerDetector:
         Unknown ids are ignored; an id seen twice is rejected (ambiguous).
         """
         gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        if gray.dtype != np.uint8:  # mono16: the detector takes 8-bit images
+            gray = (gray.astype(np.float64) * (255.0 / np.iinfo(gray.dtype).max)).round()
+            gray = gray.astype(np.uint8)
         corners, ids, _ = self.detector.detectMarkers(gray)
         found = {}
         if ids is None:
