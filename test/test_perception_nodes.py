@@ -48,14 +48,18 @@ def harness():
         h.listen(PolygonStamped, f'/vcs/features/{role}')
         h.listen(PoseStamped, f'/vcs/visual_pose/{role}')
         h.listen(Float64MultiArray, f'/vcs/jacobian/{role}')
-    pubs = {f'{side}/{kind}': h.publisher(t, f'/stereo/{side}/{kind}')
-            for side in ('left', 'right')
-            for kind, t in (('image_raw', Image), ('camera_info', CameraInfo))}
-    for p in pubs.values():
-        h.wait_for_subscribers(p)
-    h.pubs = pubs
+    add_stereo_publishers(h)
     yield h
     h.close()
+
+
+def add_stereo_publishers(h):
+    """Give the harness publishers of both cameras' images and infos, once subscribed."""
+    h.pubs = {f'{side}/{kind}': h.publisher(t, f'/stereo/{side}/{kind}')
+              for side in ('left', 'right')
+              for kind, t in (('image_raw', Image), ('camera_info', CameraInfo))}
+    for p in h.pubs.values():
+        h.wait_for_subscribers(p)
 
 
 def send(h, model, left, right, stamp_ns, infos=None, encoding=None):
@@ -146,12 +150,7 @@ def test_debug_image_and_status(model, renderer):
     h = Harness(node(StereoTrackerNode, publish_debug_image=True, diagnostics_period=0.2))
     h.listen(Image, '/vcs/debug/image')
     h.listen(DiagnosticArray, '/vcs/tracker/status')
-    pubs = {f'{side}/{kind}': h.publisher(t, f'/stereo/{side}/{kind}')
-            for side in ('left', 'right')
-            for kind, t in (('image_raw', Image), ('camera_info', CameraInfo))}
-    for p in pubs.values():
-        h.wait_for_subscribers(p)
-    h.pubs = pubs
+    add_stereo_publishers(h)
     try:
         left, right, _ = renderer.render(scene(model))
         send(h, model, left, right, 5_000_000_000)
