@@ -1,0 +1,86 @@
+"""Eq. (17)-(20) on the Pinocchio UR5: convergence, adaptation, damping, bad input."""
+
+import numpy as np
+import pytest
+from vcs_ibvs.core.rotations import exp_so3, log_so3
+from vcs_ibvs.core.sliding_mode import damped_solve, SlidingModeGains, SlidingModeLaw
+from vcs_ibvs.robot.ur5 import UR5Model
+
+Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
+
+
+@pytest.fixture(scope='module')
+def ur5():
+    return UR5Model()
+
+
+def servo(ur5, plant, theta0, gains, seconds=3.0, dt=0.001):
+    """Servo the marker pose (a stand-in visual space: W = [p, rotation]) to a goal."""
+    law = SlidingModeLaw(gains, theta0, ur5.regressor)
+    q, dq = Q0.copy(), np.zeros(6)
+    R0, p0 = ur5.marker_pose(q)
+    R_d, p_d = exp_so3([0.1, -0.15, 0.2]) @ R0, p0 + [0.05, -0.04, 0.03]
+    errors = []
+    for k in range(int(seconds / dt)):
+        R, p = ur5.marker_pose(q)
+        J = ur5.jacobian(q)
+        e = np.concatenate([p - p_d, log_so3(R @ R_d.T)])
+        out = law.update(k * dt, q, dq, J, e, J @ dq)
+        ddq = plant.forward_dynamics(q, dq, out.tau)
+        dq = dq + ddq * dt
+        q = q + dq * dt
+        errors.append(np.linalg.norm(e))
+    return np.array(errors), law
+
+
+def heavier(ur5, payload_kg):
+    """Return a plant whose last link carries an extra point mass at the flange."""
+    import pinocchio as pin
+    plant = UR5Model()
+    link = plant.model.inertias[6]
+    extra = pin.Inertia.FromSphere(payload_kg, 0.02)
+    extra = pin.Inertia(payload_kg, np.array([0.0, 0.0, 0.05]), extra.inertia)
+    plant.model.inertias[6] = link + extra
+    plant.data = plant.model.createData()
+    return plant
+
+
+def test_converges_at_the_sliding_surface_rate_with_the_exact_model(ur5):
+    gains = SlidingModeGains(K_p=2.0)
+    errors, _ = servo(ur5, ur5, ur5.parameters, gains)
+    assert np.all(np.isfinite(errors)) and errors[-1] < 0.02 * errors[0]
+    # on S_s = de/dt + K_p e = 0 the error decays like exp(-K_p t)
+    rate = np.log(errors[2000] / errors[2999]) / 0.999
+    assert rate == pytest.approx(2.0, rel=0.2)
+
+
+def test_adaptation_reduces_the_error_of_a_wrong_model(ur5):
+    plant = heavier(ur5, 1.5)
+    theta0 = ur5.parameters * 0.8  # 20 % wrong masses and inertias, payload unknown
+    base = {'K_1': 0.0, 'K_2': 0.0, 'kappa': 4.0}
+    fixed, _ = servo(ur5, plant, theta0, SlidingModeGains(**base, gamma=0.0), seconds=2.0)
+    adapted, law = servo(ur5, plant, theta0, SlidingModeGains(**base, gamma=2.0), seconds=2.0)
+    window = slice(-500, None)
+    assert np.mean(adapted[window]) < 0.1 * np.mean(fixed[window])
+    assert not np.allclose(law.theta, theta0)
+
+
+def test_damped_solve_bounds_a_singular_jacobian():
+    J = np.diag([1.0, 1.0, 1.0, 1.0, 1.0, 1e-9])
+    x, cond, damped = damped_solve(J, np.ones(6), 100.0)
+    assert damped and cond > 1e8 and np.abs(x).max() < 200.0
+    x, cond, damped = damped_solve(np.eye(6) * 2, np.ones(6), 100.0)
+    assert not damped and np.allclose(x, 0.5) and cond == pytest.approx(1.0)
+
+
+def test_smooth_sign_and_bad_input(ur5):
+    law = SlidingModeLaw(SlidingModeGains(sign_epsilon=0.1), ur5.parameters, ur5.regressor)
+    assert law._sign(np.array([0.05]))[0] == pytest.approx(np.tanh(0.5))
+    out = law.update(0.0, Q0, np.zeros(6), ur5.jacobian(Q0), np.ones(6) * 0.01, np.zeros(6))
+    assert np.all(np.isfinite(out.tau))
+    with pytest.raises(ValueError, match='backwards'):
+        law.update(-1.0, Q0, np.zeros(6), ur5.jacobian(Q0), np.zeros(6), np.zeros(6))
+    with pytest.raises(ValueError, match='non-finite'):
+        law.update(1.0, Q0, np.zeros(6), ur5.jacobian(Q0), [np.nan] * 6, np.zeros(6))
+    with pytest.raises(ValueError, match='K_d'):
+        SlidingModeGains(K_d=-1.0)

@@ -1,0 +1,146 @@
+"""
+The adaptive second-order sliding-mode visual servo law of eq. (17)-(20).
+
+  tau = -K_d S_q + Y_r Theta,     dTheta/dt = -Gamma Y_r^T S_q                  (17)
+  S_q = dq - dq_r,                dq_r = J_s^-1 dW_sr,  J_s = J_img R J(q)     (18)
+  dW_sr = dW_sd - K_p dW + S_sd - K_1 int S_sdelta - K_2 int sign(S_sdelta)     (19)
+  S_sdelta = S_s - S_sd,  S_s = d(dW)/dt + K_p dW,  S_sd = S_s(t0) exp(-kappa t)  (20)
+
+dW is the visual pose error W_s - W_sd (6), J_s the 6x6 map from joint velocities to visual
+velocities. The law never sees the robot model: the regressor Y_r(q, dq, dq_r, ddq_r) with
+Y_r Theta = M ddq_r + C(q, dq) dq_r + g is passed in (see vcs_ibvs.robot.ur5). ddq_r is the
+backward difference of dq_r (low-pass filtered). In velocity mode the output is dq_r itself,
+for robots that take joint velocities. Near a singular J_s the inverse is damped.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from vcs_ibvs.core.validation import as_array
+
+
+def _diag6(value, name):
+    arr = np.broadcast_to(np.asarray(value, float), (6,)).copy()
+    if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+        raise ValueError(f'{name} must be finite and non-negative, got {value!r}')
+    return arr
+
+
+@dataclass
+class SlidingModeGains:
+    """Gains of eq. (17)-(20): diagonal K_p, K_1, K_2, K_d (scalar or 6), kappa, Gamma."""
+
+    K_p: object = 2.0
+    K_1: object = 0.5
+    K_2: object = 0.05
+    K_d: object = 20.0
+    kappa: float = 4.0
+    gamma: object = 0.0   # scalar or per-parameter adaptation gain (0: no adaptation)
+    sign_epsilon: float = 0.0   # > 0: tanh(x / epsilon) instead of sign(x)
+    ddq_filter: float = 0.2     # s-free blend of the new ddq_r difference (1: unfiltered)
+    damping_condition: float = 100.0   # J_s condition number where damping starts
+
+    def __post_init__(self):
+        for name in ('K_p', 'K_1', 'K_2', 'K_d'):
+            setattr(self, name, _diag6(getattr(self, name), name))
+        if not self.kappa >= 0 or not 0 < self.ddq_filter <= 1:
+            raise ValueError('kappa must be >= 0 and ddq_filter in (0, 1]')
+        if self.damping_condition < 1:
+            raise ValueError('damping_condition must be >= 1')
+
+
+@dataclass
+class SlidingModeOutput:
+    """One tick: torque, velocity-mode command dq_r, the surfaces and J_s's condition number."""
+
+    tau: np.ndarray
+    dq_r: np.ndarray
+    ddq_r: np.ndarray
+    S_q: np.ndarray
+    S_delta: np.ndarray
+    condition: float
+    damped: bool
+
+
+@dataclass
+class _State:
+    t0: float = None
+    t_prev: float = None
+    S_s0: np.ndarray = None
+    int_S: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    int_sign: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    dq_r_prev: np.ndarray = None
+    ddq_r: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+
+def damped_solve(J, b, damping_condition):
+    """Return (x, condition number, damped?) for J x = b, damped least squares past the limit."""
+    U, sv, Vt = np.linalg.svd(J)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float('inf')
+    if cond <= damping_condition:
+        return Vt.T @ ((U.T @ b) / sv), cond, False
+    lam2 = (sv[0] / damping_condition) ** 2  # keeps the effective condition bounded
+    return Vt.T @ (sv * (U.T @ b) / (sv * sv + lam2)), cond, True
+
+
+class SlidingModeLaw:
+    """
+    Eq. (17)-(20) with its integral, sign and adaptation states.
+
+    ``theta0`` are the initial (nominal) dynamic parameters, ``regressor(q, dq, dq_r, ddq_r)``
+    returns Y_r. Call :meth:`reset` when servoing (re)starts; :meth:`update` every tick.
+    """
+
+    def __init__(self, gains, theta0, regressor):
+        self.gains = gains if isinstance(gains, SlidingModeGains) else SlidingModeGains(**gains)
+        self.theta = as_array(theta0, (None,), 'theta0').copy()
+        self.gamma = np.broadcast_to(np.asarray(self.gains.gamma, float),
+                                     self.theta.shape).copy()
+        if np.any(self.gamma < 0) or not np.all(np.isfinite(self.gamma)):
+            raise ValueError('gamma must be finite and non-negative')
+        self.regressor = regressor
+        self.state = _State()
+
+    def reset(self):
+        """Forget the integrals, S_s(t0) and dq_r history (the parameters are kept)."""
+        self.state = _State()
+
+    def _sign(self, x):
+        eps = self.gains.sign_epsilon
+        return np.tanh(x / eps) if eps > 0 else np.sign(x)
+
+    def update(self, t, q, dq, J_s, error, error_rate, desired_rate=None):
+        """
+        Return the :class:`SlidingModeOutput` of one tick at time ``t`` (s).
+
+        ``error`` is dW = W_s - W_sd, ``error_rate`` its time derivative, ``desired_rate``
+        dW_sd (zero for a still target).
+        """
+        g, st = self.gains, self.state
+        q, dq = as_array(q, (6,), 'q'), as_array(dq, (6,), 'dq')
+        J_s = as_array(J_s, (6, 6), 'J_s')
+        e, de = as_array(error, (6,), 'error'), as_array(error_rate, (6,), 'error_rate')
+        dW_sd = np.zeros(6) if desired_rate is None else as_array(desired_rate, (6,),
+                                                                  'desired_rate')
+        S_s = de + g.K_p * e                                               # eq. (20)
+        if st.t0 is None:
+            st.t0, st.t_prev, st.S_s0 = t, t, S_s.copy()
+        dt = t - st.t_prev
+        if dt < 0:
+            raise ValueError(f'time went backwards ({t} < {st.t_prev}); call reset()')
+        S_sd = st.S_s0 * np.exp(-g.kappa * (t - st.t0))
+        S_delta = S_s - S_sd
+        st.int_S += S_delta * dt
+        st.int_sign += self._sign(S_delta) * dt
+        dW_sr = dW_sd - g.K_p * e + S_sd - g.K_1 * st.int_S - g.K_2 * st.int_sign   # (19)
+        dq_r, cond, damped = damped_solve(J_s, dW_sr, g.damping_condition)          # (18)
+        if st.dq_r_prev is not None and dt > 0:
+            raw = (dq_r - st.dq_r_prev) / dt
+            st.ddq_r = (1 - g.ddq_filter) * st.ddq_r + g.ddq_filter * raw
+        st.dq_r_prev, st.t_prev = dq_r, t
+        S_q = dq - dq_r
+        Y = self.regressor(q, dq, dq_r, st.ddq_r)
+        tau = -g.K_d * S_q + Y @ self.theta                                         # (17)
+        self.theta -= self.gamma * (Y.T @ S_q) * dt
+        return SlidingModeOutput(tau=tau, dq_r=dq_r, ddq_r=st.ddq_r.copy(), S_q=S_q,
+                                 S_delta=S_delta, condition=cond, damped=damped)
