@@ -34,15 +34,8 @@ def servo(ur5, plant, theta0, gains, seconds=3.0, dt=0.001):
 
 
 def heavier(ur5, payload_kg):
-    """Return a plant whose last link carries an extra point mass at the flange."""
-    import pinocchio as pin
-    plant = UR5Model()
-    link = plant.model.inertias[6]
-    extra = pin.Inertia.FromSphere(payload_kg, 0.02)
-    extra = pin.Inertia(payload_kg, np.array([0.0, 0.0, 0.05]), extra.inertia)
-    plant.model.inertias[6] = link + extra
-    plant.data = plant.model.createData()
-    return plant
+    """Return a plant whose last link carries an extra point mass near the flange."""
+    return UR5Model(payload=(payload_kg, [0.0, 0.0, 0.05]))
 
 
 def test_converges_at_the_sliding_surface_rate_with_the_exact_model(ur5):

@@ -37,12 +37,20 @@ class UR5Model:
     """
     UR5 kinematics and dynamics with a ``marker`` frame fixed to ``tool0``.
 
-    ``marker_in_tool0`` is a 4x4 transform (the marker's pose in tool0). Work buffers are
-    Pinocchio's ``data``; the model itself is not changed after construction.
+    ``marker_in_tool0`` is a 4x4 transform (the marker's pose in tool0). ``payload`` is
+    (mass kg, centre of mass (3,) in the wrist_3 frame, m) added to the last link, e.g. for a
+    simulated arm whose payload the controller does not know. Work buffers are Pinocchio's
+    ``data``; the model itself is not changed after construction.
     """
 
-    def __init__(self, marker_in_tool0=None, urdf=None):
+    def __init__(self, marker_in_tool0=None, urdf=None, payload=None):
         self.model = pin.buildModelFromUrdf(urdf or ur5_urdf())
+        if payload is not None:
+            mass, com = float(payload[0]), np.asarray(payload[1], float)
+            if not mass >= 0 or com.shape != (3,) or not np.all(np.isfinite(com)):
+                raise ValueError('payload must be (mass >= 0, centre of mass (3,))')
+            point = pin.Inertia(mass, com, np.eye(3) * 1e-6 * max(mass, 1e-9))
+            self.model.inertias[6] = self.model.inertias[6] + point
         names = tuple(self.model.names[1:])
         if names != JOINT_NAMES:
             raise ValueError(f'unexpected UR5 joints {names}')

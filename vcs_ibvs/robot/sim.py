@@ -1,0 +1,94 @@
+"""
+An arm simulator: UR5 forward dynamics stepped at a fixed rate, in torque or velocity mode.
+
+Torque mode applies the commanded joint torques (clipped to the effort limits) plus viscous
+and Coulomb friction through ABA. Velocity mode approximates a UR's own joint-velocity loop:
+the joint acceleration follows ``velocity_gain (dq_cmd - dq)``, limited to
+``acceleration_limit``, the inner loop compensating the arm's own dynamics and friction.
+Semi-implicit Euler integration; joints stop at their position limits. The arm may carry a
+payload its controller does not know (``ArmSimConfig.payload``). ``step()`` is deterministic.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from vcs_ibvs.robot.ur5 import UR5Model
+
+MODES = ('torque', 'velocity')
+
+
+@dataclass
+class ArmSimConfig:
+    """Simulator settings; per-joint values may be scalars."""
+
+    rate_hz: float = 1000.0
+    viscous: object = 0.5          # N m s / rad
+    coulomb: object = 0.8          # N m
+    coulomb_speed: float = 0.01    # rad/s, width of the smoothed Coulomb step
+    velocity_gain: float = 40.0    # 1/s, the inner velocity loop's bandwidth
+    acceleration_limit: float = 8.0  # rad/s^2 in velocity mode
+    payload: tuple = None          # (mass kg, centre of mass (3,) in wrist_3, m)
+
+
+class ArmSim:
+    """A simulated UR5; ``mode`` is 'torque' or 'velocity'; commands hold until replaced."""
+
+    def __init__(self, q0, config=None, marker_in_tool0=None):
+        self.config = config or ArmSimConfig()
+        if not self.config.rate_hz > 0:
+            raise ValueError('rate_hz must be positive')
+        self.arm = UR5Model(marker_in_tool0, payload=self.config.payload)
+        self.dt = 1.0 / self.config.rate_hz
+        self.q = np.array(q0, float)
+        if self.q.shape != (6,) or not np.all(np.isfinite(self.q)):
+            raise ValueError('q0 must be 6 finite joint positions')
+        if np.any(self.q < self.arm.lower) or np.any(self.q > self.arm.upper):
+            raise ValueError('q0 is outside the joint limits')
+        self.dq = np.zeros(6)
+        self.t = 0.0
+        self.mode = 'velocity'
+        self.command = np.zeros(6)
+        self.tau = np.zeros(6)
+        self.viscous = np.broadcast_to(np.asarray(self.config.viscous, float), (6,))
+        self.coulomb = np.broadcast_to(np.asarray(self.config.coulomb, float), (6,))
+
+    def set_torque(self, tau):
+        """Switch to torque mode with joint torques ``tau`` (N m)."""
+        self._set('torque', tau)
+
+    def set_velocity(self, dq):
+        """Switch to velocity mode with joint velocities ``dq`` (rad/s)."""
+        self._set('velocity', dq)
+
+    def _set(self, mode, value):
+        arr = np.asarray(value, float)
+        if arr.shape != (6,) or not np.all(np.isfinite(arr)):
+            raise ValueError(f'{mode} command must be 6 finite values, got {value!r}')
+        self.mode, self.command = mode, arr.copy()
+
+    def friction(self, dq):
+        """Return the friction torque at joint velocities ``dq``."""
+        return (-self.viscous * dq
+                - self.coulomb * np.tanh(dq / self.config.coulomb_speed))
+
+    def step(self):
+        """Advance one period."""
+        c, arm = self.config, self.arm
+        if self.mode == 'torque':
+            self.tau = np.clip(self.command, -arm.effort_limit, arm.effort_limit)
+            ddq = arm.forward_dynamics(self.q, self.dq, self.tau + self.friction(self.dq))
+        else:
+            ddq = np.clip(c.velocity_gain * (self.command - self.dq), -c.acceleration_limit,
+                          c.acceleration_limit)
+            self.tau = arm.inverse_dynamics(self.q, self.dq, ddq) - self.friction(self.dq)
+        self.dq = self.dq + ddq * self.dt
+        self.q = self.q + self.dq * self.dt
+        low, high = self.q < arm.lower, self.q > arm.upper
+        self.q = np.clip(self.q, arm.lower, arm.upper)
+        self.dq[(low & (self.dq < 0)) | (high & (self.dq > 0))] = 0.0
+        self.t += self.dt
+
+    def advance(self, seconds):
+        """Step for ``seconds`` of simulated time."""
+        for _ in range(int(round(seconds / self.dt))):
+            self.step()
