@@ -40,6 +40,7 @@ setup(
         'console_scripts': [
             'stereo_tracker = vcs_ibvs.nodes.stereo_tracker:main',
             'virtual_composite = vcs_ibvs.nodes.virtual_composite:main',
+            'sim_arm = vcs_ibvs.nodes.sim_arm:main',
             'bag_play = vcs_ibvs.nodes.bag_play:main',
             'bag_record = vcs_ibvs.nodes.bag_record:main',
             'bag_info = vcs_ibvs.nodes.bag_info:main',

@@ -35,13 +35,15 @@ def test_node_parameters_and_topics_are_documented():
     from rclpy.parameter import Parameter
     from vcs_ibvs.nodes.inprocess import Harness
     from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
+    from vcs_ibvs.nodes.sim_arm import SimArmNode
     from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
     harness = Harness(
         lambda ctx, _: StereoTrackerNode(context=ctx),
         lambda ctx, _: StereoTrackerNode(context=ctx, parameter_overrides=[
             Parameter('image_transport', value='compressed')]),
         lambda ctx, _: VirtualCompositeNode(context=ctx, parameter_overrides=[
-            Parameter('intrinsics_from_camera_info', value=True)]))
+            Parameter('intrinsics_from_camera_info', value=True)]),
+        lambda ctx, _: SimArmNode(context=ctx))
     text = readme()
     try:
         for node in harness.nodes:

@@ -1,0 +1,70 @@
+"""
+Node ``sim_arm``: the simulated UR5 behind the ros2_control forward-controller topics.
+
+Subscribes ``/forward_effort_controller/commands`` (torque mode) and
+``/forward_velocity_controller/commands`` (velocity mode), Float64MultiArray in UR joint order;
+steps the arm simulator in real time and publishes ``/joint_states`` (UR joint names) at
+``publish_rate``. A command of the wrong length or with non-finite values is dropped with a
+log line, as ros2_control's forward controllers do. The last command holds until replaced.
+"""
+
+import time
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from vcs_ibvs.nodes.common import declare, run
+from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.robot.ur5 import JOINT_NAMES
+
+
+class SimArmNode(Node):
+    """Step the arm simulator against the wall clock and publish its joint states."""
+
+    def __init__(self, **kwargs):
+        super().__init__('sim_arm', **kwargs)
+        q0 = declare(self, 'initial_positions', [0.0, -1.4, 1.6, -1.7, -1.5, 0.0],
+                     'initial joint positions (rad), UR order', True)
+        rate = declare(self, 'sim_rate', 1000.0, 'simulation steps per second', True)
+        publish = declare(self, 'publish_rate', 500.0, '/joint_states rate (Hz)', True)
+        payload = declare(self, 'payload_mass', 0.0, 'payload the controller is not told of '
+                          '(kg)', True)
+        com = declare(self, 'payload_com', [0.0, 0.0, 0.05], 'payload centre of mass in '
+                      'wrist_3 (m)', True)
+        self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
+        self.sim = ArmSim(q0, ArmSimConfig(rate_hz=rate, payload=(payload, com)
+                                           if payload > 0 else None))
+        self.pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.create_subscription(Float64MultiArray, '/forward_effort_controller/commands',
+                                 lambda m: self._command(m, self.sim.set_torque), 10)
+        self.create_subscription(Float64MultiArray, '/forward_velocity_controller/commands',
+                                 lambda m: self._command(m, self.sim.set_velocity), 10)
+        self.wall0 = time.monotonic()
+        self.create_timer(1.0 / publish, self._tick)
+
+    def _command(self, msg, apply):
+        try:
+            apply(msg.data)
+        except ValueError as exc:
+            self.get_logger().warn(f'command dropped: {exc}', throttle_duration_sec=2.0)
+
+    def _tick(self):
+        """Catch the simulation up with the wall clock, then publish the state."""
+        target = time.monotonic() - self.wall0
+        steps = int((target - self.sim.t) / self.sim.dt)
+        for _ in range(min(max(steps, 0), 200)):  # never more than 0.2 s of catch-up per tick
+            self.sim.step()
+        msg = JointState(name=[self.prefix + n for n in JOINT_NAMES],
+                         position=self.sim.q.tolist(), velocity=self.sim.dq.tolist(),
+                         effort=self.sim.tau.tolist())
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.pub.publish(msg)
+
+
+def main(args=None):
+    """Run the node."""
+    run(SimArmNode, args)
+
+
+if __name__ == '__main__':
+    main()
