@@ -59,11 +59,12 @@ def core_stages(scenario):
 
     law = CompositeLaw(camera, 1.0, 'exact', 'axis_angle')
     R_g, t_g = scenario.goal
-    law.set_desired(observe(camera.rig, camera.origin_in_left, scenario.model @ R_g.T + t_g))
+    goal = observe(camera.rig, camera.origin_in_left, scenario.model @ R_g.T + t_g)
+    law.set_desired(goal)
     batch = StereoObservation(np.repeat(obs.left[None], BATCH, 0),
                               np.repeat(obs.right[None], BATCH, 0))
-    desired = type(law.desired)(**{k: np.repeat(np.asarray(v)[None], BATCH, 0)
-                                   for k, v in law.desired.__dict__.items()})
+    desired = law.measure(StereoObservation(np.repeat(goal.left[None], BATCH, 0),
+                                            np.repeat(goal.right[None], BATCH, 0)))
 
     def law_single():
         law.command(obs)

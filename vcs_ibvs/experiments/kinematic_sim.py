@@ -76,17 +76,21 @@ def observe(rig, origin_in_left, corners_0w):
     return StereoObservation(uv_l, uv_r)
 
 
-def visibility(rig, origin_in_left, corners_0w, min_depth):
-    """Return a mask (...) of markers whose corners are in front of both cameras and in view."""
+def visibility(rig, origin_in_left, corners_0w, min_depth, margin_px=0.0):
+    """
+    Return a mask (...) of markers whose corners are in front of both cameras and in view.
+
+    ``margin_px`` keeps the corners that far inside both images.
+    """
     p_left = corners_0w + origin_in_left
     p_right = rig.to_right(p_left)
     ok = (p_left[..., 2].min(axis=-1) > min_depth) & (p_right[..., 2].min(axis=-1) > min_depth)
     if ok.any():
         uv_l, uv_r = rig.project(p_left[ok])
         inside = np.zeros(ok.shape, bool)
-        inside[ok] = (rig.left.in_image(uv_l.reshape(-1, 2)).reshape(uv_l.shape[:-1]).all(-1)
-                      & rig.right.in_image(uv_r.reshape(-1, 2)).reshape(uv_r.shape[:-1])
-                      .all(-1))
+        inside[ok] = np.logical_and(*(
+            cam.in_image(uv.reshape(-1, 2), margin_px).reshape(uv.shape[:-1]).all(-1)
+            for cam, uv in ((rig.left, uv_l), (rig.right, uv_r))))
         ok &= inside
     return ok
 

@@ -45,14 +45,11 @@ import os
 import shutil
 import tempfile
 
-import cv2
 import numpy as np
-from sensor_msgs.msg import CompressedImage
-from std_msgs.msg import Header
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3, rot_y
 from vcs_ibvs.io.bag import BagReader, BagWriter
-from vcs_ibvs.io.ros import camera_info_msg, features_msg, from_ns, pose_msg
+from vcs_ibvs.io.ros import array_to_compressed, camera_info_msg, features_msg, pose_msg
 from vcs_ibvs.resources import config_path, SOURCE_ROOT
 from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
 
@@ -208,16 +205,6 @@ def render_frame(renderer, frame, name=''):
     return images['left'], images['right'], corners
 
 
-def jpeg_msg(image, stamp_ns, frame_id, quality):
-    """Return a mono8 JPEG sensor_msgs/CompressedImage as compressed_image_transport writes."""
-    ok, buf = cv2.imencode('.jpg', np.asarray(image, np.uint8),
-                           [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
-    if not ok:
-        raise ValueError('cannot encode image as JPEG')
-    return CompressedImage(header=Header(stamp=from_ns(stamp_ns), frame_id=frame_id),
-                           format='mono8; jpeg compressed mono8', data=buf.tobytes())
-
-
 def ground_truth_corners(camera, frame, truth):
     """Return {role: (corners_left, corners_right)} undistorted, for roles seen by both."""
     out = {}
@@ -237,7 +224,8 @@ def frame_messages(camera, frame, left, right, truth, quality=90):
     msgs = []
     for side, image, cam in (('left', left, camera.rig.left), ('right', right, camera.rig.right)):
         msgs.append((info_topic(side), camera_info_msg(cam, stamp, FRAME_IDS[side])))
-        msgs.append((image_topic(side), jpeg_msg(image, stamp, FRAME_IDS[side], quality)))
+        msgs.append((image_topic(side), array_to_compressed(image, stamp, FRAME_IDS[side],
+                                                            'jpeg', quality)))
     for role, marker in frame.markers.items():
         msgs.append((pose_topic(role), pose_msg(stamp, POSE_FRAME,
                                                 marker.t - camera.origin_in_left, marker.R)))

@@ -68,15 +68,10 @@ def sample_poses(camera, rng, n, max_angle_deg, model, margin_px=5.0):
         angle = np.radians(max_angle_deg) * rng.uniform(0.0, 1.0, (m, 1))
         R = exp_so3(axis * angle) @ facing_rotation(camera, t)
         corners = corners_of(model, R, t)
-        ok = visibility(camera.rig, camera.origin_in_left, corners, SETTINGS.min_depth)
-        if ok.any():
-            uv_l, uv_r = camera.rig.project(corners[ok] + camera.origin_in_left)
-            inner = np.ones(ok.sum(), bool)
-            for cam, uv in ((camera.rig.left, uv_l), (camera.rig.right, uv_r)):
-                inner &= cam.in_image(uv.reshape(-1, 2), margin_px).reshape(-1, 4).all(axis=1)
-            idx = np.flatnonzero(ok)[inner]
-            Rs.append(R[idx])
-            ts.append(t[idx])
+        idx = np.flatnonzero(visibility(camera.rig, camera.origin_in_left, corners,
+                                        SETTINGS.min_depth, margin_px))
+        Rs.append(R[idx])
+        ts.append(t[idx])
     return np.concatenate(Rs)[:n], np.concatenate(ts)[:n]
 
 

@@ -67,9 +67,18 @@ def array_to_image(arr, stamp_ns, frame_id):
                  encoding=encoding, is_bigendian=0, step=arr.strides[0], data=arr.tobytes())
 
 
-def array_to_compressed(arr, stamp_ns, frame_id, fmt='png'):
-    """Return a sensor_msgs/CompressedImage (``png`` lossless or ``jpeg``) of a uint8 array."""
-    ok, buf = cv2.imencode('.' + fmt, np.asarray(arr, np.uint8))
+def array_to_compressed(arr, stamp_ns, frame_id, fmt='png', quality=None):
+    """
+    Return a sensor_msgs/CompressedImage (``png`` lossless or ``jpeg``) of a uint8 array.
+
+    ``quality`` sets the JPEG quality (OpenCV's default when None). The format string is the
+    one compressed_image_transport writes, e.g. ``mono8; jpeg compressed mono8``.
+    """
+    if fmt not in ('png', 'jpeg'):
+        raise ValueError(f"compressed format must be 'png' or 'jpeg', not {fmt!r}")
+    params = [] if quality is None else [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
+    ok, buf = cv2.imencode('.jpg' if fmt == 'jpeg' else '.png', np.asarray(arr, np.uint8),
+                           params)
     if not ok:
         raise ValueError(f'cannot encode image as {fmt}')
     encoding = 'mono8' if np.ndim(arr) == 2 else 'bgr8'
