@@ -50,7 +50,7 @@ def test_converges_at_the_sliding_surface_rate_with_the_exact_model(ur5):
 def test_adaptation_reduces_the_error_of_a_wrong_model(ur5):
     plant = heavier(ur5, 1.5)
     theta0 = ur5.parameters * 0.8  # 20 % wrong masses and inertias, payload unknown
-    base = {'K_1': 0.0, 'K_2': 0.0, 'kappa': 4.0}
+    base = {'K_1': 0.0, 'K_2': 0.0, 'kappa': 4.0, 'K_d': 20.0}  # soft, so the model matters
     fixed, _ = servo(ur5, plant, theta0, SlidingModeGains(**base, gamma=0.0), seconds=2.0)
     adapted, law = servo(ur5, plant, theta0, SlidingModeGains(**base, gamma=2.0), seconds=2.0)
     window = slice(-500, None)

@@ -33,7 +33,9 @@ class SlidingModeGains:
     K_p: object = 2.0
     K_1: object = 0.5
     K_2: object = 0.05
-    K_d: object = 20.0
+    # about 120/s times diag M(q) of a UR5: K_d dt / M_ii must stay well below 2 (discrete
+    # stability at the control period dt; the wrist_3 link has M_66 = 0.017 kg m^2)
+    K_d: object = (100.0, 200.0, 100.0, 30.0, 30.0, 2.5)
     kappa: float = 4.0
     gamma: object = 0.0   # scalar or per-parameter adaptation gain (0: no adaptation)
     sign_epsilon: float = 0.0   # > 0: tanh(x / epsilon) instead of sign(x)
@@ -70,17 +72,45 @@ class _State:
     int_S: np.ndarray = field(default_factory=lambda: np.zeros(6))
     int_sign: np.ndarray = field(default_factory=lambda: np.zeros(6))
     dq_r_prev: np.ndarray = None
+    dt: float = 0.0
     ddq_r: np.ndarray = field(default_factory=lambda: np.zeros(6))
 
 
+def equilibrate(J):
+    """
+    Return (D, D J): each 3-row block of J (visual position, rotation) over its norm.
+
+    J_s mixes pixel and radian rows, so its raw condition number measures the units more
+    than the geometry; block scaling removes the units and keeps a weak single row weak.
+    """
+    D = np.zeros(len(J))
+    for rows in (slice(0, 3), slice(3, 6)):
+        norm = np.linalg.norm(J[rows])
+        D[rows] = 1.0 / norm if norm > 0 else 0.0
+    return D, D[:, None] * J
+
+
+def condition(J):
+    """Return the condition number of the row-equilibrated J (inf if singular)."""
+    sv = np.linalg.svd(equilibrate(J)[1], compute_uv=False)
+    return float(sv[0] / sv[-1]) if sv[-1] > 0 else float('inf')
+
+
 def damped_solve(J, b, damping_condition):
-    """Return (x, condition number, damped?) for J x = b, damped least squares past the limit."""
-    U, sv, Vt = np.linalg.svd(J)
+    """
+    Return (x, condition number, damped?) for J x = b, damped least squares past the limit.
+
+    Conditioning and damping act on the row-equilibrated system D J x = D b (same solution
+    when undamped).
+    """
+    D, Je = equilibrate(J)
+    U, sv, Vt = np.linalg.svd(Je)
+    be = D * b
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float('inf')
     if cond <= damping_condition:
-        return Vt.T @ ((U.T @ b) / sv), cond, False
+        return Vt.T @ ((U.T @ be) / sv), cond, False
     lam2 = (sv[0] / damping_condition) ** 2  # keeps the effective condition bounded
-    return Vt.T @ (sv * (U.T @ b) / (sv * sv + lam2)), cond, True
+    return Vt.T @ (sv * (U.T @ be) / (sv * sv + lam2)), cond, True
 
 
 class SlidingModeLaw:
@@ -114,10 +144,21 @@ class SlidingModeLaw:
         Return the :class:`SlidingModeOutput` of one tick at time ``t`` (s).
 
         ``error`` is dW = W_s - W_sd, ``error_rate`` its time derivative, ``desired_rate``
-        dW_sd (zero for a still target).
+        dW_sd (zero for a still target). Equivalent to :meth:`reference` then :meth:`torque`.
+        """
+        dq_r, cond, damped, S_delta = self.reference(t, J_s, error, error_rate, desired_rate)
+        return self.torque(q, dq, dq_r, cond, damped, S_delta)
+
+    def reference(self, t, J_s, error, error_rate, desired_rate=None, scale=1.0,
+                  integrate=True):
+        """
+        Return (dq_r, condition of J_s, damped?, S_sdelta): eq. (18)-(20), the velocity mode.
+
+        ``scale`` in [0, 1] multiplies the reference visual velocity dW_sr (a slowdown);
+        ``integrate=False`` freezes the integral and sign terms this tick (anti-windup while
+        the caller limits dq_r).
         """
         g, st = self.gains, self.state
-        q, dq = as_array(q, (6,), 'q'), as_array(dq, (6,), 'dq')
         J_s = as_array(J_s, (6, 6), 'J_s')
         e, de = as_array(error, (6,), 'error'), as_array(error_rate, (6,), 'error_rate')
         dW_sd = np.zeros(6) if desired_rate is None else as_array(desired_rate, (6,),
@@ -130,17 +171,33 @@ class SlidingModeLaw:
             raise ValueError(f'time went backwards ({t} < {st.t_prev}); call reset()')
         S_sd = st.S_s0 * np.exp(-g.kappa * (t - st.t0))
         S_delta = S_s - S_sd
-        st.int_S += S_delta * dt
-        st.int_sign += self._sign(S_delta) * dt
+        if integrate:
+            st.int_S += S_delta * dt
+            st.int_sign += self._sign(S_delta) * dt
         dW_sr = dW_sd - g.K_p * e + S_sd - g.K_1 * st.int_S - g.K_2 * st.int_sign   # (19)
-        dq_r, cond, damped = damped_solve(J_s, dW_sr, g.damping_condition)          # (18)
+        dq_r, cond, damped = damped_solve(J_s, scale * dW_sr, g.damping_condition)  # (18)
+        st.dt, st.t_prev = dt, t
+        return dq_r, cond, damped, S_delta
+
+    def torque(self, q, dq, dq_r, condition=float('nan'), damped=False, S_delta=None):
+        """
+        Return the :class:`SlidingModeOutput` of eq. (17) for the reference ``dq_r``.
+
+        Call after :meth:`reference` of the same tick (``dq_r`` may have been limited in
+        between); ddq_r is the filtered backward difference of dq_r, Theta adapts.
+        """
+        g, st = self.gains, self.state
+        q, dq = as_array(q, (6,), 'q'), as_array(dq, (6,), 'dq')
+        dq_r = as_array(dq_r, (6,), 'dq_r')
+        dt = st.dt
         if st.dq_r_prev is not None and dt > 0:
             raw = (dq_r - st.dq_r_prev) / dt
             st.ddq_r = (1 - g.ddq_filter) * st.ddq_r + g.ddq_filter * raw
-        st.dq_r_prev, st.t_prev = dq_r, t
+        st.dq_r_prev = dq_r
         S_q = dq - dq_r
         Y = self.regressor(q, dq, dq_r, st.ddq_r)
         tau = -g.K_d * S_q + Y @ self.theta                                         # (17)
         self.theta -= self.gamma * (Y.T @ S_q) * dt
         return SlidingModeOutput(tau=tau, dq_r=dq_r, ddq_r=st.ddq_r.copy(), S_q=S_q,
-                                 S_delta=S_delta, condition=cond, damped=damped)
+                                 S_delta=np.zeros(6) if S_delta is None else S_delta,
+                                 condition=condition, damped=damped)

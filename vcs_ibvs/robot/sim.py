@@ -1,9 +1,11 @@
 """
 An arm simulator: UR5 forward dynamics stepped at a fixed rate, in torque or velocity mode.
 
-Torque mode applies the commanded joint torques (clipped to the effort limits) plus viscous
-and Coulomb friction through ABA. Velocity mode approximates a UR's own joint-velocity loop:
-the joint acceleration follows ``velocity_gain (dq_cmd - dq)``, limited to
+Torque mode applies the commanded joint torques (clipped to the effort limits) and viscous
+friction through ABA, then Coulomb friction as a velocity-level stick-slip step, both less
+the fraction the robot's own controller compensates (``friction_compensation``, as a UR's
+directTorque does). Velocity mode approximates a UR's own joint-velocity loop: the joint
+acceleration follows ``velocity_gain (dq_cmd - dq)``, limited to
 ``acceleration_limit``, the inner loop compensating the arm's own dynamics and friction.
 Semi-implicit Euler integration; joints stop at their position limits. The arm may carry a
 payload its controller does not know (``ArmSimConfig.payload``). ``step()`` is deterministic.
@@ -28,6 +30,9 @@ class ArmSimConfig:
     velocity_gain: float = 40.0    # 1/s, the inner velocity loop's bandwidth
     acceleration_limit: float = 8.0  # rad/s^2 in velocity mode
     payload: tuple = None          # (mass kg, centre of mass (3,) in wrist_3, m)
+    # fractions (viscous, Coulomb) of its friction that the robot's own controller cancels in
+    # torque mode, as a UR does under directTorque (ur_rtde's default scales are about these)
+    friction_compensation: tuple = (0.9, 0.8)
 
 
 class ArmSim:
@@ -51,6 +56,11 @@ class ArmSim:
         self.tau = np.zeros(6)
         self.viscous = np.broadcast_to(np.asarray(self.config.viscous, float), (6,))
         self.coulomb = np.broadcast_to(np.asarray(self.config.coulomb, float), (6,))
+        scales = np.asarray(self.config.friction_compensation, float)
+        if scales.shape != (2,) or np.any(scales < 0) or np.any(scales > 1):
+            raise ValueError('friction_compensation must be (viscous, Coulomb) in [0, 1]')
+        # what is left of the friction in torque mode, after the robot's own compensation
+        self.residual = (self.viscous * (1 - scales[0]), self.coulomb * (1 - scales[1]))
 
     def set_torque(self, tau):
         """Switch to torque mode with joint torques ``tau`` (N m)."""
@@ -67,7 +77,7 @@ class ArmSim:
         self.mode, self.command = mode, arr.copy()
 
     def friction(self, dq):
-        """Return the friction torque at joint velocities ``dq``."""
+        """Return the friction torque at joint velocities ``dq`` (smoothed Coulomb, viscous)."""
         return (-self.viscous * dq
                 - self.coulomb * np.tanh(dq / self.config.coulomb_speed))
 
@@ -76,17 +86,30 @@ class ArmSim:
         c, arm = self.config, self.arm
         if self.mode == 'torque':
             self.tau = np.clip(self.command, -arm.effort_limit, arm.effort_limit)
-            ddq = arm.forward_dynamics(self.q, self.dq, self.tau + self.friction(self.dq))
+            ddq = arm.forward_dynamics(self.q, self.dq, self.tau - self.residual[0] * self.dq)
+            dq = self._coulomb(self.dq + ddq * self.dt)
         else:
             ddq = np.clip(c.velocity_gain * (self.command - self.dq), -c.acceleration_limit,
                           c.acceleration_limit)
             self.tau = arm.inverse_dynamics(self.q, self.dq, ddq) - self.friction(self.dq)
-        self.dq = self.dq + ddq * self.dt
+            dq = self.dq + ddq * self.dt
+        self.dq = dq
         self.q = self.q + self.dq * self.dt
         low, high = self.q < arm.lower, self.q > arm.upper
         self.q = np.clip(self.q, arm.lower, arm.upper)
         self.dq[(low & (self.dq < 0)) | (high & (self.dq > 0))] = 0.0
         self.t += self.dt
+
+    def _coulomb(self, dq):
+        """
+        Apply Coulomb friction implicitly: it takes at most coulomb dt / M_ii off each speed.
+
+        An explicit smoothed step is numerically stiff on the light wrist (M_66 = 0.017 kg
+        m^2 at 1 kHz), where it made the velocity chatter; this form sticks at zero instead.
+        """
+        inertia = np.diag(self.arm.mass_matrix(self.q))
+        slow = np.maximum(np.abs(dq) - self.residual[1] * self.dt / inertia, 0.0)
+        return np.sign(dq) * slow
 
     def advance(self, seconds):
         """Step for ``seconds`` of simulated time."""

@@ -104,17 +104,17 @@ class StereoRenderer:
         if self.background_noise > 0:
             background += rng.normal(0, self.background_noise, (canvas[1], canvas[0]))
         return {'camera': cam, 'pad': pad, 'canvas': canvas, 'map_x': maps[..., 0],
-                'map_y': maps[..., 1], 'background': np.clip(background, 0, 255)}
+                'map_y': maps[..., 1],
+                'background': np.clip(background, 0, 255).astype(np.float32)}
 
     def texture(self, marker_id):
-        """Return the marker image with its white quiet zone, and its black-border size (px)."""
+        """Return the marker image (float32) with its quiet zone, its size and border (px)."""
         if marker_id not in self._textures:
             inner = self.texture_px
             img = cv2.aruco.generateImageMarker(self.dictionary, int(marker_id), inner)
             m = int(round(self.quiet_zone * inner))
-            self._textures[marker_id] = (cv2.copyMakeBorder(img, m, m, m, m,
-                                                            cv2.BORDER_CONSTANT, value=255),
-                                         inner, m)
+            img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
+            self._textures[marker_id] = (img.astype(np.float32), inner, m)
         return self._textures[marker_id]
 
     def render(self, markers, effects=Effects(), rng=None):
@@ -135,7 +135,7 @@ class StereoRenderer:
     def _render_side(self, side, markers, effects, rng, truth):
         setup = self._cameras[side]
         cam, pad, s = setup['camera'], setup['pad'], self.supersample
-        canvas = setup['background'].copy()
+        canvas = setup['background'].copy()  # float32
         views = [(m, m.corners() if side == 'left' else self.rig.to_right(m.corners()))
                  for m in markers]
         for marker, pts in sorted(views, key=lambda v: -v[1][:, 2].mean()):  # far ones first
@@ -150,14 +150,21 @@ class StereoRenderer:
             n = tex.shape[0]
             src = np.array([[-0.5, -0.5], [n - 0.5, -0.5], [n - 0.5, n - 0.5], [-0.5, n - 0.5]],
                            np.float32)
-            H = cv2.getPerspectiveTransform(src, dst)
-            size = setup['canvas']
-            warped = cv2.warpPerspective(tex.astype(np.float32), H, size, flags=cv2.INTER_LINEAR)
-            mask = cv2.warpPerspective(np.ones_like(tex, np.float32), H, size,
-                                       flags=cv2.INTER_LINEAR)
-            canvas = canvas * (1 - mask) + warped
+            # warp only inside the marker's bounding box: the rest of the canvas is untouched
+            w, h = setup['canvas']
+            x0, y0 = np.clip(np.floor(dst.min(axis=0)).astype(int) - 2, 0, [w, h])
+            x1, y1 = np.clip(np.ceil(dst.max(axis=0)).astype(int) + 3, 0, [w, h])
+            if x1 <= x0 or y1 <= y0:
+                continue
+            H = cv2.getPerspectiveTransform(src, dst - np.float32([x0, y0]))
+            size = (int(x1 - x0), int(y1 - y0))
+            warped = cv2.warpPerspective(tex, H, size, flags=cv2.INTER_LINEAR)
+            mask = cv2.warpPerspective(np.ones_like(tex), H, size, flags=cv2.INTER_LINEAR)
+            roi = canvas[y0:y1, x0:x1]
+            roi *= 1 - mask
+            roi += warped
             truth.setdefault(marker.marker_id, {})[side] = cam.project(pts, distort=True)
-        image = cv2.remap(canvas.astype(np.float32), setup['map_x'], setup['map_y'],
+        image = cv2.remap(canvas, setup['map_x'], setup['map_y'],
                           cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         image = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         return self._effects(image, side, effects, rng)

@@ -1,0 +1,99 @@
+"""The closed loop in lockstep (no DDS): arm simulator + renderer + tracker + composite + law."""
+
+import numpy as np
+import pytest
+from vcs_ibvs.core.servo import ServoSettings
+from vcs_ibvs.experiments.closed_loop import (ClosedLoop, goal_pose, LoopConfig, moving_path,
+                                              summary)
+from vcs_ibvs.robot.scene import load_scene
+
+
+@pytest.fixture(scope='module')
+def scene():
+    return load_scene()
+
+
+def check_commands(log, settings, mode):
+    """Every command finite and within the limits (velocity or torque)."""
+    assert np.all(np.isfinite(log.command))
+    if mode == 'velocity':
+        assert np.all(np.abs(log.command) <= settings.max_velocity + 1e-9)
+        step = np.abs(np.diff(log.command, axis=0)).max(axis=0)
+        assert np.all(step <= settings.max_acceleration * 0.002 + 1e-9)
+    else:
+        assert np.all(np.abs(log.command) <= settings.max_torque + 1e-9)
+
+
+@pytest.mark.parametrize('mode', ['velocity', 'torque'])
+def test_rendered_closed_loop_reaches_the_target_with_the_offset(scene, mode):
+    config = LoopConfig(mode=mode, seconds=10.0, render=True)
+    loop = ClosedLoop(config, scene)
+    log = loop.run()
+    s = summary(log)
+    assert s['initial_position_px'] > 100 and s['initial_orientation_deg'] > 20
+    assert s['final_position_px'] < 1.0 and s['final_orientation_deg'] < 0.5
+    assert s['converged_s'] < 10.0
+    assert s['final_cartesian_mm'] < 2.0 and s['final_cartesian_deg'] < 0.5
+    assert s['detection_rate'] > 0.95
+    check_commands(log, loop.servo.settings, mode)
+
+
+def test_the_goal_pose_has_the_desired_visual_pose(scene):
+    loop = ClosedLoop(LoopConfig(render=False), scene)
+    cam, target = loop.camera, scene.target_marker(0.0)
+    R, t = goal_pose(cam, target, scene.desired_offset_px)
+    goal = cam.visual_pose_of_corners(type(target)(1, target.side, R, t).corners()
+                                      - cam.origin_in_left)
+    want = cam.visual_pose_of_corners(target.corners() - cam.origin_in_left)
+    assert np.allclose(goal.position, want.position + scene.desired_offset_px, atol=1e-6)
+    assert np.allclose(goal.rotation, want.rotation, atol=1e-8)
+    assert not np.allclose(R, target.R, atol=1e-3)  # R_s depends on the position too
+
+
+def adapted_run(scene, gamma):
+    settings = ServoSettings(gains={'gamma': gamma})
+    config = LoopConfig(mode='torque', seconds=6.0, render=False, payload=(1.5, [0, 0, 0.05]),
+                        theta_scale=0.8, settings=settings)
+    loop = ClosedLoop(config, scene)
+    log = loop.run()
+    joint = np.linalg.norm(log.dq - log.reference, axis=1)[log.t > 1.0]
+    visual = np.linalg.norm(log.visual_error[:, :3], axis=1)[log.frame_t > 2.0]
+    return (np.sqrt(np.mean(joint ** 2)), np.sqrt(np.mean(visual ** 2)), loop.servo.law.theta,
+            log)
+
+
+def test_adaptation_beats_fixed_wrong_parameters(scene):
+    """1.5 kg payload and 20 % wrong link parameters: Gamma > 0 tracks better than Gamma = 0."""
+    fixed_joint, fixed_visual, theta_fixed, _ = adapted_run(scene, 0.0)
+    joint, visual, theta, log = adapted_run(scene, 2.0)
+    assert joint < 0.2 * fixed_joint          # S_q = dq - dq_r, RMS after 1 s
+    assert visual < 0.7 * fixed_visual        # visual position error, RMS after 2 s
+    assert not np.allclose(theta, theta_fixed)
+    assert summary(log)['final_position_px'] < 1.0
+
+
+def test_moving_target_is_tracked(scene):
+    """Fig. 6 style: the target moves on a lissajous path from t = 8 s; RMS error bounded."""
+    config = LoopConfig(mode='velocity', seconds=20.0, render=True)
+    log = ClosedLoop(config, moving_path(scene)).run()
+    s = summary(log, settle_from=9.0)
+    assert np.ptp(log.visual_error[log.frame_t > 9.0, 0]) < 5  # it follows the moving goal
+    assert s['rms_position_px'] < 1.5 and s['rms_orientation_deg'] < 0.5
+    assert s['detection_rate'] > 0.95
+
+
+def test_camera_unplugged_holds_and_stops_the_arm(scene):
+    config = LoopConfig(mode='velocity', seconds=1.5, render=False)
+    loop = ClosedLoop(config, scene)
+    loop.run()
+    assert np.abs(loop.sim.dq).max() > 0.05  # moving
+    servo, sim = loop.servo, loop.sim
+    t = sim.t
+    for _ in range(1000):  # 2 s at 500 Hz with no visual data
+        cmd = servo.tick(t, sim.q, sim.dq)
+        sim.set_velocity(cmd.values)
+        sim.step()
+        sim.step()
+        t += 0.002
+    assert cmd.state == 'hold' and 'stale' in cmd.reason
+    assert np.all(cmd.values == 0) and np.abs(sim.dq).max() < 1e-6

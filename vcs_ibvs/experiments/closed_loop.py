@@ -1,0 +1,281 @@
+"""
+The closed loop in lockstep, without ROS: arm simulator, camera, tracker, composite model, law.
+
+One simulated clock drives everything: the arm steps at ``sim_rate_hz``; every camera period
+the scene is rendered (both images, :class:`StereoRenderer`), the tracker finds the corners and
+the composite camera turns them into visual poses and J_img, which reach the controller
+``latency_s`` later with the stamp of the exposure (as through the nodes); the
+:class:`VisualServo` ticks at ``control_rate_hz``. With ``render=False`` the exact projected
+corners replace rendering and tracking (optionally with pixel noise): the same loop, faster.
+
+Usage: ``python -m vcs_ibvs.experiments.closed_loop [--mode torque] [--seconds 10]``
+``[--no-render] [--moving] [--payload 1.5] [--theta-scale 0.8]``.
+"""
+
+import argparse
+from collections import deque
+from dataclasses import dataclass, field, replace
+import math
+import time
+
+import numpy as np
+from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.rotations import exp_so3, log_so3
+from vcs_ibvs.core.servo import ServoSettings, VisualServo
+from vcs_ibvs.core.validation import SingularConfigurationError
+from vcs_ibvs.robot.scene import load_scene, TargetPath
+from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.vision.render import StereoRenderer
+from vcs_ibvs.vision.tracker import StereoTracker
+
+ROLES = ('end_effector', 'target')
+POSITION_TOLERANCE_PX = 1.0
+ORIENTATION_TOLERANCE_DEG = 0.5
+
+
+@dataclass
+class LoopConfig:
+    """Rates, latency, what the arm carries and what the controller believes."""
+
+    mode: str = 'velocity'
+    seconds: float = 10.0
+    sim_rate_hz: float = 1000.0
+    control_rate_hz: float = 500.0
+    camera_rate_hz: float = 30.0
+    latency_s: float = 0.03
+    render: bool = True
+    supersample: int = 2
+    pixel_noise: float = 0.0          # px, only without rendering
+    payload: tuple = None             # (kg, com) on the simulated arm, unknown to the law
+    theta_scale: float = 1.0          # the law's nominal parameters = true ones x this
+    settings: ServoSettings = field(default_factory=ServoSettings)
+    seed: int = 0
+
+
+@dataclass
+class LoopLog:
+    """Per-tick and per-frame records of a run (numpy arrays after :meth:`finish`)."""
+
+    t: list = field(default_factory=list)            # control ticks
+    command: list = field(default_factory=list)
+    reference: list = field(default_factory=list)    # dq_r (NaN while holding)
+    q: list = field(default_factory=list)
+    dq: list = field(default_factory=list)
+    state: list = field(default_factory=list)
+    condition: list = field(default_factory=list)
+    frame_t: list = field(default_factory=list)      # camera frames
+    visual_error: list = field(default_factory=list)     # true dW from exact corners
+    cartesian_error: list = field(default_factory=list)  # [position m (3), rotation rad (3)]
+    detected: list = field(default_factory=list)
+    wall_s: float = 0.0
+
+    def finish(self):
+        """Turn the lists into arrays."""
+        for name in ('t', 'command', 'reference', 'q', 'dq', 'condition', 'frame_t',
+                     'visual_error', 'cartesian_error', 'detected'):
+            setattr(self, name, np.array(getattr(self, name), float))
+        return self
+
+
+def goal_pose(camera, target, offset_px, iterations=20):
+    """
+    Return the marker pose (R, t; left camera frame) at the target's visual pose + offset.
+
+    Newton on the exact J_img from the target :class:`Marker`; the visual rotation depends on
+    the position too, so R is close to, not equal to, the target's rotation.
+    """
+    origin = camera.origin_in_left
+    desired = camera.visual_pose_of_corners(target.corners() - origin)
+    X_d, R_d = desired.position + offset_px, desired.rotation
+    marker = replace(target, t=camera.points_from_visual(X_d) + origin)
+    for _ in range(iterations):
+        pose = camera.visual_pose_of_corners(marker.corners() - origin)
+        e = np.concatenate([pose.position - X_d, log_so3(pose.rotation @ R_d.T)])
+        if np.linalg.norm(e) < 1e-9:
+            break
+        twist = np.linalg.solve(camera.jacobian(pose, 'exact'), -e)
+        marker = replace(marker, t=marker.t + twist[:3], R=exp_so3(twist[3:]) @ marker.R)
+    return marker.R, marker.t
+
+
+class ClosedLoop:
+    """Everything of one run: scene, simulated arm, camera pipeline, servo."""
+
+    def __init__(self, config=None, scene=None):
+        self.config = c = config or LoopConfig()
+        self.scene = scene or load_scene()
+        self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
+        self.sim = ArmSim(self.scene.initial_positions,
+                          ArmSimConfig(rate_hz=c.sim_rate_hz, payload=c.payload),
+                          self.scene.marker_in_tool0)
+        self.robot = self.scene.robot()  # nominal: what the controller knows
+        settings = replace(c.settings, mode=c.mode,
+                           offset_px=self.scene.desired_offset_px)
+        self.servo = VisualServo(self.robot, self.scene.base_R, settings,
+                                 theta0=self.robot.parameters * c.theta_scale)
+        ids = {'end_effector': self.scene.end_effector_id, 'target': self.scene.target_id}
+        if c.render:
+            self.renderer = StereoRenderer(self.camera.rig, supersample=c.supersample,
+                                           background_seed=c.seed, background_noise=0.0)
+            self.tracker = StereoTracker(ids)
+        self.rng = np.random.default_rng(c.seed)
+        self.pending = deque()
+        self.log = LoopLog()
+
+    def markers(self, t):
+        """Return {role: Marker} at sim time ``t`` (the arm's true state)."""
+        return {'end_effector': self.scene.end_effector_marker(self.sim.arm, self.sim.q),
+                'target': self.scene.target_marker(t)}
+
+    def _corners(self, markers):
+        """Return {role: (left, right)} undistorted corner pixels, rendered or exact."""
+        rig, c = self.camera.rig, self.config
+        if c.render:
+            left, right, _ = self.renderer.render(list(markers.values()))
+            found, _ = self.tracker.process(left, right, rig.left, rig.right)
+            return found
+        out = {}
+        for role, m in markers.items():
+            pts = m.corners()
+            uv = [rig.left.project(pts, distort=False),
+                  rig.right.project(rig.to_right(pts), distort=False)]
+            if c.pixel_noise > 0:
+                uv = [x + self.rng.normal(0, c.pixel_noise, x.shape) for x in uv]
+            if all(cam.in_image(x).all() for cam, x in zip((rig.left, rig.right), uv)):
+                out[role] = tuple(uv)
+        return out
+
+    def _frame(self, t):
+        """Expose a frame at ``t``: queue what the pipeline will deliver, log the truth."""
+        markers = self.markers(t)
+        found = self._corners(markers)
+        origin = self.camera.origin_in_left
+        for role in ROLES:
+            if role not in found:
+                continue
+            try:
+                pose = self.camera.visual_pose(*found[role])
+                J = self.camera.jacobian(pose, 'exact') if role == 'end_effector' else None
+            except (ValueError, SingularConfigurationError):
+                continue
+            self.pending.append((t + self.config.latency_s, role, t, pose, J))
+        truth = {r: self.camera.visual_pose_of_corners(m.corners() - origin)
+                 for r, m in markers.items()}
+        e = truth['end_effector'].position - truth['target'].position - \
+            self.servo.settings.offset_px
+        e_w = log_so3(truth['end_effector'].rotation @ truth['target'].rotation.T)
+        R_g, t_g = goal_pose(self.camera, markers['target'], self.servo.settings.offset_px)
+        ee = markers['end_effector']
+        self.log.frame_t.append(t)
+        self.log.visual_error.append(np.concatenate([e, e_w]))
+        self.log.cartesian_error.append(np.concatenate([ee.t - t_g,
+                                                        log_so3(ee.R @ R_g.T)]))
+        self.log.detected.append([r in found for r in ROLES])
+
+    def _deliver(self, t):
+        while self.pending and self.pending[0][0] <= t + 1e-12:
+            _, role, stamp, pose, J = self.pending.popleft()
+            if role == 'end_effector':
+                self.servo.observe_end_effector(stamp, pose.position, pose.rotation, J)
+            else:
+                self.servo.observe_target(stamp, pose.position, pose.rotation)
+
+    def run(self, progress=None):
+        """Run ``config.seconds``; return the finished :class:`LoopLog`."""
+        c, sim, log = self.config, self.sim, self.log
+        wall = time.perf_counter()
+        steps = int(round(c.seconds * c.sim_rate_hz))
+        control_every = max(1, int(round(c.sim_rate_hz / c.control_rate_hz)))
+        frame_period = 1.0 / c.camera_rate_hz
+        next_frame = 0.0
+        for k in range(steps):
+            t = k / c.sim_rate_hz
+            if t >= next_frame - 1e-12:
+                self._frame(t)
+                next_frame += frame_period
+                if progress is not None:
+                    progress(self, t)
+            self._deliver(t)
+            if k % control_every == 0:
+                cmd = self.servo.tick(t, sim.q, sim.dq)
+                (sim.set_velocity if c.mode == 'velocity' else sim.set_torque)(cmd.values)
+                log.t.append(t)
+                log.command.append(cmd.values)
+                log.reference.append(np.full(6, np.nan) if cmd.dq_r is None else cmd.dq_r)
+                log.q.append(sim.q.copy())
+                log.dq.append(sim.dq.copy())
+                log.state.append(cmd.state)
+                log.condition.append(cmd.condition)
+            sim.step()
+        log.wall_s = time.perf_counter() - wall
+        return log.finish()
+
+
+def summary(log, settle_from=None):
+    """
+    Return the figures of a run: final and RMS errors, time to converge, holds.
+
+    Errors are the true ones (exact corners): position |dX_s| in px, orientation the angle of
+    R_s R_sd^T in degrees, Cartesian in mm and degrees. ``settle_from`` (s) starts the RMS
+    window (default: the last 2 s).
+    """
+    px = np.linalg.norm(log.visual_error[:, :3], axis=1)
+    deg = np.degrees(np.linalg.norm(log.visual_error[:, 3:], axis=1))
+    inside = (px < POSITION_TOLERANCE_PX) & (deg < ORIENTATION_TOLERANCE_DEG)
+    # converged at the first frame from which the run stays inside the tolerances
+    outside = np.flatnonzero(~inside)
+    if not inside[-1]:
+        t_conv = math.nan
+    elif outside.size == 0:
+        t_conv = float(log.frame_t[0])
+    else:
+        t_conv = float(log.frame_t[outside[-1] + 1])
+    start = log.frame_t[-1] - 2.0 if settle_from is None else settle_from
+    window = log.frame_t >= start
+    cart = log.cartesian_error
+    holds = sum(1 for s in log.state if s != 'servoing')
+    return {
+        'final_position_px': float(px[-1]), 'final_orientation_deg': float(deg[-1]),
+        'initial_position_px': float(px[0]), 'initial_orientation_deg': float(deg[0]),
+        'converged_s': t_conv,
+        'rms_position_px': float(np.sqrt(np.mean(px[window] ** 2))),
+        'rms_orientation_deg': float(np.sqrt(np.mean(deg[window] ** 2))),
+        'final_cartesian_mm': float(np.linalg.norm(cart[-1, :3]) * 1e3),
+        'final_cartesian_deg': float(np.degrees(np.linalg.norm(cart[-1, 3:]))),
+        'max_joint_speed': float(np.abs(log.dq).max()),
+        'hold_ticks': holds, 'ticks': len(log.state),
+        'detection_rate': float(log.detected.all(axis=1).mean()),
+        'real_time_factor': float(log.t[-1] / log.wall_s) if log.wall_s > 0 else math.nan}
+
+
+def moving_path(scene):
+    """Return the scene with its lissajous target path switched on (Fig. 6 style)."""
+    p = scene.target_path
+    return scene.with_target_path(TargetPath('lissajous', p.amplitude, p.rotation_amplitude,
+                                             p.period_s, p.start_s))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity')
+    parser.add_argument('--seconds', type=float, default=10.0)
+    parser.add_argument('--no-render', action='store_true')
+    parser.add_argument('--moving', action='store_true', help='target on its scene path')
+    parser.add_argument('--payload', type=float, default=0.0, help='unknown payload (kg)')
+    parser.add_argument('--theta-scale', type=float, default=1.0)
+    parser.add_argument('--gamma', type=float, default=0.0)
+    args = parser.parse_args(argv)
+    scene = load_scene()
+    if args.moving:
+        scene = moving_path(scene)
+    settings = ServoSettings(gains={'gamma': args.gamma})
+    config = LoopConfig(mode=args.mode, seconds=args.seconds, render=not args.no_render,
+                        payload=(args.payload, [0.0, 0.0, 0.05]) if args.payload else None,
+                        theta_scale=args.theta_scale, settings=settings)
+    log = ClosedLoop(config, scene).run()
+    for key, value in summary(log).items():
+        print(f'{key:24s} {value:.4g}' if isinstance(value, float) else f'{key:24s} {value}')
+
+
+if __name__ == '__main__':
+    main()

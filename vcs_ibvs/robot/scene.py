@@ -1,0 +1,166 @@
+"""
+The simulated work cell: where the UR5 stands in front of the rig, its tool marker, the target.
+
+A scene file (``config/sim_scene.yaml``) gives the rig file, the robot base pose in the left
+camera frame (p_left = R p_base + t), the end-effector marker (ArUco id, side, pose in
+``tool0``), the target marker (id, side, pose in the left camera frame) and how the target
+moves: ``static``, a scripted ``lissajous`` path (Fig. 6 style), or a ``recorded`` list of
+poses (e.g. a bag's ground truth, looped). The controller takes from it only what a real cell's
+calibration gives: the base rotation and the marker's mounting on the tool.
+"""
+
+from dataclasses import dataclass
+import os
+
+import numpy as np
+from vcs_ibvs.core.rig import load_yaml, require
+from vcs_ibvs.core.rotations import exp_so3
+from vcs_ibvs.core.validation import as_array, as_rotation
+from vcs_ibvs.resources import config_path
+from vcs_ibvs.robot.ur5 import UR5Model
+from vcs_ibvs.vision.render import Marker
+
+PATH_KINDS = ('static', 'lissajous', 'recorded')
+
+
+@dataclass(frozen=True)
+class TargetPath:
+    """
+    How the target moves about its configured pose ``(R0, t0)`` (left camera frame).
+
+    ``lissajous``: t = t0 + amplitude * [sin(w s), sin(2 w s), sin(w s)], s = time - start_s,
+    w = 2 pi / period_s, and R = exp(rotation_amplitude * sin(w s)) R0 (rad, left frame);
+    before ``start_s`` the target is still. ``recorded``: ``poses`` is a list of (time s, R, t)
+    played from its first time on, looped.
+    """
+
+    kind: str = 'static'
+    amplitude: tuple = (0.0, 0.0, 0.0)
+    rotation_amplitude: tuple = (0.0, 0.0, 0.0)
+    period_s: float = 10.0
+    start_s: float = 0.0
+    poses: tuple = ()
+
+    def __post_init__(self):
+        if self.kind not in PATH_KINDS:
+            raise ValueError(f'target path kind {self.kind!r} not in {PATH_KINDS}')
+        if not self.period_s > 0:
+            raise ValueError('target path period_s must be positive')
+        if self.kind == 'recorded' and len(self.poses) < 1:
+            raise ValueError('a recorded target path needs at least one pose')
+
+    def pose(self, R0, t0, time):
+        """Return (R, t) of the target at ``time`` (s)."""
+        if self.kind == 'recorded':
+            times = np.array([p[0] for p in self.poses])
+            span = times[-1] - times[0]
+            s = times[0] + ((time - times[0]) % span if span > 0 else 0.0)
+            k = int(np.clip(np.searchsorted(times, s, side='right') - 1, 0, len(times) - 1))
+            return np.asarray(self.poses[k][1], float), np.asarray(self.poses[k][2], float)
+        s = max(0.0, time - self.start_s)
+        if self.kind == 'static' or s == 0.0:
+            return R0, t0
+        w = 2 * np.pi / self.period_s
+        shape = np.sin(np.array([w * s, 2 * w * s, w * s]))
+        return (exp_so3(np.asarray(self.rotation_amplitude) * np.sin(w * s)) @ R0,
+                t0 + np.asarray(self.amplitude) * shape)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """The work cell: rig file, base pose, marker ids/sides, tool mounting, target and q0."""
+
+    rig_file: str
+    base_R: np.ndarray            # robot base orientation in the left camera frame
+    base_t: np.ndarray            # robot base origin in the left camera frame (m)
+    end_effector_id: int
+    end_effector_side: float
+    marker_in_tool0: np.ndarray   # 4x4
+    target_id: int
+    target_side: float
+    target_R: np.ndarray
+    target_t: np.ndarray
+    target_path: TargetPath
+    initial_positions: np.ndarray
+    desired_offset_px: np.ndarray
+
+    def robot(self, payload=None):
+        """Return a :class:`UR5Model` with this scene's marker frame (and a payload)."""
+        return UR5Model(self.marker_in_tool0, payload=payload)
+
+    def end_effector_marker(self, robot, q):
+        """Return the tool marker at joint positions ``q`` as a :class:`Marker` (left frame)."""
+        R, p = robot.marker_pose(q)
+        return Marker(self.end_effector_id, self.end_effector_side, self.base_R @ R,
+                      self.base_R @ p + self.base_t)
+
+    def target_marker(self, time):
+        """Return the target marker at ``time`` (s) as a :class:`Marker` (left frame)."""
+        R, t = self.target_path.pose(self.target_R, self.target_t, time)
+        return Marker(self.target_id, self.target_side, R, t)
+
+    def with_target_path(self, path):
+        """Return a copy of the scene with another :class:`TargetPath`."""
+        return Scene(**{**self.__dict__, 'target_path': path})
+
+
+def _transform(block, source):
+    R = as_rotation(require(block, 'R', source), f'{source}.R')
+    t = as_array(require(block, 't', source), (3,), f'{source}.t')
+    return R, t
+
+
+def _marker(block, source):
+    marker_id = int(require(block, 'marker_id', source))
+    side = float(require(block, 'side', source))
+    if marker_id < 0 or not side > 0:
+        raise ValueError(f'{source}: marker_id must be >= 0 and side > 0')
+    return marker_id, side
+
+
+def _path(block, source):
+    if block is None:
+        return TargetPath()
+    kind = require(block, 'kind', source)
+    if kind == 'recorded':
+        poses = tuple((float(p['time']), as_rotation(p['R'], f'{source}.poses.R'),
+                       as_array(p['t'], (3,), f'{source}.poses.t'))
+                      for p in require(block, 'poses', source))
+        return TargetPath(kind=kind, poses=poses)
+    return TargetPath(kind=kind,
+                      amplitude=tuple(as_array(block.get('amplitude', [0.0] * 3), (3,),
+                                               f'{source}.amplitude')),
+                      rotation_amplitude=tuple(np.radians(as_array(
+                          block.get('rotation_amplitude_deg', [0.0] * 3), (3,),
+                          f'{source}.rotation_amplitude_deg'))),
+                      period_s=float(block.get('period_s', 10.0)),
+                      start_s=float(block.get('start_s', 0.0)))
+
+
+def load_scene(path=None):
+    """Load a scene file (default: the shipped config/sim_scene.yaml); errors name the key."""
+    path = path or config_path('sim_scene.yaml')
+    data = load_yaml(path)
+    base_R, base_t = _transform(require(data, 'robot_base_in_left', path),
+                                f'{path} [robot_base_in_left]')
+    ee = require(data, 'end_effector', path)
+    ee_id, ee_side = _marker(ee, f'{path} [end_effector]')
+    R_m, t_m = _transform(require(ee, 'in_tool0', f'{path} [end_effector]'),
+                          f'{path} [end_effector.in_tool0]')
+    target = require(data, 'target', path)
+    target_id, target_side = _marker(target, f'{path} [target]')
+    if target_id == ee_id:
+        raise ValueError(f'{path}: the target and the end effector share marker id {ee_id}')
+    target_R, target_t = _transform(target, f'{path} [target]')
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_m, t_m
+    rig = require(data, 'rig', path)
+    return Scene(rig_file=os.path.join(os.path.dirname(os.path.abspath(path)), rig),
+                 base_R=base_R, base_t=base_t, end_effector_id=ee_id,
+                 end_effector_side=ee_side, marker_in_tool0=T, target_id=target_id,
+                 target_side=target_side, target_R=target_R, target_t=target_t,
+                 target_path=_path(target.get('path'), f'{path} [target.path]'),
+                 initial_positions=as_array(require(data, 'initial_positions', path), (6,),
+                                            'initial_positions'),
+                 desired_offset_px=as_array(require(data, 'desired_offset_px', path), (3,),
+                                            'desired_offset_px'))
