@@ -66,3 +66,15 @@ def test_bad_commands_are_refused():
     sim.set_torque([1e6] * 6)
     sim.step()
     assert np.all(sim.tau <= sim.arm.effort_limit)
+
+
+def test_gravity_compensating_robot_holds_itself_but_not_an_unknown_payload():
+    sim = ArmSim(Q0, ArmSimConfig(coulomb=0.0, gravity_compensation=True))
+    sim.set_torque(np.zeros(6))
+    sim.advance(0.5)
+    assert np.abs(sim.q - Q0).max() < 1e-9
+    sim = ArmSim(Q0, ArmSimConfig(coulomb=0.0, gravity_compensation=True,
+                                  payload=(1.5, [0.0, 0.0, 0.05])))
+    sim.set_torque(np.zeros(6))
+    sim.advance(0.5)
+    assert np.abs(sim.q - Q0).max() > 1e-3

@@ -14,8 +14,9 @@ def scene():
     return load_scene()
 
 
-def make(scene, mode='velocity', **settings):
-    loop = ClosedLoop(LoopConfig(mode=mode, render=False,
+def make(scene, mode='velocity', gravity_compensation=True, theta_scale=1.0, **settings):
+    loop = ClosedLoop(LoopConfig(mode=mode, render=False, theta_scale=theta_scale,
+                                 gravity_compensation=gravity_compensation,
                                  settings=ServoSettings(**settings)), scene)
     return loop
 
@@ -56,7 +57,7 @@ def test_the_first_command_points_down_the_error(scene):
 
 @pytest.mark.parametrize('mode', ['velocity', 'torque'])
 def test_holds_with_a_reason(scene, mode):
-    loop = make(scene, mode)
+    loop = make(scene, mode, gravity_compensation=False)
     servo, q = loop.servo, loop.sim.q
     cmd = servo.tick(0.0, q, np.zeros(6))
     assert cmd.state == 'waiting' and 'end_effector and target' in cmd.reason
@@ -76,6 +77,14 @@ def test_holds_with_a_reason(scene, mode):
         gravity = loop.robot.gravity(q)
         assert np.allclose(servo.tick(0.23, q, np.zeros(6)).values, gravity)
         assert np.allclose(cmd.values, gravity)  # invalid q: the last valid one is used
+
+
+def test_torque_hold_leaves_gravity_to_a_robot_that_compensates_it(scene):
+    loop = make(scene, 'torque', theta_scale=0.8)  # the law believes 80 % of the masses
+    q = loop.sim.q
+    cmd = loop.servo.tick(0.0, q, np.zeros(6))
+    assert cmd.state == 'waiting'
+    assert np.allclose(cmd.values, -0.2 * loop.robot.gravity(q))  # its estimate - the robot's
 
 
 def test_bad_visual_data_is_refused(scene):
@@ -141,7 +150,7 @@ def test_velocity_limit_keeps_the_direction_and_torque_is_clipped(scene):
     loop.servo.tick(0.0, q, np.zeros(6))
     cmd = loop.servo.tick(0.002, q, np.zeros(6))
     assert 'velocity' in cmd.limited and np.abs(cmd.values).max() == pytest.approx(0.05)
-    loop = make(scene, 'torque', max_torque=1.0)
+    loop = make(scene, 'torque', gravity_compensation=False, max_torque=1.0)
     feed(loop, 0.0)
     cmd = loop.servo.tick(0.0, q, np.zeros(6))
     assert 'torque' in cmd.limited and np.abs(cmd.values).max() == pytest.approx(1.0)

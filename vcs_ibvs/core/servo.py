@@ -11,11 +11,12 @@ Supervisor: every tick it checks what a controller must not trust, and holds whe
 no or stale visual data (older than ``stale_s`` at the tick), non-finite poses, Jacobians or
 joint states, J_s's condition number past ``condition_stop`` (slowing down linearly from
 ``condition_slowdown``), joints at their position limits. Hold is zero velocity reached at the
-acceleration limit (velocity mode) or gravity compensation plus damping (torque mode). The
+acceleration limit (velocity mode) or gravity compensation plus damping (torque mode; only the
+part the robot does not add itself with ``robot_gravity_compensation``). The
 joint velocity reference is scaled (direction kept) to the velocity limits and rate-limited to
 the acceleration limits; torques are clipped to the torque limits. No non-finite command
 leaves :meth:`VisualServo.tick`. The robot model is duck-typed: ``jacobian(q)``,
-``regressor(q, dq, dq_r, ddq_r)``, ``parameters``, ``lower``/``upper``.
+``regressor(q, dq, dq_r, ddq_r)``, ``gravity(q)``, ``parameters``, ``lower``/``upper``.
 """
 
 from dataclasses import dataclass, field
@@ -52,6 +53,9 @@ class ServoSettings:
     joint_limit_margin: float = 0.02    # rad
     hold_damping: object = 20.0         # N m s / rad in the torque-mode hold
     predict: bool = True                # carry the visual error forward by J_s dq over the age
+    # the robot adds its own model's gravity torque to torque commands (a UR does): send the
+    # law's torque minus model.gravity(q)
+    robot_gravity_compensation: bool = False
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -186,9 +190,9 @@ class VisualServo:
         if s.mode == 'velocity':
             values = dq_r
         else:
-            out = self.law.torque(q, dq, dq_r, cond)
-            values = np.clip(out.tau, -s.max_torque, s.max_torque)
-            if np.any(np.abs(out.tau) > s.max_torque):
+            tau = self.law.torque(q, dq, dq_r, cond).tau - self._robot_gravity(q)
+            values = np.clip(tau, -s.max_torque, s.max_torque)
+            if np.any(np.abs(tau) > s.max_torque):
                 limited += ('torque',)
         if not np.all(np.isfinite(values)):
             return self._hold(t, q, dq, 'hold', 'the law returned a non-finite command',
@@ -251,12 +255,19 @@ class VisualServo:
             else:
                 zero = np.zeros(6)
                 values = self.model.regressor(q_hold, zero, zero, zero) @ self.law.theta
+                values = values - self._robot_gravity(q_hold)
                 if dq is not None:
                     values = values - s.hold_damping * dq
                 values = np.clip(values, -s.max_torque, s.max_torque)
             if not np.all(np.isfinite(values)):
                 values = np.zeros(6)
         return self._emit(t, state, reason, values, condition=condition)
+
+    def _robot_gravity(self, q):
+        """Return what the robot adds to a torque command itself (zero unless configured)."""
+        if self.settings.robot_gravity_compensation:
+            return self.model.gravity(q)
+        return np.zeros(6)
 
     def _emit(self, t, state, reason, values, **extra):
         self.state, self.last_t, self.last_values = state, t, values

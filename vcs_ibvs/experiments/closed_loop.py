@@ -44,10 +44,11 @@ class LoopConfig:
     camera_rate_hz: float = 30.0
     latency_s: float = 0.03
     render: bool = True
-    supersample: int = 2
+    supersample: int = 3
     pixel_noise: float = 0.0          # px, only without rendering
     payload: tuple = None             # (kg, com) on the simulated arm, unknown to the law
     theta_scale: float = 1.0          # the law's nominal parameters = true ones x this
+    gravity_compensation: bool = True  # the arm adds its own gravity model (a UR does)
     settings: ServoSettings = field(default_factory=ServoSettings)
     seed: int = 0
 
@@ -106,11 +107,12 @@ class ClosedLoop:
         self.scene = scene or load_scene()
         self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
         self.sim = ArmSim(self.scene.initial_positions,
-                          ArmSimConfig(rate_hz=c.sim_rate_hz, payload=c.payload),
+                          ArmSimConfig(rate_hz=c.sim_rate_hz, payload=c.payload,
+                                       gravity_compensation=c.gravity_compensation),
                           self.scene.marker_in_tool0)
         self.robot = self.scene.robot()  # nominal: what the controller knows
-        settings = replace(c.settings, mode=c.mode,
-                           offset_px=self.scene.desired_offset_px)
+        settings = replace(c.settings, mode=c.mode, offset_px=self.scene.desired_offset_px,
+                           robot_gravity_compensation=c.gravity_compensation)
         self.servo = VisualServo(self.robot, self.scene.base_R, settings,
                                  theta0=self.robot.parameters * c.theta_scale)
         ids = {'end_effector': self.scene.end_effector_id, 'target': self.scene.target_id}

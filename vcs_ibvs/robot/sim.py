@@ -4,9 +4,11 @@ An arm simulator: UR5 forward dynamics stepped at a fixed rate, in torque or vel
 Torque mode applies the commanded joint torques (clipped to the effort limits) and viscous
 friction through ABA, then Coulomb friction as a velocity-level stick-slip step, both less
 the fraction the robot's own controller compensates (``friction_compensation``, as a UR's
-directTorque does). Velocity mode approximates a UR's own joint-velocity loop: the joint
-acceleration follows ``velocity_gain (dq_cmd - dq)``, limited to
-``acceleration_limit``, the inner loop compensating the arm's own dynamics and friction.
+directTorque does); with ``gravity_compensation`` the gravity torque of the robot's own model
+is added to the command (a UR adds it; an unknown payload is not in it). Velocity mode
+approximates a UR's own joint-velocity loop: the joint acceleration follows
+``velocity_gain (dq_cmd - dq)``, limited to ``acceleration_limit``, the inner loop
+compensating the arm's own dynamics and friction.
 Semi-implicit Euler integration; joints stop at their position limits. The arm may carry a
 payload its controller does not know (``ArmSimConfig.payload``). ``step()`` is deterministic.
 """
@@ -33,6 +35,9 @@ class ArmSimConfig:
     # fractions (viscous, Coulomb) of its friction that the robot's own controller cancels in
     # torque mode, as a UR does under directTorque (ur_rtde's default scales are about these)
     friction_compensation: tuple = (0.9, 0.8)
+    # torque mode adds the gravity torque of the robot's own model (without the unknown
+    # payload), as a UR does: commands are then torques on top of gravity compensation
+    gravity_compensation: bool = False
 
 
 class ArmSim:
@@ -43,6 +48,7 @@ class ArmSim:
         if not self.config.rate_hz > 0:
             raise ValueError('rate_hz must be positive')
         self.arm = UR5Model(marker_in_tool0, payload=self.config.payload)
+        self.own_model = UR5Model(marker_in_tool0) if self.config.gravity_compensation else None
         self.dt = 1.0 / self.config.rate_hz
         self.q = np.array(q0, float)
         if self.q.shape != (6,) or not np.all(np.isfinite(self.q)):
@@ -85,7 +91,10 @@ class ArmSim:
         """Advance one period."""
         c, arm = self.config, self.arm
         if self.mode == 'torque':
-            self.tau = np.clip(self.command, -arm.effort_limit, arm.effort_limit)
+            command = self.command
+            if self.own_model is not None:
+                command = command + self.own_model.gravity(self.q)
+            self.tau = np.clip(command, -arm.effort_limit, arm.effort_limit)
             ddq = arm.forward_dynamics(self.q, self.dq, self.tau - self.residual[0] * self.dq)
             dq = self._coulomb(self.dq + ddq * self.dt)
         else:

@@ -103,9 +103,13 @@ class StereoRenderer:
         background = cv2.resize(low, canvas, interpolation=cv2.INTER_CUBIC)
         if self.background_noise > 0:
             background += rng.normal(0, self.background_noise, (canvas[1], canvas[0]))
+        background = np.clip(background, 0, 255).astype(np.float32)
+        # the background as the sensor sees it: markers only change a rectangle of it
+        sensor = cv2.resize(cv2.remap(background, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_REPLICATE),
+                            (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         return {'camera': cam, 'pad': pad, 'canvas': canvas, 'map_x': maps[..., 0],
-                'map_y': maps[..., 1],
-                'background': np.clip(background, 0, 255).astype(np.float32)}
+                'map_y': maps[..., 1], 'background': background, 'sensor_background': sensor}
 
     def texture(self, marker_id):
         """Return the marker image (float32) with its quiet zone, its size and border (px)."""
@@ -133,11 +137,19 @@ class StereoRenderer:
         return images['left'], images['right'], truth
 
     def _render_side(self, side, markers, effects, rng, truth):
+        """
+        Render one camera: only the sensor rectangle around the markers is recomputed.
+
+        The background's sensor image is fixed, so the markers are warped into the part of the
+        supersampled canvas that this rectangle's lookup maps read, and only that part is
+        remapped and area-averaged (same pixels as a full render, at a fraction of the cost).
+        """
         setup = self._cameras[side]
         cam, pad, s = setup['camera'], setup['pad'], self.supersample
-        canvas = setup['background'].copy()  # float32
+        image = setup['sensor_background'].copy()
         views = [(m, m.corners() if side == 'left' else self.rig.to_right(m.corners()))
                  for m in markers]
+        placed, boxes = [], []
         for marker, pts in sorted(views, key=lambda v: -v[1][:, 2].mean()):  # far ones first
             if np.any(pts[:, 2] <= 0.05):
                 continue
@@ -145,28 +157,31 @@ class StereoRenderer:
             scale = (inner + 2 * m) / inner  # the textured square includes the quiet zone
             center = pts.mean(axis=0)
             outer = center + (pts - center) * scale
-            uv = cam.project(outer, distort=False)
-            dst = ((uv + pad + 0.5) * s - 0.5).astype(np.float32)
-            n = tex.shape[0]
-            src = np.array([[-0.5, -0.5], [n - 0.5, -0.5], [n - 0.5, n - 0.5], [-0.5, n - 0.5]],
-                           np.float32)
-            # warp only inside the marker's bounding box: the rest of the canvas is untouched
-            w, h = setup['canvas']
-            x0, y0 = np.clip(np.floor(dst.min(axis=0)).astype(int) - 2, 0, [w, h])
-            x1, y1 = np.clip(np.ceil(dst.max(axis=0)).astype(int) + 3, 0, [w, h])
-            if x1 <= x0 or y1 <= y0:
-                continue
-            H = cv2.getPerspectiveTransform(src, dst - np.float32([x0, y0]))
-            size = (int(x1 - x0), int(y1 - y0))
-            warped = cv2.warpPerspective(tex, H, size, flags=cv2.INTER_LINEAR)
-            mask = cv2.warpPerspective(np.ones_like(tex), H, size, flags=cv2.INTER_LINEAR)
-            roi = canvas[y0:y1, x0:x1]
-            roi *= 1 - mask
-            roi += warped
+            dst = ((cam.project(outer, distort=False) + pad + 0.5) * s - 0.5).astype(np.float32)
+            placed.append((tex, dst))
+            boxes.append(cam.project(_edge_points(outer), distort=True))
             truth.setdefault(marker.marker_id, {})[side] = cam.project(pts, distort=True)
-        image = cv2.remap(canvas, setup['map_x'], setup['map_y'],
-                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        image = cv2.resize(image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+        if not placed:
+            return self._effects(image, side, effects, rng)
+        seen = np.concatenate(boxes)
+        bx0, by0 = np.clip(np.floor(seen.min(axis=0)).astype(int) - 3, 0,
+                           [cam.width, cam.height])
+        bx1, by1 = np.clip(np.ceil(seen.max(axis=0)).astype(int) + 4, 0,
+                           [cam.width, cam.height])
+        if bx1 <= bx0 or by1 <= by0:
+            return self._effects(image, side, effects, rng)
+        map_x = setup['map_x'][by0 * s:by1 * s, bx0 * s:bx1 * s]
+        map_y = setup['map_y'][by0 * s:by1 * s, bx0 * s:bx1 * s]
+        w, h = setup['canvas']
+        cx0, cy0 = (max(0, int(np.floor(v.min())) - 2) for v in (map_x, map_y))
+        cx1, cy1 = (min(n, int(np.ceil(v.max())) + 3) for v, n in ((map_x, w), (map_y, h)))
+        canvas = setup['background'][cy0:cy1, cx0:cx1].copy()
+        for tex, dst in placed:
+            _paste(canvas, tex, dst - np.float32([cx0, cy0]))
+        roi = cv2.remap(canvas, map_x - np.float32(cx0), map_y - np.float32(cy0),
+                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        image[by0:by1, bx0:bx1] = cv2.resize(roi, (int(bx1 - bx0), int(by1 - by0)),
+                                             interpolation=cv2.INTER_AREA)
         return self._effects(image, side, effects, rng)
 
     @staticmethod
@@ -190,6 +205,31 @@ class StereoRenderer:
                 x0, y0, x1, y1 = (int(v) for v in box[1:])
                 image[y0:y1, x0:x1] = 90.0
         return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def _edge_points(square, per_edge=16):
+    """Return points along the four edges of a 3-D quad (distortion bends its image edges)."""
+    a = np.linspace(0.0, 1.0, per_edge, endpoint=False)[:, None, None]
+    return (square + a * (np.roll(square, -1, axis=0) - square)).reshape(-1, 3)
+
+
+def _paste(canvas, tex, dst):
+    """Warp ``tex`` onto ``canvas`` (in place) with its corners at ``dst``, inside their box."""
+    n = tex.shape[0]
+    src = np.array([[-0.5, -0.5], [n - 0.5, -0.5], [n - 0.5, n - 0.5], [-0.5, n - 0.5]],
+                   np.float32)
+    h, w = canvas.shape
+    x0, y0 = np.clip(np.floor(dst.min(axis=0)).astype(int) - 2, 0, [w, h])
+    x1, y1 = np.clip(np.ceil(dst.max(axis=0)).astype(int) + 3, 0, [w, h])
+    if x1 <= x0 or y1 <= y0:
+        return
+    H = cv2.getPerspectiveTransform(src, (dst - np.float32([x0, y0])).astype(np.float32))
+    size = (int(x1 - x0), int(y1 - y0))
+    warped = cv2.warpPerspective(tex, H, size, flags=cv2.INTER_LINEAR)
+    mask = cv2.warpPerspective(np.ones_like(tex), H, size, flags=cv2.INTER_LINEAR)
+    roi = canvas[y0:y1, x0:x1]
+    roi *= 1 - mask
+    roi += warped
 
 
 def _bilinear(table, rows, cols):
