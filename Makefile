@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROS_ENV := AMENT_PREFIX_PATH=$(abspath $(VENV)) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} \
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
-.PHONY: all venv demo test bench lint clean
+.PHONY: all venv demo paper test bench lint clean
 
 all: test
 
@@ -21,7 +21,10 @@ $(STAMP): requirements.txt setup.py package.xml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.demo
+	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.demo $(DEMO_ARGS)
+
+paper: $(STAMP)
+	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.paper_demo
 
 test: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q

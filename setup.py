@@ -46,6 +46,10 @@ setup(
             'bag_record = vcs_ibvs.nodes.bag_record:main',
             'bag_info = vcs_ibvs.nodes.bag_info:main',
             'vcs_ibvs_demo = vcs_ibvs.experiments.demo:main',
+            'vcs_ibvs_sim = vcs_ibvs.nodes.sim_bringup:main',
+            'ur_driver = vcs_ibvs.nodes.ur_driver:main',
+            'stereo_camera_sim = vcs_ibvs.nodes.stereo_camera_sim:main',
+            'visual_servo_controller = vcs_ibvs.nodes.visual_servo_controller:main',
         ],
     },
 )

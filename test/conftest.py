@@ -1,9 +1,10 @@
-"""Shared fixtures: the shipped rig files and random marker poses inside their workspace."""
+"""Shared fixtures: rig files, random marker poses in their workspace, UR stand-ins."""
 
 import os
 
 import numpy as np
 import pytest
+from standin import StandIn
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.pbvs import square_marker_model
 from vcs_ibvs.core.rotations import exp_so3
@@ -52,3 +53,16 @@ def valid_poses(camera, rng, count, spread=0.25, tilt=0.8, min_depth=0.05):
             continue
         poses.append((R, t))
     return poses
+
+
+@pytest.fixture
+def standin():
+    """Start stand-ins on demand; terminate all of them at teardown."""
+    started = []
+
+    def start(host, *args, cls=StandIn):
+        started.append(cls(host, *args))
+        return started[-1]
+    yield start
+    for s in started:
+        s.stop()

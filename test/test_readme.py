@@ -31,19 +31,28 @@ def test_two_command_setup_is_documented():
     assert 'make demo' in text and 'make test' in text and 'colcon build' in text
 
 
-def test_node_parameters_and_topics_are_documented():
+def test_node_parameters_topics_and_services_are_documented():
     from rclpy.parameter import Parameter
     from vcs_ibvs.nodes.inprocess import Harness
     from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
     from vcs_ibvs.nodes.sim_arm import SimArmNode
+    from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
+    from vcs_ibvs.nodes.ur_driver import URDriverNode
     from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
+    from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
     harness = Harness(
         lambda ctx, _: StereoTrackerNode(context=ctx),
         lambda ctx, _: StereoTrackerNode(context=ctx, parameter_overrides=[
             Parameter('image_transport', value='compressed')]),
         lambda ctx, _: VirtualCompositeNode(context=ctx, parameter_overrides=[
             Parameter('intrinsics_from_camera_info', value=True)]),
-        lambda ctx, _: SimArmNode(context=ctx))
+        lambda ctx, _: SimArmNode(context=ctx),
+        lambda ctx, _: StereoCameraSimNode(context=ctx),
+        lambda ctx, _: VisualServoControllerNode(context=ctx),
+        lambda ctx, _: VisualServoControllerNode(context=ctx, parameter_overrides=[
+            Parameter('mode', value='torque')]),
+        lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=[  # nothing listens there
+            Parameter('robot_ip', value='127.0.0.58')]))
     text = readme()
     try:
         for node in harness.nodes:
@@ -52,7 +61,11 @@ def test_node_parameters_and_topics_are_documented():
             topics = [e.topic_name for e in list(node.publishers) + list(node.subscriptions)
                       if not e.topic_name.startswith('/parameter_events')
                       and not e.topic_name.startswith('/rosout')]
-            missing = [p for p in params if f'`{p}`' not in text]
+            services = [node.resolve_service_name(v.srv_name) for v in node.services
+                        if 'parameter' not in v.srv_name.rsplit('/', 1)[-1]
+                        and not v.srv_name.endswith('/get_type_description')]
+            missing = [p for p in params if f'`{p}`' not in text and f'`{p}`,' not in text]
+            missing += [v for v in services if f'`{v}`' not in text]
             missing += [t for t in topics
                         if f'`{t}`' not in text and f'`{t.rsplit("/", 1)[0]}/<role>`' not in text]
             assert not missing, f'{node.get_name()}: undocumented {missing}'

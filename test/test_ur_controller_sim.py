@@ -7,22 +7,18 @@ an external timeout and prints one JSON line. Each stand-in serves its own 127.0
 
 import json
 import os
-import select
-import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
 import pytest
+from standin import StandIn
 from vcs_ibvs.robot import ur_controller_sim as ucs
 from vcs_ibvs.robot.control_script import Motion
 from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.robot.ur5 import UR5Model
-
-pytest.importorskip('rtde_control')
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 Q0 = (0.3, -1.2, 1.4, -1.6, -1.4, 0.5)
@@ -53,32 +49,8 @@ def out(**values):
 """
 
 
-class StandIn:
-    """A stand-in process on ``host``; ``run`` executes a client snippet against it."""
-
-    def __init__(self, host, *args):
-        self.host = host
-        self.log = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(
-            [sys.executable, '-m', 'vcs_ibvs.robot.ur_controller_sim', '--host', host, *args],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=self.log, text=True)
-        ready, _, _ = select.select([self.proc.stdout], [], [], 30)
-        line = self.proc.stdout.readline().strip() if ready else ''
-        if line != f'ready {host}':
-            self.stop()
-            raise RuntimeError(f'stand-in did not start: {line!r} {self.stderr()}')
-
-    def stderr(self):
-        """Return what the stand-in wrote to stderr."""
-        self.log.seek(0)
-        return self.log.read().decode(errors='replace')
-
-    def ctl(self, command):
-        """Send one control-interface command; return the reply (parsed for 'state')."""
-        with socket.create_connection((self.host, 30200), timeout=5) as s:
-            s.sendall((command + '\n').encode())
-            line = s.makefile().readline()
-        return json.loads(line) if command == 'state' else line.strip()
+class Client(StandIn):
+    """A stand-in whose ``run`` executes a client snippet against it."""
 
     def run(self, snippet, timeout=40):
         """Run ``snippet`` (after PRELUDE) in a client process; return its JSON line."""
@@ -88,35 +60,17 @@ class StandIn:
         assert lines, f'client failed ({done.returncode}): {done.stdout}\n{done.stderr}'
         return json.loads(lines[-1])
 
-    def stop(self):
-        """Terminate the stand-in (kill it if it does not exit); return its exit code."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        return self.proc.returncode
-
 
 @pytest.fixture
-def standin():
-    """Start stand-ins on demand; terminate all of them at teardown."""
-    started = []
-
-    def start(host, *args):
-        started.append(StandIn(host, *args))
-        return started[-1]
-    yield start
-    for s in started:
-        s.stop()
+def standin(standin):
+    """Start stand-ins that run client snippets (see standin.py)."""
+    return lambda host, *args: standin(host, *args, cls=Client)
 
 
 @pytest.fixture(scope='module')
 def eseries():
     """Share one PolyScope 5.11.1 stand-in among the tests that leave it running."""
-    s = StandIn('127.0.0.20', '--version', '5.11.1', '--q0', ','.join(map(str, Q0)))
+    s = Client('127.0.0.20', '--version', '5.11.1', '--q0', ','.join(map(str, Q0)))
     yield s
     s.stop()
 

@@ -152,6 +152,10 @@ class VisualServo:
 
     # -- the tick -----------------------------------------------------------------------
 
+    def hold(self, t, reason):
+        """Return a hold command at ``t`` without a fresh joint state (the last one is used)."""
+        return self._hold(t, self.last_q, None, 'hold', reason)
+
     def tick(self, t, q, dq):
         """Return the :class:`ServoCommand` at time ``t`` (s) for joint state (q, dq)."""
         s = self.settings

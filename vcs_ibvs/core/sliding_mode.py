@@ -31,14 +31,17 @@ class SlidingModeGains:
     """Gains of eq. (17)-(20): diagonal K_p, K_1, K_2, K_d (scalar or 6), kappa, Gamma."""
 
     K_p: object = 2.0
-    K_1: object = 0.5
-    K_2: object = 0.05
-    # about 120/s times diag M(q) of a UR5: K_d dt / M_ii must stay well below 2 (discrete
-    # stability at the control period dt; the wrist_3 link has M_66 = 0.017 kg m^2)
-    K_d: object = (100.0, 200.0, 100.0, 30.0, 30.0, 2.5)
+    K_1: object = 1.0
+    K_2: object = 1.0
+    # about 35/s times diag M(q) of a UR5 (the wrist_3 link has M_66 = 0.017 kg m^2): stiff
+    # enough to beat the friction left over, soft enough for a 500 Hz loop whose commands
+    # arrive up to 8 ms late (test_closed_loop checks 4 ms, the README's sweep 0 to 8 ms)
+    K_d: object = (30.0, 60.0, 30.0, 8.0, 8.0, 1.0)
     kappa: float = 4.0
     gamma: object = 0.0   # scalar or per-parameter adaptation gain (0: no adaptation)
-    sign_epsilon: float = 0.0   # > 0: tanh(x / epsilon) instead of sign(x)
+    # > 0: tanh(x / epsilon) instead of sign(x); the boundary layer also keeps the K_2 term
+    # from chattering against the arm's stick-slip friction
+    sign_epsilon: float = 0.5
     ddq_filter: float = 0.2     # s-free blend of the new ddq_r difference (1: unfiltered)
     damping_condition: float = 100.0   # J_s condition number where damping starts
 

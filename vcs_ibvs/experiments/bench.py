@@ -122,6 +122,39 @@ def perception_stages(rig_file):
     }
 
 
+def closed_loop_figures(seconds=3.0):
+    """
+    Return the controller's tick times per mode and the lockstep loop's real-time factors.
+
+    Ticks are timed inside a lockstep run (exact corners, so the law sees the states of a
+    real approach), against the 2 ms period of a 500 Hz e-Series RTDE loop.
+    """
+    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig
+    out = {}
+    for mode in ('velocity', 'torque'):
+        loop = ClosedLoop(LoopConfig(mode=mode, seconds=seconds, render=False))
+        tick, times = loop.servo.tick, []
+
+        def timed(*args, tick=tick, times=times):
+            t0 = time.perf_counter()
+            cmd = tick(*args)
+            times.append(time.perf_counter() - t0)
+            return cmd
+        loop.servo.tick = timed
+        log = loop.run()
+        ms = np.array(times) * 1e3
+        out[f'controller tick, {mode} mode'] = {
+            'median_ms': float(np.median(ms)), 'p99_ms': float(np.percentile(ms, 99)),
+            'share_of_2ms_period_p99': float(np.percentile(ms, 99) / 2.0)}
+        if mode == 'velocity':
+            out['lockstep loop without rendering'] = {
+                'real_time_factor': float(log.t[-1] / log.wall_s)}
+    log = ClosedLoop(LoopConfig(seconds=seconds, render=True)).run()
+    out['lockstep loop with rendering and tracking (30 Hz)'] = {
+        'real_time_factor': float(log.t[-1] / log.wall_s)}
+    return out
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--repeat', type=int, default=200, help='batches per stage')
@@ -141,11 +174,19 @@ def main(argv=None):
         ratio = (f'{r["median_us"] / results[r["reference"]]["median_us"]:.2f}'
                  if r['reference'] else '-')
         print(f'{name:38s} {r["median_us"]:10.2f} {r["p90_us"]:10.2f} {ratio:>12s}')
+    loop = closed_loop_figures()
+    print()
+    for name, r in loop.items():
+        if 'median_ms' in r:
+            print(f'{name:38s} median {r["median_ms"]:.3f} ms, p99 {r["p99_ms"]:.3f} ms '
+                  f'({r["share_of_2ms_period_p99"] * 100:.0f} % of a 2 ms period)')
+        else:
+            print(f'{name:52s} real-time factor {r["real_time_factor"]:.2f}')
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump({'machine': platform.platform(), 'cpus': os.cpu_count(),
-                       'stages': results}, f, indent=2)
+                       'stages': results, 'closed_loop': loop}, f, indent=2)
         print(f'wrote {args.json}')
 
 

@@ -9,7 +9,8 @@ the composite camera turns them into visual poses and J_img, which reach the con
 corners replace rendering and tracking (optionally with pixel noise): the same loop, faster.
 
 Usage: ``python -m vcs_ibvs.experiments.closed_loop [--mode torque] [--seconds 10]``
-``[--no-render] [--moving] [--payload 1.5] [--theta-scale 0.8]``.
+``[--no-render] [--moving] [--payload 1.5] [--theta-scale 0.8] [--gamma 2]``
+``[--command-delay 0.004] [--settle-from S]``.
 """
 
 import argparse
@@ -43,6 +44,7 @@ class LoopConfig:
     control_rate_hz: float = 500.0
     camera_rate_hz: float = 30.0
     latency_s: float = 0.03
+    command_delay_s: float = 0.004    # controller tick -> the arm applies the command
     render: bool = True
     supersample: int = 3
     pixel_noise: float = 0.0          # px, only without rendering
@@ -190,6 +192,7 @@ class ClosedLoop:
         control_every = max(1, int(round(c.sim_rate_hz / c.control_rate_hz)))
         frame_period = 1.0 / c.camera_rate_hz
         next_frame = 0.0
+        commands = deque()
         for k in range(steps):
             t = k / c.sim_rate_hz
             if t >= next_frame - 1e-12:
@@ -200,7 +203,11 @@ class ClosedLoop:
             self._deliver(t)
             if k % control_every == 0:
                 cmd = self.servo.tick(t, sim.q, sim.dq)
-                (sim.set_velocity if c.mode == 'velocity' else sim.set_torque)(cmd.values)
+                commands.append((t + c.command_delay_s, cmd.values))
+            while commands and commands[0][0] <= t + 1e-12:
+                (sim.set_velocity if c.mode == 'velocity' else sim.set_torque)(
+                    commands.popleft()[1])
+            if k % control_every == 0:
                 log.t.append(t)
                 log.command.append(cmd.values)
                 log.reference.append(np.full(6, np.nan) if cmd.dq_r is None else cmd.dq_r)
@@ -218,8 +225,9 @@ def summary(log, settle_from=None):
     Return the figures of a run: final and RMS errors, time to converge, holds.
 
     Errors are the true ones (exact corners): position |dX_s| in px, orientation the angle of
-    R_s R_sd^T in degrees, Cartesian in mm and degrees. ``settle_from`` (s) starts the RMS
-    window (default: the last 2 s).
+    R_s R_sd^T in degrees, Cartesian in mm and degrees; ``rms_joint_surface`` is the RMS of
+    |S_q| = |dq - dq_r| (rad/s, how well the arm follows the reference). ``settle_from`` (s)
+    starts the RMS windows (default: the last 2 s).
     """
     px = np.linalg.norm(log.visual_error[:, :3], axis=1)
     deg = np.degrees(np.linalg.norm(log.visual_error[:, 3:], axis=1))
@@ -234,8 +242,10 @@ def summary(log, settle_from=None):
         t_conv = float(log.frame_t[outside[-1] + 1])
     start = log.frame_t[-1] - 2.0 if settle_from is None else settle_from
     window = log.frame_t >= start
+    surface = np.linalg.norm(log.dq - log.reference, axis=1)[log.t >= start]  # S_q
+    surface = surface[np.isfinite(surface)]
     cart = log.cartesian_error
-    holds = sum(1 for s in log.state if s != 'servoing')
+    servoing = sum(1 for s in log.state if s == 'servoing') / max(len(log.state), 1)
     return {
         'final_position_px': float(px[-1]), 'final_orientation_deg': float(deg[-1]),
         'initial_position_px': float(px[0]), 'initial_orientation_deg': float(deg[0]),
@@ -244,8 +254,10 @@ def summary(log, settle_from=None):
         'rms_orientation_deg': float(np.sqrt(np.mean(deg[window] ** 2))),
         'final_cartesian_mm': float(np.linalg.norm(cart[-1, :3]) * 1e3),
         'final_cartesian_deg': float(np.degrees(np.linalg.norm(cart[-1, 3:]))),
+        'rms_joint_surface': float(np.sqrt(np.mean(surface ** 2))) if surface.size
+        else math.nan,
         'max_joint_speed': float(np.abs(log.dq).max()),
-        'hold_ticks': holds, 'ticks': len(log.state),
+        'servoing_fraction': float(servoing),
         'detection_rate': float(log.detected.all(axis=1).mean()),
         'real_time_factor': float(log.t[-1] / log.wall_s) if log.wall_s > 0 else math.nan}
 
@@ -265,7 +277,9 @@ def main(argv=None):
     parser.add_argument('--moving', action='store_true', help='target on its scene path')
     parser.add_argument('--payload', type=float, default=0.0, help='unknown payload (kg)')
     parser.add_argument('--theta-scale', type=float, default=1.0)
-    parser.add_argument('--gamma', type=float, default=0.0)
+    parser.add_argument('--gamma', type=float, default=0.0, help='adaptation gain')
+    parser.add_argument('--command-delay', type=float, default=0.004, help='s')
+    parser.add_argument('--settle-from', type=float, help='start of the RMS windows (s)')
     args = parser.parse_args(argv)
     scene = load_scene()
     if args.moving:
@@ -273,9 +287,10 @@ def main(argv=None):
     settings = ServoSettings(gains={'gamma': args.gamma})
     config = LoopConfig(mode=args.mode, seconds=args.seconds, render=not args.no_render,
                         payload=(args.payload, [0.0, 0.0, 0.05]) if args.payload else None,
-                        theta_scale=args.theta_scale, settings=settings)
+                        theta_scale=args.theta_scale, settings=settings,
+                        command_delay_s=args.command_delay)
     log = ClosedLoop(config, scene).run()
-    for key, value in summary(log).items():
+    for key, value in summary(log, args.settle_from).items():
         print(f'{key:24s} {value:.4g}' if isinstance(value, float) else f'{key:24s} {value}')
 
 

@@ -1,24 +1,40 @@
 """
-The demo of ``make demo`` until the closed loop exists: the Sec. IV-A reproduction.
+The demo of ``make demo``: the simulated UR5 servoed to the target through the real nodes.
 
-Prints the start and goal visual poses with their 6x6 Jacobians, then runs every method of
-the paper simulation and writes its summary and plots to ``runs/paper`` (``--out`` DIR).
+Runs ``vcs_ibvs_sim`` (sim_arm, stereo_camera_sim, stereo_tracker, virtual_composite and
+visual_servo_controller over their topics, on simulated time) for ``--seconds``, printing
+progress, records the run into ``<out>/bag`` (MCAP) and then prints the summary table and
+writes ``summary.json`` and the PNG plots (visual errors, commands, Cartesian errors) to
+``<out>`` (default ``runs/demo``, replaced). The paper's simulation has its own target:
+``make paper``.
 """
 
 import argparse
 import os
+import shutil
 
-from vcs_ibvs.experiments import paper_sim, start_pose
-from vcs_ibvs.experiments.scenario import load_scenario
+from vcs_ibvs.experiments import run_report
+from vcs_ibvs.nodes import sim_bringup
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--out', default=os.path.join('runs', 'paper'),
-                        help='directory for the JSON summary and the PNG plots')
+    parser.add_argument('--out', default=os.path.join('runs', 'demo'), help='output folder')
+    parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity')
+    parser.add_argument('--seconds', type=float, default=10.0, help='simulated seconds')
+    parser.add_argument('--target-motion', default='scene', help='stereo_camera_sim '
+                        "target_motion: 'scene', 'static', 'lissajous' or 'bag:<path>'")
     args = parser.parse_args(argv)
-    print(start_pose.report(load_scenario()))
-    paper_sim.main(['--json', os.path.join(args.out, 'paper_sim.json'), '--plots', args.out])
+    bag = os.path.join(args.out, 'bag')
+    if os.path.isdir(args.out):
+        shutil.rmtree(args.out)
+    os.makedirs(args.out)
+    sim_bringup.main(['--mode', args.mode, '--seconds', str(args.seconds), '--record', bag,
+                      '--target-motion', args.target_motion])
+    _, text = run_report.report(bag, args.out)
+    print()
+    print(text)
+    print(f'\nbag, summary.json and plots in {args.out}/')
 
 
 if __name__ == '__main__':

@@ -130,6 +130,33 @@ def pose_from_msg(msg):
             matrix_from_quaternion([o.x, o.y, o.z, o.w]))
 
 
+def joint_state_arrays(msg, names, velocities=True):
+    """
+    Return (positions, velocities or None) of ``names`` from a JointState, mapped by name.
+
+    Extra joints are ignored and any order is accepted; a missing name, a position (or, with
+    ``velocities``, velocity) list shorter than the names, or a non-finite value raises
+    ValueError naming the problem.
+    """
+    index = {n: i for i, n in enumerate(msg.name)}
+    missing = [n for n in names if n not in index]
+    if missing:
+        raise ValueError(f'joint_states lacks {missing}')
+    fields = [('position', msg.position)]
+    if velocities:
+        fields.append(('velocity', msg.velocity))
+    out = []
+    for label, values in fields:
+        if len(values) != len(msg.name):
+            raise ValueError(f'joint_states has {len(msg.name)} names but {len(values)} '
+                             f'{label} values')
+        arr = np.array([values[index[n]] for n in names], float)
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f'joint_states has a non-finite {label}')
+        out.append(arr)
+    return out[0], out[1] if velocities else None
+
+
 def matrix_msg(matrix):
     """Return a Float64MultiArray of a 2-D matrix, row-major, with its layout filled."""
     M = np.asarray(matrix, float)

@@ -1,12 +1,14 @@
 """What every node shares: its main loop, parameter declaration and diagnostics messages."""
 
 import os
+import signal
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
           'error': DiagnosticStatus.ERROR, 'stale': DiagnosticStatus.STALE}
@@ -38,15 +40,28 @@ def diagnostics(node, name, level, message, values):
     return msg
 
 
+def _interrupt(*_):
+    raise KeyboardInterrupt
+
+
 def run(node_class, args=None):
-    """Init rclpy, spin one node of ``node_class`` until shutdown, then clean up."""
+    """
+    Init rclpy, spin one node of ``node_class`` until SIGINT/SIGTERM, then clean up.
+
+    rclpy's own signal handlers are off: they would shut the context down before the node
+    could send its last messages (a zero command, a stop to the robot) in ``destroy_node``.
+    """
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    rclpy.init(args=args)
-    node = node_class()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
+    node = None
     try:
+        node = node_class()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        node.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()

@@ -1,14 +1,13 @@
 """
 Node ``sim_arm``: the simulated UR5 behind the ros2_control forward-controller topics.
 
-Subscribes ``/forward_effort_controller/commands`` (torque mode) and
+Subscribes ``/forward_effort_controller/commands`` (torque mode: torques on top of the arm's
+own gravity compensation, as on a UR, unless ``gravity_compensation`` is off) and
 ``/forward_velocity_controller/commands`` (velocity mode), Float64MultiArray in UR joint order;
 steps the arm simulator in real time and publishes ``/joint_states`` (UR joint names) at
 ``publish_rate``. A command of the wrong length or with non-finite values is dropped with a
 log line, as ros2_control's forward controllers do. The last command holds until replaced.
 """
-
-import time
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -31,15 +30,22 @@ class SimArmNode(Node):
                           '(kg)', True)
         com = declare(self, 'payload_com', [0.0, 0.0, 0.05], 'payload centre of mass in '
                       'wrist_3 (m)', True)
+        gravity = declare(self, 'gravity_compensation', True, 'torque mode adds the gravity '
+                          "torque of the arm's own model (without the payload), as a UR "
+                          'does', True)
+        friction = declare(self, 'friction_compensation', [0.9, 0.8], 'fractions of its '
+                           '(viscous, Coulomb) friction the arm cancels in torque mode', True)
         self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
         self.sim = ArmSim(q0, ArmSimConfig(rate_hz=rate, payload=(payload, com)
-                                           if payload > 0 else None))
+                                           if payload > 0 else None,
+                                           gravity_compensation=gravity,
+                                           friction_compensation=tuple(friction)))
         self.pub = self.create_publisher(JointState, '/joint_states', 10)
         self.create_subscription(Float64MultiArray, '/forward_effort_controller/commands',
                                  lambda m: self._command(m, self.sim.set_torque), 10)
         self.create_subscription(Float64MultiArray, '/forward_velocity_controller/commands',
                                  lambda m: self._command(m, self.sim.set_velocity), 10)
-        self.wall0 = time.monotonic()
+        self.t0 = self.get_clock().now().nanoseconds
         self.create_timer(1.0 / publish, self._tick)
 
     def _command(self, msg, apply):
@@ -49,8 +55,8 @@ class SimArmNode(Node):
             self.get_logger().warn(f'command dropped: {exc}', throttle_duration_sec=2.0)
 
     def _tick(self):
-        """Catch the simulation up with the wall clock, then publish the state."""
-        target = time.monotonic() - self.wall0
+        """Catch the simulation up with the node's clock, then publish the state."""
+        target = (self.get_clock().now().nanoseconds - self.t0) * 1e-9
         steps = int((target - self.sim.t) / self.sim.dt)
         for _ in range(min(max(steps, 0), 200)):  # never more than 0.2 s of catch-up per tick
             self.sim.step()

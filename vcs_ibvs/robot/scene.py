@@ -66,6 +66,24 @@ class TargetPath:
                 t0 + np.asarray(self.amplitude) * shape)
 
 
+def recorded_path(samples, R0, t0):
+    """
+    Return a ``recorded`` :class:`TargetPath` replaying a motion about the pose (R0, t0).
+
+    ``samples`` are (time s, R, t) of a recorded marker (e.g. a bag's ground truth in its own
+    frame); its motion relative to the first sample is applied to (R0, t0):
+    R_k = R_k' R_0'^T R0 (rotation in the camera frame) and t_k = t0 + t_k' - t_0'.
+    """
+    samples = sorted(samples, key=lambda x: x[0])
+    if not samples:
+        raise ValueError('a recorded path needs at least one sample')
+    time0, R_first, t_first = samples[0]
+    R_first, t_first = np.asarray(R_first, float), np.asarray(t_first, float)
+    return TargetPath('recorded', poses=tuple(
+        (float(time - time0), np.asarray(R, float) @ R_first.T @ R0,
+         t0 + np.asarray(t, float) - t_first) for time, R, t in samples))
+
+
 @dataclass(frozen=True)
 class Scene:
     """The work cell: rig file, base pose, marker ids/sides, tool mounting, target and q0."""

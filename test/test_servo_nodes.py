@@ -1,0 +1,345 @@
+"""The closed-loop nodes over real DDS topics: camera simulator, controller, the bringup."""
+
+import os
+import subprocess
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+import pytest
+import rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CameraInfo, Image, JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.rotations import quaternion_from_matrix
+from vcs_ibvs.experiments import run_report
+from vcs_ibvs.io import ros
+from vcs_ibvs.io.bag import BagReader
+from vcs_ibvs.nodes.sim_bringup import build, load_parameters, Lockstep
+from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
+from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+from vcs_ibvs.resources import config_path
+from vcs_ibvs.robot.scene import load_scene
+from vcs_ibvs.robot.ur5 import JOINT_NAMES
+
+SCENE = load_scene()
+CAMERA = VirtualCompositeCamera.from_yaml(SCENE.rig_file)
+
+
+class Probe(Node):
+    """Publish inputs and keep every message of the topics it listens to."""
+
+    def __init__(self, context):
+        super().__init__('probe', context=context)
+        self.got = {}
+
+    def listen(self, msg_type, topic):
+        self.got[topic] = []
+        self.create_subscription(msg_type, topic, self.got[topic].append, 100)
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def status_values(msg):
+    return {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def true_error(msgs):
+    """Return the true |dX_s| (px) from the last ground-truth poses of both markers."""
+    poses = {}
+    for role in ('end_effector', 'target'):
+        t, R = ros.pose_from_msg(msgs[f'/vcs/ground_truth/{role}'][-1])
+        side = SCENE.end_effector_side if role == 'end_effector' else SCENE.target_side
+        h = side / 2
+        corners = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]]) @ R.T + t
+        poses[role] = CAMERA.visual_pose_of_corners(corners).position
+    return np.linalg.norm(poses['end_effector'] - poses['target'] - SCENE.desired_offset_px)
+
+
+def test_end_to_end_over_dds_moves_the_arm_to_the_target(context):
+    """All five nodes in one process on real topics, 3 s of simulated time."""
+    nodes, _, progress = build(load_parameters(config_path('sim_bringup.yaml')), context)
+    probe = Probe(context)
+    for topic in ('/vcs/ground_truth/end_effector', '/vcs/ground_truth/target'):
+        probe.listen(PoseStamped, topic)
+    probe.listen(Float64MultiArray, '/forward_velocity_controller/commands')
+    probe.listen(DiagnosticArray, '/vcs/controller/status')
+    loop = Lockstep(nodes + [progress, probe], context)
+    try:
+        loop.run_for(0.4)
+        start = true_error(probe.got)
+        loop.run_for(2.6)
+        end = true_error(probe.got)
+        commands = np.array([m.data for m in probe.got['/forward_velocity_controller/commands']])
+        states = [status_values(m)['state'] for m in probe.got['/vcs/controller/status']]
+    finally:
+        for node in nodes + [progress, probe]:
+            node.destroy_node()
+    assert start > 100 and end < 0.2 * start
+    assert 'servoing' in states
+    assert np.all(np.isfinite(commands)) and np.abs(commands).max() <= 1.0 + 1e-9
+    assert len(commands) > 1000  # 500 Hz over 3 s, a few ticks lost to discovery
+
+
+class ControllerRig:
+    """The controller alone, fed by a probe with exact visual data of the scene."""
+
+    def __init__(self, context, mode='velocity', **params):
+        overrides = [Parameter('mode', value=mode)]
+        overrides += [Parameter(k, value=v) for k, v in params.items()]
+        self.node = VisualServoControllerNode(context=context, parameter_overrides=overrides)
+        self.probe = Probe(context)
+        topic = ('/forward_velocity_controller/commands' if mode == 'velocity'
+                 else '/forward_effort_controller/commands')
+        self.commands = topic
+        self.probe.listen(Float64MultiArray, topic)
+        self.probe.listen(DiagnosticArray, '/vcs/controller/status')
+        self.pubs = {name: self.probe.create_publisher(t, name, 10) for name, t in (
+            ('/vcs/visual_pose/end_effector', PoseStamped),
+            ('/vcs/jacobian/end_effector', Float64MultiArray),
+            ('/vcs/visual_pose/target', PoseStamped), ('/joint_states', JointState))}
+        self.loop = Lockstep([self.node, self.probe], context)
+        self.robot = SCENE.robot()
+        self.q = SCENE.initial_positions.copy()
+
+    def now_ns(self):
+        return self.loop.t_ns
+
+    def joints(self, names=JOINT_NAMES, q=None):
+        q = self.q if q is None else q
+        order = [JOINT_NAMES.index(n) if n in JOINT_NAMES else 0 for n in names]
+        msg = JointState(name=list(names), position=[float(q[i]) for i in order],
+                         velocity=[0.0] * len(names))
+        msg.header.stamp = ros.from_ns(self.now_ns())
+        self.pubs['/joint_states'].publish(msg)
+
+    def visual(self, end_effector=True, target=True, position=None, jacobian=None):
+        origin, stamp = CAMERA.origin_in_left, self.now_ns()
+        if end_effector:
+            marker = SCENE.end_effector_marker(self.robot, self.q)
+            pose = CAMERA.visual_pose_of_corners(marker.corners() - origin)
+            J = CAMERA.jacobian(pose) if jacobian is None else jacobian
+            p = pose.position if position is None else position
+            self.pubs['/vcs/visual_pose/end_effector'].publish(
+                _pose_msg(stamp, p, pose.rotation))
+            self.pubs['/vcs/jacobian/end_effector'].publish(ros.matrix_msg(J))
+        if target:
+            tpose = CAMERA.visual_pose_of_corners(SCENE.target_marker(0.0).corners() - origin)
+            self.pubs['/vcs/visual_pose/target'].publish(ros.pose_msg(stamp, 'v',
+                                                                      tpose.position,
+                                                                      tpose.rotation))
+
+    def run(self, seconds, feed=True, **visual):
+        """Step ``seconds``, sending joint states every tick and visual data at 30 Hz."""
+        steps = int(round(seconds / 0.002))
+        for k in range(steps):
+            self.joints()
+            if feed and k % 17 == 0:
+                self.visual(**visual)
+            self.loop.step()
+
+    def last_status(self):
+        return status_values(self.probe.got['/vcs/controller/status'][-1])
+
+    def all_commands(self):
+        return np.array([m.data for m in self.probe.got[self.commands]])
+
+    def close(self):
+        for node in (self.node, self.probe):
+            node.destroy_node()
+
+
+def _pose_msg(stamp, position, rotation):
+    """Return a PoseStamped that may carry NaN (ros.pose_msg refuses non-finite values)."""
+    msg = PoseStamped()
+    msg.header.stamp = ros.from_ns(stamp)
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
+    q = quaternion_from_matrix(rotation)
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    return msg
+
+
+@pytest.mark.parametrize('mode', ['velocity', 'torque'])
+def test_controller_servoes_then_holds_when_the_camera_is_unplugged(context, mode):
+    rig = ControllerRig(context, mode)
+    try:
+        rig.run(0.5)
+        assert rig.last_status()['state'] == 'servoing'
+        moving = rig.all_commands()[-1]
+        rig.run(0.5, feed=False)  # features stop arriving
+        status = rig.last_status()
+        cmds = rig.all_commands()
+    finally:
+        rig.close()
+    assert status['state'] == 'hold' and 'visual pose is stale' in status['reason']
+    assert np.all(np.isfinite(cmds))
+    if mode == 'velocity':
+        assert np.abs(moving).max() > 0.01 and np.all(cmds[-1] == 0)
+        assert np.abs(cmds).max() <= 1.0 + 1e-9
+    else:  # hold: what the robot does not compensate itself (nothing, for the exact model)
+        assert np.allclose(cmds[-1], 0.0, atol=1e-6)
+        assert np.all(np.abs(cmds) <= np.array([150, 150, 150, 28, 28, 28]) + 1e-9)
+
+
+def test_target_leaving_the_view_holds(context):
+    rig = ControllerRig(context)
+    try:
+        rig.run(0.3)
+        rig.run(0.3, target=False)
+        status = rig.last_status()
+    finally:
+        rig.close()
+    assert status['state'] == 'hold' and 'target visual pose is stale' in status['reason']
+
+
+def test_nan_pose_and_bad_joint_states_are_refused(context):
+    rig = ControllerRig(context)
+    try:
+        rig.run(0.2)
+        rig.run(0.2, position=[np.nan, 1.0, 2.0])
+        status = rig.last_status()
+        assert int(status['refused/visual_pose']) > 0 and 'non-finite' in status['last_refusal']
+        for _ in range(60):  # joint_states without wrist_3
+            rig.joints(names=JOINT_NAMES[:5])
+            rig.loop.step()
+        status = rig.last_status()
+        cmds = rig.all_commands()
+    finally:
+        rig.close()
+    assert int(status['refused/joint_states']) > 0 and 'wrist_3_joint' in status['last_refusal']
+    assert status['state'] == 'hold' and 'stale' in status['reason']
+    assert np.all(np.isfinite(cmds)) and np.abs(cmds).max() <= 1.0 + 1e-9
+
+
+def test_reordered_joint_states_are_mapped_by_name(context):
+    rig = ControllerRig(context, start_enabled=False)
+    try:
+        names = list(reversed(JOINT_NAMES)) + ['gripper_joint']
+        rig.joints(names=names)
+        rig.loop.step()
+        rig.loop.step()
+        q, _ = rig.node.joints
+    finally:
+        rig.close()
+    assert np.allclose(q, rig.q)
+
+
+def test_near_singular_jacobian_holds(context):
+    rig = ControllerRig(context)
+    try:
+        J = CAMERA.jacobian(CAMERA.visual_pose_of_corners(
+            SCENE.end_effector_marker(rig.robot, rig.q).corners() - CAMERA.origin_in_left))
+        J[5] = J[4] * (1 + 1e-9)
+        rig.run(0.3, jacobian=J)
+        status = rig.last_status()
+    finally:
+        rig.close()
+    assert status['state'] == 'hold' and 'near singular' in status['reason']
+
+
+def test_enable_service_and_zero_on_shutdown(context):
+    rig = ControllerRig(context)
+    client = rig.probe.create_client(SetBool, '/visual_servo_controller/enable')
+    try:
+        rig.run(0.3)
+        future = client.call_async(SetBool.Request(data=False))
+        for _ in range(200):
+            rig.loop.step()
+            if future.done():
+                break
+        assert future.result().success
+        rig.run(0.5)
+        assert rig.last_status()['state'] == 'disabled'
+        assert np.all(rig.all_commands()[-1] == 0)
+        rig.node.stop()
+        rig.loop.run_for(0.02)
+        assert np.all(rig.all_commands()[-1] == 0)
+    finally:
+        rig.close()
+
+
+def test_camera_sim_renders_by_joint_state_and_publishes_ground_truth(context):
+    node = StereoCameraSimNode(context=context, parameter_overrides=[
+        Parameter('supersample', value=1)])
+    probe = Probe(context)
+    for side in ('left', 'right'):
+        probe.listen(Image, f'/stereo/{side}/image_raw')
+        probe.listen(CameraInfo, f'/stereo/{side}/camera_info')
+    probe.listen(PoseStamped, '/vcs/ground_truth/end_effector')
+    probe.listen(PoseStamped, '/vcs/ground_truth/target')
+    pub = probe.create_publisher(JointState, '/joint_states', 10)
+    loop = Lockstep([node, probe], context)
+    try:
+        loop.run_for(0.2)  # no joint states yet: target only
+        assert probe.got['/vcs/ground_truth/target'] and \
+            not probe.got['/vcs/ground_truth/end_effector']
+        q = SCENE.initial_positions
+        names = list(reversed(JOINT_NAMES))
+        msg = JointState(name=names, position=[float(q[JOINT_NAMES.index(n)]) for n in names])
+        for _ in range(100):
+            pub.publish(msg)
+            loop.step()
+        truth = probe.got['/vcs/ground_truth/end_effector'][-1]
+        image = probe.got['/stereo/left/image_raw'][-1]
+        info = probe.got['/stereo/left/camera_info'][-1]
+        pub.publish(JointState(name=names[:3], position=[0.0] * 3))
+        loop.run_for(0.05)
+        refused = node.counts['joint_states_refused']
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+    t, R = ros.pose_from_msg(truth)
+    marker = SCENE.end_effector_marker(SCENE.robot(), q)
+    assert np.allclose(t, marker.t - CAMERA.origin_in_left) and np.allclose(R, marker.R)
+    assert truth.header.stamp == image.header.stamp == info.header.stamp
+    assert (image.width, image.height, image.encoding) == (640, 480, 'mono8')
+    assert np.allclose(info.k, CAMERA.rig.left.K.ravel())
+    rate = len(probe.got['/stereo/left/image_raw']) / 0.45
+    assert 25 < rate < 35
+    assert refused == 1
+
+
+def test_bringup_file_matches_the_scene_and_refuses_unknown_nodes(tmp_path):
+    params = load_parameters(config_path('sim_bringup.yaml'))
+    q0 = [p.value for p in params['sim_arm'] if p.name == 'initial_positions'][0]
+    assert np.allclose(q0, SCENE.initial_positions)
+    ids = [p.value for p in params['stereo_tracker'] if p.name == 'role_ids'][0]
+    assert list(ids) == [SCENE.end_effector_id, SCENE.target_id]
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('sim_arms:\n  ros__parameters: {sim_rate: 1000.0}\n')
+    with pytest.raises(ValueError, match='unknown node'):
+        load_parameters(str(bad))
+
+
+def test_vcs_ibvs_sim_command_line_records_a_bag(tmp_path):
+    bag = tmp_path / 'run'
+    out = subprocess.run([sys.executable, '-m', 'vcs_ibvs.nodes.sim_bringup', '--seconds',
+                          '1.5', '--record', str(bag)], capture_output=True, text=True,
+                         timeout=120, env=os.environ)
+    assert out.returncode == 0, out.stderr
+    assert 'real-time factor' in out.stdout and 'recorded' in out.stdout
+    with BagReader(str(bag)) as reader:
+        counts = reader.topic_counts()
+        last = None
+        for _, msg_type, _, data in reader.messages('/forward_velocity_controller/commands'):
+            last = reader.deserialize(msg_type, data)
+    assert counts['/forward_velocity_controller/commands'] > 500
+    assert counts['/vcs/visual_pose/end_effector'] > 20
+    assert list(last.data) == [0.0] * 6  # the zero command at shutdown is in the bag
+    figures, text = run_report.report(str(bag), str(tmp_path / 'report'))
+    assert figures['mode'] == 'velocity' and 'visual position error, end' in text
+    assert figures['initial_position_px'] > 100
+    assert figures['final_position_px'] < figures['initial_position_px']
+    assert sorted(os.listdir(tmp_path / 'report')) == [
+        'cartesian_errors.png', 'commands.png', 'summary.json', 'visual_errors.png']

@@ -1,0 +1,352 @@
+"""URBridge against a fake ur_rtde: validation, the state machine, what is (not) sent; fast."""
+
+import socket
+import threading
+import time
+
+import pytest
+from vcs_ibvs.robot.ur_bridge import BridgeConfig, CommandRefused, Limits, probe_controller, \
+    torque_refusal, URBridge, validate_command
+
+LIMITS = Limits(lower=(-6.28, -6.28, -3.14, -6.28, -6.28, -6.28),
+                upper=(6.28, 6.28, 3.14, 6.28, 6.28, 6.28),
+                velocity=(3.15, 3.15, 3.15, 3.2, 3.2, 3.2), effort=(150, 150, 150, 28, 28, 28))
+Q0 = (0.0, -1.4, 1.6, -1.7, -1.5, 0.0)
+
+
+class FakeRobot:
+    """The robot state both fake interfaces share; ``calls`` logs what reached it."""
+
+    def __init__(self, version=(5, 11, 1, 0)):
+        self.version = version
+        self.up = True
+        self.session = 1  # a connection lost with the robot stays lost
+        self.protective = self.estop = False
+        self.running = True
+        self.q, self.qd = list(Q0), [0.0] * 6
+        self.calls = []
+        self.unlock_error = None
+        self.lock = threading.Lock()
+
+    def log(self, name, *args):
+        with self.lock:
+            self.calls.append((name, args))
+
+    def go_down(self):
+        self.up = False
+        self.session += 1
+
+    def names(self):
+        with self.lock:
+            return [c[0] for c in self.calls]
+
+
+class FakeRx:
+    def __init__(self, robot):
+        self.robot, self.connected = robot, robot.session
+
+    def isConnected(self):
+        return self.connected == self.robot.session and self.robot.up
+
+    def reconnect(self):
+        self.connected = self.robot.session
+        return self.isConnected()
+
+    def disconnect(self):
+        self.connected = 0
+
+    def getTimestamp(self):
+        return round(time.monotonic() / 0.002) * 0.002  # a 500 Hz stream
+
+    def getActualQ(self):
+        return list(self.robot.q)
+
+    def getActualQd(self):
+        return list(self.robot.qd)
+
+    def getTargetMoment(self):
+        return [0.0] * 6
+
+    def getSafetyMode(self):
+        return 3 if self.robot.protective else 1
+
+    def getRuntimeState(self):
+        return 2 if self.robot.running else 1
+
+    def isProtectiveStopped(self):
+        return self.robot.protective
+
+    def isEmergencyStopped(self):
+        return self.robot.estop
+
+
+class FakeCx:
+    def __init__(self, robot):
+        self.robot, self.connected = robot, robot.session
+        robot.log('construct')
+
+    def isConnected(self):
+        return self.connected == self.robot.session and self.robot.up
+
+    def isProgramRunning(self):
+        return self.robot.running
+
+    def reconnect(self):
+        self.robot.log('reconnect')
+        self.connected = self.robot.session
+        return self.isConnected()
+
+    def disconnect(self):
+        self.connected = 0
+
+    def reuploadScript(self):
+        self.robot.log('reuploadScript')
+        self.robot.running = not self.robot.protective
+        return True
+
+    def setWatchdog(self, f):
+        self.robot.log('setWatchdog', f)
+        return True
+
+    def kickWatchdog(self):
+        self.robot.log('kickWatchdog')
+        return True
+
+    def speedJ(self, qd, a, t):
+        self.robot.log('speedJ', tuple(qd), a)
+        self.robot.qd = list(qd)  # an ideal arm: at the commanded speed at once
+        return True
+
+    def directTorque(self, tau):
+        self.robot.log('directTorque', tuple(tau))
+        return True
+
+    def speedStop(self, a):
+        self.robot.log('speedStop', a)
+        self.robot.qd = [0.0] * 6
+        return True
+
+    def stopScript(self):
+        self.robot.log('stopScript')
+        self.robot.running = False
+        return True
+
+
+class FakeFactory:
+    def __init__(self, robot):
+        self.robot = robot
+
+    def probe(self, host, timeout):
+        if not self.robot.up:
+            raise OSError(f'{host}:30004 (RTDE): Connection refused')
+        return self.robot.version
+
+    def receive(self, host, frequency):
+        return FakeRx(self.robot)
+
+    def control(self, host, frequency):
+        return FakeCx(self.robot)
+
+    def unlock_protective_stop(self, host, timeout):
+        self.robot.log('unlock')
+        if self.robot.unlock_error:
+            raise RuntimeError(self.robot.unlock_error)
+        self.robot.protective = False
+
+
+def wait_for(predicate, timeout=2.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.002)
+    return predicate()
+
+
+@pytest.fixture
+def bridge():
+    made = []
+
+    def make(robot=None, **settings):
+        robot = robot or FakeRobot()
+        settings.setdefault('reconnect_min_delay', 0.05)
+        settings.setdefault('reconnect_max_delay', 0.2)
+        b = URBridge(BridgeConfig('127.0.0.1', **settings), LIMITS, FakeFactory(robot))
+        b.start()
+        made.append(b)
+        return b, robot
+    yield make
+    for b in made:
+        b.close()
+
+
+@pytest.mark.parametrize('kind, values, reason', [
+    ('velocity', [0.1] * 5, 'length'),
+    ('velocity', [0.1] * 7, 'length'),
+    ('velocity', [0, 0, float('nan'), 0, 0, 0], 'non_finite'),
+    ('velocity', [0, 0, 0, 0, float('inf'), 0], 'non_finite'),
+    ('velocity', ['a'] * 6, 'non_finite'),
+    ('velocity', [0, 0, 0, 0, 0, 3.3], 'velocity_limit'),
+    ('torque', [0, 0, 0, 30.0, 0, 0], 'effort_limit'),
+])
+def test_validate_command_refuses_bad_input(kind, values, reason):
+    with pytest.raises(CommandRefused) as refused:
+        validate_command(kind, values, LIMITS)
+    assert refused.value.reason == reason
+
+
+def test_validate_command_refuses_outward_motion_near_a_position_limit():
+    q = list(Q0)
+    q[2] = 3.12  # elbow within 0.05 of its upper limit 3.14
+    with pytest.raises(CommandRefused, match='joint 2: moves outward') as refused:
+        validate_command('velocity', [0, 0, 0.1, 0, 0, 0], LIMITS, q, 0.05)
+    assert refused.value.reason == 'joint_limit'
+    assert validate_command('velocity', [0, 0, -0.1, 0, 0, 0], LIMITS, q, 0.05)[2] == -0.1
+    with pytest.raises(CommandRefused):
+        validate_command('torque', [0, 0, 1.0, 0, 0, 0], LIMITS, q, 0.05)
+
+
+def test_torque_gating_by_version():
+    assert torque_refusal((5, 26, 0, 0)) is None and torque_refusal((5, 27, 1, 0)) is None
+    for version, text in (((3, 15, 7, 0), '3.15.7 (CB3)'), ((5, 11, 1, 0), '5.11.1 (e-Series)'),
+                          ((10, 11, 0, 0), 'PolyScope X')):
+        assert text in torque_refusal(version) and '5.26' in torque_refusal(version)
+
+
+@pytest.mark.parametrize('settings, name', [
+    ({'robot_ip': ''}, 'robot_ip'), ({'command_timeout': 0.0}, 'command_timeout'),
+    ({'rtde_frequency': 900.0}, 'rtde_frequency'), ({'watchdog_frequency': 0.5}, 'watchdog'),
+    ({'reconnect_min_delay': 2.0, 'reconnect_max_delay': 1.0}, 'reconnect_max_delay'),
+    ({'speedj_acceleration': float('nan')}, 'speedj_acceleration'),
+])
+def test_config_out_of_range_is_refused(settings, name):
+    settings = {'robot_ip': '127.0.0.1', **settings}
+    with pytest.raises(ValueError, match=name):
+        BridgeConfig(**settings).validate()
+
+
+def test_command_is_sent_every_cycle_then_ramped_down_and_speedstopped(bridge):
+    b, robot = bridge(command_timeout=0.05)
+    assert wait_for(lambda: b.state == 'running')
+    assert ('setWatchdog', (10.0,)) in robot.calls
+    b.submit('velocity', [0, 0, 0, 0, 0, 0.3])
+    t0 = time.monotonic()
+    assert wait_for(lambda: 'speedStop' in robot.names(), 1.0)
+    held = time.monotonic() - t0
+    names = robot.names()
+    sent = [c for c in robot.calls if c[0] == 'speedJ' and c[1][0][5] == 0.3]
+    assert 0.04 < held < 0.2 and 10 <= len(sent) <= 40  # 50 ms at 500 Hz, then the stop
+    ramp = names.index('speedStop') - 1
+    assert robot.calls[ramp] == ('speedJ', ((0.0,) * 6, 10.0))  # the zero ramp, then stop
+    assert b.status()['timeouts'] == 1 and b.motion == 'idle'
+    robot.calls.clear()
+    time.sleep(0.05)
+    assert set(robot.names()) == {'kickWatchdog'}  # idle: the watchdog is fed
+
+
+def test_disconnect_sends_nothing_and_reconnects_with_backoff(bridge):
+    b, robot = bridge(reconnect_min_delay=0.05, reconnect_max_delay=0.2)
+    assert wait_for(lambda: b.state == 'running')
+    b.submit('velocity', [0.1] * 6)
+    robot.go_down()
+    assert wait_for(lambda: b.state == 'disconnected')
+    robot.calls.clear()
+    with pytest.raises(CommandRefused) as refused:
+        b.submit('velocity', [0.1] * 6)
+    assert refused.value.reason == 'disconnected'
+    time.sleep(0.5)
+    assert robot.calls == []  # nothing at all reached the robot while it was down
+    st = b.status()
+    assert st['connect_attempts'] >= 3 and 'Connection refused' in st['last_error']
+    robot.up = True
+    assert wait_for(lambda: b.state == 'running', 1.0)
+    assert robot.names()[:2] == ['reconnect', 'setWatchdog']  # reconnect(), not a constructor
+    assert 'speedJ' not in robot.names()  # the command from before the loss is gone
+    assert b.status()['connects'] == 2
+
+
+def test_protective_stop_latches_until_recover(bridge):
+    b, robot = bridge()
+    assert wait_for(lambda: b.state == 'running')
+    b.submit('velocity', [0.1] * 6)
+    robot.protective, robot.running = True, False
+    assert wait_for(lambda: b.state == 'protective_stop')
+    robot.calls.clear()
+    with pytest.raises(CommandRefused):
+        b.submit('velocity', [0.1] * 6)
+    robot.unlock_error = 'Cannot unlock protective stop until 5s after occurrence'
+    ok, message = b.recover()
+    assert not ok and 'Cannot unlock' in message and b.state == 'protective_stop'
+    robot.protective = False  # cleared at the pendant: still latched
+    time.sleep(0.05)
+    assert b.state == 'protective_stop'
+    robot.unlock_error = None
+    assert b.recover() == (True, 'recovered from protective_stop: control script running')
+    names = [n for n in robot.names() if n != 'kickWatchdog']
+    assert names[-3:] == ['unlock', 'reuploadScript', 'setWatchdog'] and b.state == 'running'
+    assert 'speedJ' not in names
+    b.submit('velocity', [0.1] * 6)
+    assert wait_for(lambda: 'speedJ' in robot.names())
+
+
+def test_program_stop_latches_and_recover_reuploads(bridge):
+    b, robot = bridge()
+    assert wait_for(lambda: b.state == 'running')
+    robot.running = False  # e.g. the watchdog expired
+    assert wait_for(lambda: b.state == 'program_stopped')
+    assert 'watchdog' in b.status()['last_error']
+    assert b.recover()[0] and b.state == 'running'
+    assert robot.names().count('setWatchdog') == 2
+
+
+def test_torque_refused_on_cb3_and_passed_through_on_5_26(bridge):
+    b, robot = bridge(FakeRobot((3, 15, 7, 0)))
+    assert wait_for(lambda: b.state == 'running') and b.frequency == 125.0
+    with pytest.raises(CommandRefused, match='3.15.7') as refused:
+        b.submit('torque', [0, 0, 0, 0, 0, 1.0])
+    assert refused.value.reason == 'torque_unsupported'
+    time.sleep(0.05)
+    assert 'directTorque' not in robot.names()
+    b2, robot2 = bridge(FakeRobot((5, 26, 0, 0)))
+    assert wait_for(lambda: b2.state == 'running') and b2.frequency == 500.0
+    b2.submit('torque', [1.0, -2.0, 0.5, 0.1, 0.2, 0.3])
+    assert wait_for(lambda: 'directTorque' in robot2.names())
+    assert ('directTorque', ((1.0, -2.0, 0.5, 0.1, 0.2, 0.3),)) in robot2.calls
+
+
+def test_close_stops_and_ends_the_script(bridge):
+    b, robot = bridge()
+    assert wait_for(lambda: b.state == 'running')
+    b.submit('velocity', [0.1] * 6)
+    time.sleep(0.01)
+    b.close()
+    names = robot.names()
+    assert names[-2:] == ['speedStop', 'stopScript'] and b.state == 'stopped'
+
+
+def test_close_on_a_dead_connection_sends_nothing(bridge):
+    b, robot = bridge()
+    assert wait_for(lambda: b.state == 'running')
+    robot.go_down()
+    assert wait_for(lambda: b.state == 'disconnected')
+    robot.calls.clear()
+    b.close()
+    assert robot.calls == [] and b.state == 'stopped'
+
+
+def test_probe_fails_fast_and_clearly_on_a_closed_port():
+    t0 = time.monotonic()
+    with pytest.raises(OSError, match=r'127.0.0.49:30004 \(RTDE\): Connection refused'):
+        probe_controller('127.0.0.49', 1.0)
+    assert time.monotonic() - t0 < 0.5
+
+
+def test_probe_times_out_on_a_silent_server():
+    server = socket.create_server(('127.0.0.48', 30004))
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(OSError, match='timed out'):
+            probe_controller('127.0.0.48', 0.3)
+        assert time.monotonic() - t0 < 1.0
+    finally:
+        server.close()

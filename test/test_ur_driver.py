@@ -1,0 +1,340 @@
+"""
+The ur_driver node in-process against the UR controller stand-in (a subprocess), real ur_rtde.
+
+ur_rtde's constructors block in C++ holding the GIL, where pytest cannot interrupt them. The
+driver calls them only after a Python probe with socket timeouts has found a streaming
+controller (a dead loopback address is refused at once; ``test_ur_bridge`` checks both), and
+every test is bounded by faulthandler's watchdog thread, which needs no GIL and ends the
+process (``exit=True``). Stand-ins die with the test process (PR_SET_PDEATHSIG). Each serves
+its own address in 127.0.0.40-49.
+"""
+
+import ctypes
+import faulthandler
+import os
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+from vcs_ibvs.nodes.inprocess import Harness
+from vcs_ibvs.nodes.ur_driver import URDriverNode
+from vcs_ibvs.robot.ur5 import JOINT_NAMES, UR5Model
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TEST_TIMEOUT = 60.0
+VELOCITY = '/forward_velocity_controller/commands'
+EFFORT = '/forward_effort_controller/commands'
+Q0 = (0.3, -1.2, 1.4, -1.6, -1.4, 0.5)
+
+
+@pytest.fixture(autouse=True)
+def hard_timeout():
+    """End the whole process if a test outlives TEST_TIMEOUT, even inside C++ with the GIL."""
+    faulthandler.dump_traceback_later(TEST_TIMEOUT, exit=True)
+    yield
+    faulthandler.cancel_dump_traceback_later()
+
+
+class Driver:
+    """The node on a Harness, with listeners on its topics and a recover client."""
+
+    def __init__(self, host, **params):
+        params = {'robot_ip': host, 'reconnect_min_delay': 0.2, 'reconnect_max_delay': 1.0,
+                  **params}
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        self.h = Harness(lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=overrides))
+        self.node = self.h.nodes[0]
+        self.h.listen(JointState, '/joint_states')
+        self.h.listen(DiagnosticArray, '/ur_driver/status')
+        self.velocity = self.h.publisher(Float64MultiArray, VELOCITY)
+        self.effort = self.h.publisher(Float64MultiArray, EFFORT)
+        self.recover_client = self.h.probe.create_client(Trigger, '/ur_driver/recover')
+        assert self.h.wait_for_subscribers(self.velocity)
+        assert self.h.wait_for_subscribers(self.effort)
+
+    @property
+    def joint_states(self):
+        return self.h.received['/joint_states']
+
+    def status(self):
+        """Return the values of the latest status message (strings)."""
+        msgs = self.h.received['/ur_driver/status']
+        if not msgs:
+            return {}
+        return {kv.key: kv.value for kv in msgs[-1].status[0].values}
+
+    def wait_state(self, state, timeout=5.0):
+        ok = self.h.spin_until(lambda: self.node.bridge.state == state, timeout)
+        self.h.spin_for(0.05)  # let the status message of the change arrive
+        return ok
+
+    def send(self, values, seconds, topic=None, every=0.01):
+        """Publish ``values`` every ``every`` s for ``seconds`` while spinning."""
+        pub = topic or self.velocity
+        end, count = time.monotonic() + seconds, 0
+        while time.monotonic() < end:
+            pub.publish(Float64MultiArray(data=list(values)))
+            count += 1
+            self.h.spin_for(every)
+        return count
+
+    def recover(self, timeout=10.0):
+        assert self.recover_client.wait_for_service(timeout_sec=5.0)
+        future = self.recover_client.call_async(Trigger.Request())
+        assert self.h.spin_until(future.done, timeout)
+        return future.result()
+
+    def counts(self):
+        return self.node.bridge.status()
+
+    def close(self):
+        if self.h is not None:
+            self.h.close()
+            self.h = None
+
+
+@pytest.fixture
+def driver():
+    """Start driver nodes on demand; close them at teardown."""
+    made = []
+
+    def start(host, **params):
+        made.append(Driver(host, **params))
+        return made[-1]
+    yield start
+    for d in made:
+        d.close()
+
+
+def test_streams_joint_states_at_500_hz_sets_the_watchdog_and_reports(standin, driver):
+    s = standin('127.0.0.40', '--q0', ','.join(map(str, Q0)))
+    d = driver(s.host, tf_prefix='ur_')
+    assert d.wait_state('running')
+    d.h.spin_for(0.3)
+    n0, t0 = len(d.joint_states), time.monotonic()
+    d.h.spin_for(1.0)
+    rate = (len(d.joint_states) - n0) / (time.monotonic() - t0)
+    last = d.joint_states[-1]
+    assert list(last.name) == ['ur_' + n for n in JOINT_NAMES]
+    assert np.allclose(last.position, Q0, atol=1e-9) and np.allclose(last.velocity, 0.0)
+    assert rate > 300, rate  # 500 Hz RTDE samples, one message per sample the client sees
+    st = d.status()
+    assert st['state'] == 'running' and st['controller_version'] == '5.11.1'
+    assert st['rtde_frequency'] == '500.0' and float(st['loop_rate']) > 400
+    assert st['torque_mode'] == 'unavailable'
+    script = s.ctl('state')['script']
+    assert script['watchdog_hz'] == 10.0 and 'speedj' not in script['commanded']
+
+
+def test_velocity_commands_move_the_arm_and_the_timeout_stops_it(standin, driver):
+    s = standin('127.0.0.41')
+    d = driver(s.host)
+    assert d.wait_state('running')
+    d.send([0.0, 0.0, 0.0, 0.0, 0.0, 0.3], 0.6)
+    moving = s.ctl('state')
+    stopped_at = time.monotonic()
+    assert moving['dq'][5] == pytest.approx(0.3, abs=1e-3)
+    assert moving['script']['commanded']['speedj'] == [0.0] * 5 + [0.3]
+    assert d.joint_states[-1].velocity[5] == pytest.approx(0.3, abs=1e-3)
+    while time.monotonic() - stopped_at < 1.0:  # no more commands: poll the robot
+        st = s.ctl('state')
+        if max(map(abs, st['dq'])) < 1e-3:
+            break
+    stop_time = time.monotonic() - stopped_at
+    # 50 ms hold + 30 ms at 10 rad/s^2 + the arm's velocity loop
+    assert stop_time < 0.25, stop_time
+    d.h.spin_for(0.2)
+    c = d.counts()
+    assert c['timeouts'] == 1 and c['speed_stops'] == 1 and c['motion'] == 'idle'
+    assert s.ctl('state')['motion'] == 'idle'  # speedStop done: the script is idle
+    assert abs(d.joint_states[-1].velocity[5]) < 1e-3
+
+
+def test_bad_commands_are_refused_clearly_and_nothing_is_sent(standin, driver):
+    q0 = list(Q0)
+    q0[2] = 3.12  # elbow 0.02 rad below its upper limit pi
+    s = standin('127.0.0.42', '--q0', ','.join(map(str, q0)))
+    d = driver(s.host)
+    assert d.wait_state('running')
+    nan, inf = float('nan'), float('inf')
+    bad = [([0.1] * 5, 'length'), ([0.1] * 7, 'length'), ([0, 0, 0, nan, 0, 0], 'non_finite'),
+           ([0, inf, 0, 0, 0, 0], 'non_finite'), ([0, 0, 0, 0, 0, 3.5], 'velocity_limit'),
+           ([0, 0, 0.1, 0, 0, 0], 'joint_limit')]
+    for values, _ in bad:
+        d.velocity.publish(Float64MultiArray(data=values))
+    d.effort.publish(Float64MultiArray(data=[0, 0, 0, 0, 200.0, 0]))
+    d.h.spin_for(0.5)
+    c = d.counts()
+    expected = {'length': 2, 'non_finite': 2, 'velocity_limit': 1, 'joint_limit': 1,
+                'effort_limit': 1}
+    assert {k: c[f'refused_{k}'] for k in expected} == expected
+    assert c['commands_sent'] == 0 and c['refused_total'] == 7
+    assert d.status()['refused_total'] == '7'
+    st = s.ctl('state')
+    assert 'speedj' not in st['script']['commanded'] and 'torque' not in st['script']['commanded']
+    assert np.allclose(st['q'], q0, atol=1e-9)
+    assert 'within 0.05 rad of its upper limit' in c['last_error'] or \
+        'exceeds the limit 28' in c['last_error']
+    d.send([0, 0, -0.1, 0, 0, 0], 0.3)  # inward is allowed
+    st = s.ctl('state')
+    assert st['script']['commanded']['speedj'] == [0, 0, -0.1, 0, 0, 0]
+    assert st['q'][2] < q0[2] - 0.01
+
+
+def test_protective_stop_refuses_commands_until_the_recover_service(standin, driver):
+    s = standin('127.0.0.43', '--unlock-delay', '1.0')
+    d = driver(s.host)
+    assert d.wait_state('running')
+    d.send([0.2, 0, 0, 0, 0, 0], 0.3)
+    assert s.ctl('protective_stop') == 'ok'
+    stopped_at = time.monotonic()
+    assert d.wait_state('protective_stop', 1.0)
+    assert d.status()['state'] == 'protective_stop' and d.status()['fault'] == 'protective_stop'
+    early = d.recover()  # the robot refuses an unlock in the first second
+    assert not early.success and 'Cannot unlock protective stop' in early.message
+    assert d.node.bridge.state == 'protective_stop'
+    sent = d.counts()['commands_sent']
+    count = d.send([0.2, 0, 0, 0, 0, 0], 0.3)
+    d.h.spin_for(0.1)
+    c = d.counts()
+    assert c['commands_sent'] == sent and c['refused_protective_stop'] == count
+    assert np.abs(s.ctl('state')['dq']).max() < 1e-3  # the robot stopped the arm
+    d.h.spin_for(1.1 - (time.monotonic() - stopped_at))
+    late = d.recover()
+    assert late.success, late.message
+    assert d.wait_state('running', 1.0)
+    st = s.ctl('state')
+    assert st['safety_status'] == 'NORMAL' and st['scripts_started'] == 2
+    assert st['script']['watchdog_hz'] == 10.0
+    d.send([0, 0.1, 0, 0, 0, 0], 0.3)
+    assert s.ctl('state')['dq'][1] == pytest.approx(0.1, abs=1e-3)
+
+
+def test_a_stalled_driver_lets_the_watchdog_stop_the_arm_and_reports_it(standin, driver):
+    s = standin('127.0.0.44')
+    d = driver(s.host, watchdog_frequency=10.0)
+    assert d.wait_state('running')
+    d.send([0, 0, 0, 0, 0, 0.4], 0.4)
+    # Hold the GIL for 0.3 s (PyDLL keeps it): every Python thread of the driver stalls.
+    ctypes.PyDLL(None).usleep(300000)
+    st = s.ctl('state')
+    assert st['last_stop_reason'] == 'watchdog' and st['program_state'] == 'STOPPED'
+    assert d.wait_state('program_stopped', 1.0)
+    assert 'watchdog' in d.status()['last_error']
+    time.sleep(0.2)
+    assert np.abs(s.ctl('state')['dq']).max() < 1e-3  # the controller stopped the arm
+    sent = d.counts()['commands_sent']
+    count = d.send([0, 0, 0, 0, 0, 0.4], 0.2)
+    d.h.spin_for(0.1)
+    c = d.counts()
+    assert c['commands_sent'] == sent and c['refused_program_stopped'] == count
+    assert d.recover().success and d.wait_state('running', 1.0)
+    assert s.ctl('state')['scripts_started'] == 2 and s.ctl('state')['script']['watchdog_hz'] == 10
+
+
+def test_killed_stand_in_is_reported_then_reconnected_with_nothing_sent_between(standin, driver):
+    s = standin('127.0.0.45')
+    d = driver(s.host)
+    assert d.wait_state('running')
+    d.send([0.1, 0, 0, 0, 0, 0], 0.2)
+    s.proc.kill()
+    s.proc.wait(5)
+    t0 = time.monotonic()
+    assert d.wait_state('disconnected', 3.0)
+    assert time.monotonic() - t0 < 0.5  # EOF is seen at once
+    sent = d.counts()['commands_sent']
+    count = d.send([0, 0, 0, 0, 0.2, 0], 0.8)  # refused: nothing queued for later either
+    d.h.spin_for(0.1)
+    c = d.counts()
+    assert c['commands_sent'] == sent and c['refused_disconnected'] == count
+    assert 'Connection refused' in c['last_error'] and c['connect_attempts'] >= 2
+    assert d.status()['state'] == 'disconnected'
+    s2 = standin(s.host)
+    assert d.wait_state('running', 3.0)
+    d.h.spin_for(0.2)
+    st = s2.ctl('state')
+    assert 'speedj' not in st['script']['commanded'] and st['script']['watchdog_hz'] == 10.0
+    assert d.counts()['connects'] == 2 and d.counts()['commands_sent'] == sent
+    d.send([0, 0, 0, 0, 0.2, 0], 0.3)
+    assert s2.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
+
+
+def test_cb3_streams_at_125_hz_and_refuses_torque_mode(standin, driver):
+    s = standin('127.0.0.46', '--version', '3.15.7')
+    d = driver(s.host)
+    assert d.wait_state('running')
+    n0, t0 = len(d.joint_states), time.monotonic()
+    d.h.spin_for(1.0)
+    rate = (len(d.joint_states) - n0) / (time.monotonic() - t0)
+    assert rate == pytest.approx(125, rel=0.1)
+    count = d.send([0, 0, 0, 0, 0, 1.0], 0.2, topic=d.effort)
+    d.h.spin_for(0.1)
+    c = d.counts()
+    assert c['refused_torque_unsupported'] == count and c['commands_sent'] == 0
+    assert 'PolyScope >= 5.26' in c['last_error'] and '3.15.7 (CB3)' in c['last_error']
+    assert d.status()['torque_mode'] == 'unavailable' and d.status()['rtde_frequency'] == '125.0'
+    script = s.ctl('state')['script']
+    assert '66' not in script['ignored'] and 'torque' not in script['commanded']
+
+
+def test_torques_pass_through_unchanged_on_5_26_and_time_out(standin, driver):
+    s = standin('127.0.0.47', '--version', '5.26.0', '--q0', ','.join(map(str, Q0)))
+    d = driver(s.host, command_timeout=0.2)
+    assert d.wait_state('running') and d.status()['torque_mode'] == 'available'
+    tau = [0.0, 0.0, 0.0, 0.0, 0.0, 0.5]
+    d.send(tau, 0.2, topic=d.effort)
+    st = s.ctl('state')
+    assert st['mode'] == 'torque' and st['script']['commanded']['torque'] == tau
+    added = np.subtract(st['applied_torque'], tau)  # the robot's own gravity compensation
+    assert np.allclose(added, UR5Model().gravity(st['applied_at_q']), atol=1e-9)
+    d.h.spin_for(0.5)
+    st = s.ctl('state')
+    assert st['mode'] != 'torque' and np.abs(st['dq']).max() < 1e-3
+    assert d.counts()['timeouts'] == 1 and d.counts()['speed_stops'] == 1
+
+
+def test_unreachable_robot_ip_is_a_clear_error_and_nothing_blocks(driver):
+    t0 = time.monotonic()
+    d = driver('127.0.0.49', status_rate=20.0)
+    assert time.monotonic() - t0 < 2.0
+    assert d.wait_state('disconnected', 1.0)
+    n0 = len(d.h.received['/ur_driver/status'])
+    count = d.send([0.1] * 6, 1.0)
+    d.h.spin_for(0.1)
+    assert len(d.h.received['/ur_driver/status']) - n0 >= 10  # the executor kept spinning
+    c = d.counts()
+    assert 'cannot connect to the robot at 127.0.0.49' in c['last_error']
+    assert '127.0.0.49:30004 (RTDE): Connection refused' in c['last_error']
+    assert c['connect_attempts'] >= 2 and c['commands_sent'] == 0
+    assert c['refused_disconnected'] == count and not d.joint_states
+    msg = d.h.received['/ur_driver/status'][-1].status[0]
+    assert msg.level == msg.ERROR and 'Connection refused' in msg.message
+
+
+def test_missing_robot_ip_is_refused_at_construction():
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        with pytest.raises(ValueError, match='robot_ip is not set'):
+            URDriverNode(context=context)
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_shutdown_stops_the_arm_and_ends_the_script(standin, driver):
+    s = standin('127.0.0.40')
+    d = driver(s.host, command_timeout=1.0)
+    assert d.wait_state('running')
+    d.send([0, 0, 0, 0.3, 0, 0], 0.4)
+    assert s.ctl('state')['dq'][3] == pytest.approx(0.3, abs=1e-3)
+    d.close()  # the command is still held (1 s timeout)
+    st = s.ctl('state')
+    assert st['last_stop_reason'] == 'stopScript' and st['program_state'] == 'STOPPED'
+    assert np.abs(st['dq']).max() < 1e-3
+    assert d.node.bridge.state == 'stopped' and d.counts()['speed_stops'] == 1

@@ -1,0 +1,248 @@
+"""
+Console script ``vcs_ibvs_sim``: the whole simulated loop in one process, from one YAML file.
+
+Composes ``sim_arm``, ``stereo_camera_sim``, ``stereo_tracker``, ``virtual_composite`` and
+``visual_servo_controller`` on one multi-threaded executor (the nodes talk over their real
+topics; OpenCV releases the GIL, so rendering and tracking use both cores). The file is a
+ROS 2 parameter file (``<node name>: ros__parameters: {...}``, default
+``config/sim_bringup.yaml``), the same one the launch files pass, so both bring up the same
+system. Prints progress once a second (state, visual errors, condition number, the true
+Cartesian error from the camera simulator's ground truth) and optionally records topics
+into an MCAP bag.
+
+``vcs_ibvs_sim [--config FILE] [--mode velocity|torque] [--target-motion M] [--seconds S]
+[--record BAG] [--record-images] [--quiet]``; Ctrl-C stops it cleanly (zero command sent,
+bag closed).
+"""
+
+import argparse
+import os
+import signal
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+import rclpy
+from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+from rclpy.time import Time
+from rclpy.time_source import TimeSource
+from rosgraph_msgs.msg import Clock
+from vcs_ibvs.core.rig import load_yaml
+from vcs_ibvs.nodes.bag_record import BagRecorder
+from vcs_ibvs.nodes.sim_arm import SimArmNode
+from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
+from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
+from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
+from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+from vcs_ibvs.resources import config_path
+
+NODES = {'sim_arm': SimArmNode, 'stereo_camera_sim': StereoCameraSimNode,
+         'stereo_tracker': StereoTrackerNode, 'virtual_composite': VirtualCompositeNode,
+         'visual_servo_controller': VisualServoControllerNode}
+RECORDED = ['/joint_states', '/forward_velocity_controller/commands',
+            '/forward_effort_controller/commands', '/vcs/features/end_effector',
+            '/vcs/features/target', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
+            '/vcs/jacobian/end_effector', '/vcs/ground_truth/end_effector',
+            '/vcs/ground_truth/target', '/vcs/controller/status', '/vcs/tracker/status',
+            '/vcs/composite/status', '/vcs/camera_sim/status']
+IMAGES = ['/stereo/left/image_raw', '/stereo/right/image_raw', '/stereo/left/camera_info',
+          '/stereo/right/camera_info']
+
+
+def _flatten(params, prefix=''):
+    """Yield (dotted name, value) of a nested parameter dict."""
+    for key, value in params.items():
+        if isinstance(value, dict):
+            yield from _flatten(value, f'{prefix}{key}.')
+        else:
+            yield f'{prefix}{key}', value
+
+
+def load_parameters(path):
+    """
+    Return {node name: [Parameter]} of a ROS 2 parameter file for the bringup's nodes.
+
+    Unknown node names are refused (a typo would otherwise silently keep the defaults).
+    """
+    data = load_yaml(path) or {}
+    out = {name: [] for name in NODES}
+    for name, block in data.items():
+        key = name.lstrip('/')
+        if key not in NODES:
+            raise ValueError(f'{path}: unknown node {name!r} (known: {sorted(NODES)})')
+        params = (block or {}).get('ros__parameters', {})
+        out[key] = [Parameter(n, value=v) for n, v in _flatten(params)]
+    return out
+
+
+def _override(params, name, value):
+    """Return ``params`` with ``name`` set to ``value`` (replacing any earlier value)."""
+    return [p for p in params if p.name != name] + [Parameter(name, value=value)]
+
+
+class Progress(Node):
+    """Listen to the controller's status and the ground truth; print a line a second."""
+
+    def __init__(self, **kwargs):
+        super().__init__('vcs_ibvs_sim_progress', **kwargs)
+        self.status = None
+        self.truth = {}
+        self.create_subscription(DiagnosticArray, '/vcs/controller/status',
+                                 lambda m: setattr(self, 'status', m), 10)
+        for role in ('end_effector', 'target'):
+            self.create_subscription(PoseStamped, f'/vcs/ground_truth/{role}',
+                                     lambda m, r=role: self.truth.__setitem__(r, m), 10)
+
+    def values(self):
+        """Return the key-value pairs of the controller's last status ({} before one)."""
+        if self.status is None or not self.status.status:
+            return {}
+        return {kv.key: kv.value for kv in self.status.status[0].values}
+
+    def line(self, elapsed):
+        """Return one progress line."""
+        v = self.values()
+        if not v:
+            return f'{elapsed:5.1f} s  waiting for the controller'
+        return (f"{elapsed:5.1f} s  {v.get('state', '?'):9s} |dX_s| "
+                f"{v.get('position_error_px', '-'):>8s} px  angle "
+                f"{v.get('orientation_error_deg', '-'):>7s} deg  cond "
+                f"{v.get('condition', '-'):>6s}  {v.get('reason', '')}")
+
+
+class DrainingExecutor(SingleThreadedExecutor):
+    """A single-threaded executor that can run what is ready now, and stop when idle."""
+
+    def spin_ready(self, limit):
+        """Run up to ``limit`` ready callbacks without waiting; return how many ran."""
+        for n in range(limit):
+            try:
+                handler, _, _ = self.wait_for_ready_callbacks(timeout_sec=0.0)
+            except (TimeoutException, ShutdownException):
+                return n
+            handler()
+            if handler.exception() is not None:
+                raise handler.exception()
+        return limit
+
+
+class Lockstep:
+    """
+    Drive every node's clock from one simulated clock, a step at a time.
+
+    Each step advances ROS time by ``step_s`` on all the nodes' clocks (an rclpy
+    :class:`TimeSource` with ROS time active, as ``use_sim_time`` would, without a /clock
+    topic), then lets the executor run the callbacks that are ready (at most ``callbacks``;
+    a message still in flight is taken a step later, like latency). Timers fire on
+    simulated time, so the loop is correct however slow the machine is; how much slower
+    than real time it runs is the real-time factor it reports.
+    """
+
+    def __init__(self, nodes, context, step_s=0.002, callbacks=50, start_ns=None):
+        self.executor = DrainingExecutor(context=context)
+        self.clock = TimeSource()
+        self.clock.ros_time_is_active = True
+        self.t_ns = time.time_ns() if start_ns is None else int(start_ns)
+        self.t0_ns = self.t_ns
+        self.step_ns = int(round(step_s * 1e9))
+        self.callbacks = int(callbacks)
+        self._set()
+        for node in nodes:
+            self.clock.attach_clock(node.get_clock())
+            self.executor.add_node(node)
+
+    @property
+    def elapsed(self):
+        """Return the simulated seconds since the start."""
+        return (self.t_ns - self.t0_ns) * 1e-9
+
+    def _set(self):
+        self.clock.clock_callback(Clock(clock=Time(nanoseconds=self.t_ns).to_msg()))
+
+    def step(self):
+        """Advance one step and run what became ready."""
+        self.t_ns += self.step_ns
+        self._set()
+        self.executor.spin_ready(self.callbacks)
+
+    def run_for(self, seconds):
+        """Step for ``seconds`` of simulated time."""
+        for _ in range(int(round(seconds * 1e9 / self.step_ns))):
+            self.step()
+
+
+def build(parameters, context, record=None, record_images=False):
+    """Create the nodes (and a recorder) in ``context``; return (nodes, recorder, progress)."""
+    # no parameter services: every service is a wait-set entry each executor pass has to
+    # rebuild, and the parameters of this bringup are fixed by its file anyway
+    nodes = [cls(context=context, parameter_overrides=parameters[name],
+                 start_parameter_services=False) for name, cls in NODES.items()]
+    recorder = None
+    if record:
+        recorder = BagRecorder(record, RECORDED + (IMAGES if record_images else []),
+                               context=context, start_parameter_services=False)
+    return nodes, recorder, Progress(context=context, start_parameter_services=False)
+
+
+def main(argv=None):
+    """Run the simulated loop; return the exit code."""
+    parser = argparse.ArgumentParser(prog='vcs_ibvs_sim', description=__doc__.splitlines()[1])
+    parser.add_argument('--config', default=None, help='parameter file (default: shipped '
+                        'config/sim_bringup.yaml)')
+    parser.add_argument('--mode', choices=('velocity', 'torque'), help='override the '
+                        'mode of the controller')
+    parser.add_argument('--target-motion', help='override stereo_camera_sim target_motion')
+    parser.add_argument('--seconds', type=float, default=0.0, help='stop after this many '
+                        'seconds (0: until Ctrl-C)')
+    parser.add_argument('--record', help='record the loop into this bag folder (new)')
+    parser.add_argument('--record-images', action='store_true', help='also record the '
+                        'images (large)')
+    parser.add_argument('--quiet', action='store_true', help='no progress lines')
+    args = parser.parse_args(argv)
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    params = load_parameters(args.config or config_path('sim_bringup.yaml'))
+    if args.mode:
+        params['visual_servo_controller'] = _override(params['visual_servo_controller'],
+                                                      'mode', args.mode)
+    if args.target_motion:
+        params['stereo_camera_sim'] = _override(params['stereo_camera_sim'], 'target_motion',
+                                                args.target_motion)
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(True))
+    nodes, recorder, progress = build(params, context, args.record, args.record_images)
+    everyone = nodes + [progress] + ([recorder] if recorder else [])
+    loop = Lockstep(everyone, context)
+    wall0, next_print = time.monotonic(), 1.0
+    try:
+        while not stop and not (args.seconds and loop.elapsed >= args.seconds):
+            loop.step()
+            if loop.elapsed >= next_print and not args.quiet:
+                print(progress.line(loop.elapsed), flush=True)
+                next_print += 1.0
+    finally:
+        nodes[-1].stop()  # the controller: a zero command, then silence
+        loop.run_for(0.05)  # the arm and the bag receive it
+        wall = time.monotonic() - wall0
+        if not args.quiet:
+            print(f'{loop.elapsed:.1f} s simulated in {wall:.1f} s: real-time factor '
+                  f'{loop.elapsed / wall:.2f}')
+        for node in everyone:
+            loop.executor.remove_node(node)
+            node.destroy_node()
+        if recorder:
+            recorder.close()
+            print(f'recorded {recorder.recorded} messages to {args.record}')
+        loop.executor.shutdown()
+        rclpy.try_shutdown(context=context)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""
+Node ``stereo_camera_sim``: the fixed stereo pair of the simulated cell, rendered.
+
+Subscribes ``/joint_states`` (any source: ``sim_arm``, ``ur_driver``, a bag) and renders, at
+``rate``, both cameras' images of the tool marker (forward kinematics of the scene's UR5 and
+tool mounting) and of the target marker (still, on the scene's scripted path, or replaying a
+bag's ``/vcs/ground_truth/target`` motion about the scene's target pose), with the rig's
+lens distortion (:class:`StereoRenderer`). Publishes ``<ns>/{left,right}/image_raw`` (or
+``.../image_raw/compressed``), ``<ns>/{left,right}/camera_info`` and the ground truth
+``/vcs/ground_truth/{end_effector,target}`` (PoseStamped in ``vcs_0w``: marker centre minus
+0_w's origin, marker rotation; 0_w has the left camera's axes), all with the exposure's
+stamp. Without recent joint states only the target is drawn (the arm's pose is unknown).
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
+from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.io import ros
+from vcs_ibvs.io.bag import BagReader
+from vcs_ibvs.nodes.common import declare, diagnostics, run
+from vcs_ibvs.robot.scene import load_scene, PATH_KINDS, recorded_path, TargetPath
+from vcs_ibvs.robot.ur5 import JOINT_NAMES
+from vcs_ibvs.vision.render import Effects, StereoRenderer
+
+FRAME_IDS = {'left': 'left_camera_optical_frame', 'right': 'right_camera_optical_frame'}
+GROUND_TRUTH_FRAME = 'vcs_0w'
+
+
+def bag_target_samples(path, topic='/vcs/ground_truth/target'):
+    """Return [(time s, R, t)] of the PoseStamped messages of ``topic`` in a bag."""
+    samples = []
+    with BagReader(path) as reader:
+        for _, msg_type, _, data in reader.messages(topic):
+            msg = reader.deserialize(msg_type, data)
+            t, R = ros.pose_from_msg(msg)
+            samples.append((ros.to_ns(msg.header.stamp) * 1e-9, R, t))
+    if not samples:
+        raise ValueError(f'bag {path} has no {topic} messages')
+    return samples
+
+
+class StereoCameraSimNode(Node):
+    """Render the stereo pair of the simulated cell from joint states."""
+
+    def __init__(self, **kwargs):
+        super().__init__('stereo_camera_sim', **kwargs)
+        scene_file = declare(self, 'scene_config', '', 'scene YAML (default: shipped '
+                             'config/sim_scene.yaml)', True)
+        rate = declare(self, 'rate', 30.0, 'frames per second', True)
+        supersample = declare(self, 'supersample', 3, 'render at this many times the '
+                              'resolution, then area-average (antialiasing)', True)
+        motion = declare(self, 'target_motion', 'scene', "'scene' (the scene file's path), "
+                         f"one of {PATH_KINDS[:2]}, or 'bag:<path>' (its target ground truth)",
+                         True)
+        self.ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of left/ and right/',
+                          True)
+        transport = declare(self, 'image_transport', 'raw', "'raw' (Image) or 'compressed' "
+                            '(PNG CompressedImage)', True)
+        noise = declare(self, 'noise_sigma', 0.0, 'sensor noise sigma (grey levels)', True)
+        blur = declare(self, 'blur_sigma', 0.0, 'Gaussian blur sigma (px)', True)
+        self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
+        self.joint_timeout = declare(self, 'joint_state_timeout', 0.5, 'draw the tool marker '
+                                     'only if joint states are newer than this (s)', True)
+        seed = declare(self, 'seed', 0, 'seed of the background texture and noise', True)
+        if transport not in ('raw', 'compressed'):
+            raise ValueError(f"image_transport must be 'raw' or 'compressed', not {transport!r}")
+        if not rate > 0:
+            raise ValueError('rate must be positive')
+        self.scene = load_scene(scene_file or None)
+        self.scene = self.scene.with_target_path(self._target_path(motion))
+        self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
+        self.robot = self.scene.robot()
+        self.renderer = StereoRenderer(self.camera.rig, supersample=supersample,
+                                       background_seed=seed, background_noise=0.0)
+        self.effects = Effects(blur_sigma=blur, noise_sigma=noise)
+        self.rng = np.random.default_rng(seed)
+        self.compressed = transport == 'compressed'
+        self.q, self.q_time = None, None
+        self.counts = {'frames': 0, 'joint_states': 0, 'joint_states_refused': 0,
+                       'frames_without_arm': 0}
+        self.last_error = ''
+        self.t0 = self.get_clock().now().nanoseconds
+        image_type = CompressedImage if self.compressed else Image
+        suffix = 'image_raw/compressed' if self.compressed else 'image_raw'
+        self.image_pubs = {s: self.create_publisher(image_type, f'{self.ns}/{s}/{suffix}', 5)
+                           for s in FRAME_IDS}
+        self.info_pubs = {s: self.create_publisher(CameraInfo, f'{self.ns}/{s}/camera_info', 5)
+                          for s in FRAME_IDS}
+        self.truth_pubs = {r: self.create_publisher(PoseStamped, f'/vcs/ground_truth/{r}', 10)
+                           for r in ('end_effector', 'target')}
+        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/camera_sim/status', 10)
+        self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
+        self.create_timer(1.0 / rate, self._render)
+        self.create_timer(1.0, self._publish_status)
+
+    def _target_path(self, motion):
+        path = self.scene.target_path
+        if motion == 'scene':
+            return path
+        if motion.startswith('bag:'):
+            return recorded_path(bag_target_samples(motion[4:]), self.scene.target_R,
+                                 self.scene.target_t)
+        if motion in PATH_KINDS[:2]:
+            return TargetPath(motion, path.amplitude, path.rotation_amplitude, path.period_s,
+                              path.start_s)
+        raise ValueError(f"target_motion must be 'scene', 'static', 'lissajous' or "
+                         f"'bag:<path>', not {motion!r}")
+
+    def _on_joints(self, msg):
+        try:
+            self.q, _ = ros.joint_state_arrays(msg, [self.prefix + n for n in JOINT_NAMES],
+                                               velocities=False)
+        except ValueError as exc:
+            self.counts['joint_states_refused'] += 1
+            self.last_error = str(exc)
+            self.get_logger().warn(str(exc), throttle_duration_sec=5.0)
+            return
+        self.q_time = self.get_clock().now().nanoseconds
+        self.counts['joint_states'] += 1
+
+    def _render(self):
+        now = self.get_clock().now().nanoseconds
+        markers = {'target': self.scene.target_marker((now - self.t0) * 1e-9)}
+        if self.q is not None and (now - self.q_time) * 1e-9 <= self.joint_timeout:
+            markers['end_effector'] = self.scene.end_effector_marker(self.robot, self.q)
+        else:
+            self.counts['frames_without_arm'] += 1
+        left, right, _ = self.renderer.render(list(markers.values()), self.effects, self.rng)
+        for side, image in (('left', left), ('right', right)):  # info first: the tracker
+            frame = FRAME_IDS[side]                               # pairs images with it
+            cam = self.camera.rig.left if side == 'left' else self.camera.rig.right
+            self.info_pubs[side].publish(ros.camera_info_msg(cam, now, frame))
+            msg = (ros.array_to_compressed(image, now, frame) if self.compressed
+                   else ros.array_to_image(image, now, frame))
+            self.image_pubs[side].publish(msg)
+        origin = self.camera.origin_in_left
+        for role, marker in markers.items():
+            self.truth_pubs[role].publish(ros.pose_msg(now, GROUND_TRUTH_FRAME,
+                                                       marker.t - origin, marker.R))
+        self.counts['frames'] += 1
+
+    def _publish_status(self):
+        level = 'warn' if self.counts['joint_states_refused'] else 'ok'
+        self.status_pub.publish(diagnostics(self, 'stereo_camera_sim', level,
+                                            self.last_error or 'ok', self.counts))
+
+
+def main(args=None):
+    """Run the node."""
+    run(StereoCameraSimNode, args)
+
+
+if __name__ == '__main__':
+    main()

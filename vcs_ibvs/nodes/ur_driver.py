@@ -1,0 +1,134 @@
+"""
+Node ``ur_driver``: a UR robot behind the ros2_control forward-controller topics, via ur_rtde.
+
+Connects ``rtde_receive``/``rtde_control`` (ur_rtde 1.6.5) to ``robot_ip`` and publishes
+``/joint_states`` (UR joint names with ``tf_prefix``; effort = target joint moments, N m) at
+the RTDE rate (500 Hz e-Series, 125 Hz CB3) or ``publish_rate``. Applies
+``/forward_velocity_controller/commands`` with speedJ and ``/forward_effort_controller/commands``
+with directTorque (torques on top of the robot's own gravity compensation, passed through
+unchanged; PolyScope >= 5.26 only, refused with an error elsewhere). Float64MultiArray in UR
+joint order; a command of the wrong length, with NaN/inf, beyond the velocity or effort limits,
+or driving a joint near its position limit outward is refused with an error and nothing is
+sent. A command is held at most ``command_timeout``, then the arm is stopped (speedStop).
+
+All RTDE I/O runs in the bridge's own thread (``vcs_ibvs.robot.ur_bridge``): connection with
+back-off, per-cycle ``isConnected()``/safety/``isProgramRunning()`` checks, the RTDE watchdog,
+the protective-stop latch (recovered only through ``~/recover``), speedStop and stopScript on
+shutdown. The node hands it the latest command and publishes what it reports; status is a
+DiagnosticArray on ``/ur_driver/status`` at ``status_rate`` and on every state change.
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
+from vcs_ibvs.nodes.common import declare, diagnostics, run
+from vcs_ibvs.robot.ur5 import JOINT_NAMES
+from vcs_ibvs.robot.ur_bridge import BridgeConfig, CommandRefused, Limits, URBridge
+
+BRIDGE_PARAMETERS = (  # (name, default, description): the BridgeConfig fields, read-only
+    ('robot_ip', '', 'address of the UR controller (RTDE 30004, dashboard 29999, script 30003)'),
+    ('rtde_frequency', 0.0, 'RTDE rate (Hz); 0: from the controller version (500 e-Series, '
+     '125 CB3)'),
+    ('command_timeout', 0.05, 'longest a command is held (s) before the arm is stopped'),
+    ('speedj_acceleration', 2.0, 'joint acceleration of speedJ (rad/s^2)'),
+    ('stop_deceleration', 10.0, 'deceleration of a stop (rad/s^2)'),
+    ('watchdog_frequency', 10.0, 'RTDE watchdog (Hz): the program stops after 1/f s without '
+     'input; 0 disables it'),
+    ('reconnect_min_delay', 0.5, 'first reconnect back-off (s)'),
+    ('reconnect_max_delay', 8.0, 'longest reconnect back-off (s)'),
+    ('connect_timeout', 1.0, 'timeout of each connection probe (s)'),
+    ('joint_limit_margin', 0.05, 'commands moving a joint within this of a position limit '
+     'outward are refused (rad)'),
+)
+LEVEL_OF_STATE = {'running': 'ok', 'connecting': 'warn', 'recovering': 'warn',
+                  'stopped': 'warn'}
+
+
+class URDriverNode(Node):
+    """Bridge the forward-controller topics and /joint_states to a UR controller."""
+
+    def __init__(self, **kwargs):
+        super().__init__('ur_driver', **kwargs)
+        config = BridgeConfig(**{name: declare(self, name, default, description, True)
+                                 for name, default, description in BRIDGE_PARAMETERS})
+        prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
+        self.publish_rate = float(declare(self, 'publish_rate', 0.0, '/joint_states rate '
+                                          '(Hz); 0: every RTDE sample', True))
+        status_rate = float(declare(self, 'status_rate', 2.0, '/ur_driver/status rate (Hz), '
+                                    'besides every state change', True))
+        if not 0.0 <= self.publish_rate <= 500.0:
+            raise ValueError(f'publish_rate = {self.publish_rate} is out of range: 0 (RTDE '
+                             'rate) or up to 500 Hz')
+        if not 0.0 < status_rate <= 100.0:
+            raise ValueError(f'status_rate = {status_rate} is out of range: (0, 100] Hz')
+        self.names = [prefix + n for n in JOINT_NAMES]
+        self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, '/ur_driver/status', 10)
+        self._last_published = None
+        self.bridge = URBridge(config, Limits.ur5(), on_state=self._on_state,
+                               on_event=self._publish_status, log=self._log)
+        self.create_subscription(Float64MultiArray, '/forward_velocity_controller/commands',
+                                 lambda m: self._command('velocity', m), 10)
+        self.create_subscription(Float64MultiArray, '/forward_effort_controller/commands',
+                                 lambda m: self._command('torque', m), 10)
+        self.create_service(Trigger, '~/recover', self._recover)
+        self.create_service(Trigger, '~/reconnect', self._reconnect)
+        self.create_timer(1.0 / status_rate, lambda: self._publish_status(self.bridge.status()))
+        self.bridge.start()
+
+    def _log(self, level, message):
+        logger = self.get_logger()  # one call per severity: rclpy keys severity by call site
+        if level == 'error':
+            logger.error(message)
+        elif level == 'warn':
+            logger.warning(message)
+        else:
+            logger.info(message)
+
+    def _command(self, kind, msg):
+        try:
+            self.bridge.submit(kind, msg.data)
+        except CommandRefused as refusal:
+            self.get_logger().error(f'{refusal} (refused: {refusal.reason}; nothing sent)',
+                                    throttle_duration_sec=1.0)
+
+    def _on_state(self, sample):
+        """Publish one RTDE sample (from the bridge's thread), at most at publish_rate."""
+        if self.publish_rate and self._last_published is not None and \
+                sample.timestamp - self._last_published < 1.0 / self.publish_rate - 1e-6:
+            return
+        self._last_published = sample.timestamp
+        msg = JointState(name=self.names, position=list(sample.q), velocity=list(sample.qd),
+                         effort=list(sample.effort))
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.joint_pub.publish(msg)
+
+    def _publish_status(self, status):
+        state = status['state']
+        message = state if not status['last_error'] else f'{state}: {status["last_error"]}'
+        self.status_pub.publish(diagnostics(self, 'ur_driver', LEVEL_OF_STATE.get(state, 'error'),
+                                            message, status))
+
+    def _recover(self, request, response):
+        response.success, response.message = self.bridge.recover()
+        return response
+
+    def _reconnect(self, request, response):
+        response.success, response.message = self.bridge.reconnect_now()
+        return response
+
+    def destroy_node(self):
+        """Stop the arm and the control script, disconnect, then destroy the node."""
+        self.bridge.close()
+        super().destroy_node()
+
+
+def main(args=None):
+    """Run the node."""
+    run(URDriverNode, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,213 @@
+"""
+Node ``visual_servo_controller``: the adaptive second-order sliding-mode law of eq. (17)-(20).
+
+Subscribes ``/vcs/visual_pose/{end_effector,target}``, ``/vcs/jacobian/end_effector`` and
+``/joint_states`` (mapped by name); at ``control_rate`` publishes joint torques on
+``/forward_effort_controller/commands`` (``mode: torque``) or joint velocities on
+``/forward_velocity_controller/commands`` (``mode: velocity``), UR joint order, the
+ros2_control forward-controller convention (torques on top of the robot's own gravity
+compensation with ``robot_gravity_compensation``, as the UR driver expects). The desired visual
+pose is the target's plus ``desired_offset_px`` with the target's visual orientation. The work
+is :class:`vcs_ibvs.core.servo.VisualServo`: stale, non-finite or missing inputs, a singular
+J_s or a joint at its limit hold the arm and say why on ``/vcs/controller/status``; the
+service ``~/enable`` (std_srvs/SetBool) starts and stops servoing; shutdown sends zeros.
+
+The Jacobian message has no header: it is paired with the end-effector pose that precedes
+it (``virtual_composite`` publishes the pose, then its Jacobian).
+"""
+
+from collections import deque
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import SetBool
+from vcs_ibvs.core.servo import MODES, ServoSettings, VisualServo
+from vcs_ibvs.core.sliding_mode import SlidingModeGains
+from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.common import declare, diagnostics, run
+from vcs_ibvs.robot.scene import load_scene
+from vcs_ibvs.robot.ur5 import JOINT_NAMES
+
+COMMAND_TOPICS = {'torque': '/forward_effort_controller/commands',
+                  'velocity': '/forward_velocity_controller/commands'}
+GAIN_DEFAULTS = SlidingModeGains()
+
+
+class VisualServoControllerNode(Node):
+    """Run the visual servo at a fixed rate on the latest visual poses and joint states."""
+
+    def __init__(self, **kwargs):
+        super().__init__('visual_servo_controller', **kwargs)
+        self.mode = declare(self, 'mode', 'velocity', f'one of {MODES}', True)
+        if self.mode not in MODES:
+            raise ValueError(f'mode must be one of {MODES}, not {self.mode!r}')
+        scene_file = declare(self, 'scene_config', '', 'cell calibration: robot base in the '
+                             'left camera frame, marker on tool0 (scene file; default: '
+                             'config/sim_scene.yaml)', True)
+        rate = declare(self, 'control_rate', 500.0, 'control ticks per second', True)
+        g = GAIN_DEFAULTS
+        settings = ServoSettings(
+            mode=self.mode,
+            offset_px=declare(self, 'desired_offset_px', [118.0, 20.0, -100.0],
+                              'X_sd - X_s(target) in px (the paper used these)', True),
+            stale_s=declare(self, 'stale_timeout', 0.1, 'hold if visual data or joint '
+                            'states are older than this (s)', True),
+            max_velocity=declare(self, 'max_joint_velocity', 1.0, 'rad/s, every joint', True),
+            max_acceleration=declare(self, 'max_joint_acceleration', 4.0, 'rad/s^2', True),
+            max_torque=declare(self, 'max_joint_torque', [150.0, 150.0, 150.0, 28.0, 28.0,
+                                                          28.0], 'N m per joint', True),
+            condition_slowdown=declare(self, 'condition_slowdown', 100.0, 'J_s condition '
+                                       'number where the slowdown starts', True),
+            condition_stop=declare(self, 'condition_stop', 1000.0, 'J_s condition number '
+                                   'that holds the arm', True),
+            predict=declare(self, 'predict_latency', True, 'carry the visual error forward '
+                            'by J_s dq over its age', True),
+            robot_gravity_compensation=declare(
+                self, 'robot_gravity_compensation', True, 'the robot adds its own gravity '
+                'torque to torque commands (a UR does): send the rest only', True),
+            gains=SlidingModeGains(
+                K_p=declare(self, 'K_p', float(g.K_p[0]), 'eq. 20 surface gain (1/s)', True),
+                K_1=declare(self, 'K_1', float(g.K_1[0]), 'eq. 19 integral gain', True),
+                K_2=declare(self, 'K_2', float(g.K_2[0]), 'eq. 19 sign gain', True),
+                K_d=declare(self, 'K_d', [float(v) for v in g.K_d],
+                            'eq. 17 joint damping (N m s/rad per joint)', True),
+                kappa=declare(self, 'kappa', g.kappa, 'eq. 19 decay of S_sd (1/s)', True),
+                gamma=declare(self, 'gamma', 0.0, 'eq. 17 adaptation gain (0: none)', True),
+                sign_epsilon=declare(self, 'sign_epsilon', g.sign_epsilon, 'tanh(x/eps) for '
+                                     'sign(x) if > 0', True)))
+        scale = declare(self, 'model_parameter_scale', 1.0, "the law's initial dynamic "
+                        'parameters: the URDF ones times this', True)
+        self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
+        enabled = declare(self, 'start_enabled', True, 'servo from the start (else wait for '
+                          '~/enable)', True)
+        scene = load_scene(scene_file or None)
+        robot = scene.robot()
+        self.servo = VisualServo(robot, scene.base_R, settings, robot.parameters * scale)
+        self.servo.set_enabled(enabled)
+        self.joints, self.joint_time = None, None
+        self.pending_pose = None
+        self.counts = {'ticks': 0, 'refused/visual_pose': 0, 'refused/jacobian': 0,
+                       'refused/joint_states': 0}
+        self.last_refusal = ''
+        self.tick_s = deque(maxlen=2000)
+        self.last = None
+        self.stopped = False
+        self.pub = self.create_publisher(Float64MultiArray, COMMAND_TOPICS[self.mode], 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/controller/status', 10)
+        self.create_subscription(PoseStamped, '/vcs/visual_pose/end_effector',
+                                 self._on_end_effector, 10)
+        self.create_subscription(Float64MultiArray, '/vcs/jacobian/end_effector',
+                                 self._on_jacobian, 10)
+        self.create_subscription(PoseStamped, '/vcs/visual_pose/target', self._on_target, 10)
+        self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
+        self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_timer(1.0 / rate, self._tick)
+        self.create_timer(0.1, self._publish_status)
+
+    def _now(self):
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _refuse(self, key, exc):
+        self.counts[key] += 1
+        self.last_refusal = f'{key}: {exc}'
+        self.get_logger().warn(self.last_refusal, throttle_duration_sec=2.0)
+
+    def _on_end_effector(self, msg):
+        self.pending_pose = msg
+
+    def _on_jacobian(self, msg):
+        pose, self.pending_pose = self.pending_pose, None
+        if pose is None:
+            self._refuse('refused/jacobian', 'a Jacobian without a preceding pose')
+            return
+        try:
+            J = ros.matrix_from_msg(msg, (6, 6))
+            position, rotation = ros.pose_from_msg(pose)
+            self.servo.observe_end_effector(ros.to_ns(pose.header.stamp) * 1e-9, position,
+                                            rotation, J)
+        except ValueError as exc:
+            self._refuse('refused/visual_pose', exc)
+
+    def _on_target(self, msg):
+        try:
+            position, rotation = ros.pose_from_msg(msg)
+            self.servo.observe_target(ros.to_ns(msg.header.stamp) * 1e-9, position, rotation)
+        except ValueError as exc:
+            self._refuse('refused/visual_pose', exc)
+
+    def _on_joints(self, msg):
+        try:
+            self.joints = ros.joint_state_arrays(msg, [self.prefix + n for n in JOINT_NAMES])
+        except ValueError as exc:
+            self._refuse('refused/joint_states', exc)
+            return
+        self.joint_time = self._now()
+
+    def _on_enable(self, request, response):
+        self.servo.set_enabled(request.data)
+        response.success = True
+        response.message = 'servoing enabled' if request.data else 'servoing disabled: holding'
+        return response
+
+    def _tick(self):
+        if self.stopped:
+            return
+        t0 = time.perf_counter()
+        t = self._now()
+        if self.joints is None:
+            cmd = self.servo.hold(t, 'waiting for joint_states')
+        elif t - self.joint_time > self.servo.settings.stale_s:
+            cmd = self.servo.hold(t, f'joint_states are stale ({(t - self.joint_time) * 1e3:.0f}'
+                                     ' ms)')
+        else:
+            cmd = self.servo.tick(t, *self.joints)
+        self.pub.publish(Float64MultiArray(data=[float(v) for v in cmd.values]))
+        self.last = cmd
+        self.counts['ticks'] += 1
+        self.tick_s.append(time.perf_counter() - t0)
+
+    def _publish_status(self):
+        cmd = self.last
+        if cmd is None:
+            return
+        ticks = np.array(self.tick_s) * 1e3
+        values = {'state': cmd.state, 'reason': cmd.reason, 'mode': self.mode,
+                  'enabled': self.servo.enabled, 'condition': f'{cmd.condition:.4g}',
+                  'slowdown': f'{cmd.scale:.3f}', 'limited': ','.join(cmd.limited),
+                  'tick_ms_median': f'{np.median(ticks):.3f}',
+                  'tick_ms_p99': f'{np.percentile(ticks, 99):.3f}',
+                  'last_refusal': self.last_refusal, **self.counts}
+        if cmd.error is not None:
+            values['position_error_px'] = f'{np.linalg.norm(cmd.error[:3]):.3f}'
+            values['orientation_error_deg'] = f'{np.degrees(np.linalg.norm(cmd.error[3:])):.3f}'
+        level = {'servoing': 'ok', 'disabled': 'ok', 'waiting': 'warn'}.get(cmd.state, 'error')
+        self.status_pub.publish(diagnostics(self, 'visual_servo_controller', level, cmd.reason,
+                                            values))
+
+    def stop(self):
+        """Send a zero command and send nothing after it (shutdown)."""
+        self.stopped = True
+        try:
+            self.pub.publish(Float64MultiArray(data=[0.0] * 6))
+        except Exception:  # the context may already be shut down: nothing to reach
+            self.get_logger().warn('could not send the zero command at shutdown')
+
+    def destroy_node(self):
+        """Send a zero command before going away."""
+        if not self.stopped:
+            self.stop()
+        super().destroy_node()
+
+
+def main(args=None):
+    """Run the node."""
+    run(VisualServoControllerNode, args)
+
+
+if __name__ == '__main__':
+    main()
