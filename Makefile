@@ -20,8 +20,11 @@ $(STAMP): requirements.txt setup.py package.xml
 
 venv: $(STAMP)
 
+# ROBOT=ur: the same servoing through ur_rtde, ur_driver and the UR controller stand-in
+DEMO := $(if $(filter ur,$(ROBOT)),ur_demo,demo)
+
 demo: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.demo $(DEMO_ARGS)
+	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.$(DEMO) $(DEMO_ARGS)
 
 paper: $(STAMP)
 	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.paper_demo

@@ -1,21 +1,16 @@
 """The UR controller stand-in as a test fixture: its own process, its control interface."""
 
-import ctypes
 import json
 import os
-import select
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
+
+from vcs_ibvs.robot.ur_controller_sim import spawn
 
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _die_with_parent():
-    ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
 
 
 class StandIn:
@@ -24,15 +19,10 @@ class StandIn:
     def __init__(self, host, *args):
         self.host = host
         self.log = tempfile.TemporaryFile()
-        self.proc = subprocess.Popen(
-            [sys.executable, '-m', 'vcs_ibvs.robot.ur_controller_sim', '--host', host, *args],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=self.log, text=True,
-            preexec_fn=_die_with_parent)
-        ready, _, _ = select.select([self.proc.stdout], [], [], 30)
-        line = self.proc.stdout.readline().strip() if ready else ''
-        if line != f'ready {host}':
-            self.stop()
-            raise RuntimeError(f'stand-in did not start: {line!r} {self.stderr()}')
+        try:
+            self.proc = spawn(host, *args, stderr=self.log)
+        except RuntimeError as exc:
+            raise RuntimeError(f'{exc} {self.stderr()}') from None
 
     def stderr(self):
         """Return what the stand-in wrote to stderr."""

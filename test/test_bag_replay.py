@@ -14,7 +14,9 @@ LIMITS = {'static': 0.3, 'moving_target': 0.3, 'blur_noise_occlusion': 0.8}
 
 @pytest.mark.parametrize('name', sorted(LIMITS))
 def test_replayed_bag_matches_ground_truth(name):
-    figures, stats = evaluate(os.path.join(SOURCE_ROOT, 'bags', name), rig_path('verged'))
+    # at half speed: the assertions are about accuracy, and a loaded CI machine drops frames
+    figures, stats = evaluate(os.path.join(SOURCE_ROOT, 'bags', name), rig_path('verged'),
+                              rate=0.5)
     for role, f in figures.items():
         assert f['features'] >= 0.8 * f['frames_with_truth'], role
         assert f['features_without_truth'] == 0, 'a feature from a frame without both views'

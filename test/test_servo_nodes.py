@@ -26,6 +26,7 @@ from vcs_ibvs.resources import config_path
 from vcs_ibvs.robot.scene import load_scene
 from vcs_ibvs.robot.ur5 import JOINT_NAMES
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENE = load_scene()
 CAMERA = VirtualCompositeCamera.from_yaml(SCENE.rig_file)
 
@@ -343,3 +344,25 @@ def test_vcs_ibvs_sim_command_line_records_a_bag(tmp_path):
     assert figures['final_position_px'] < figures['initial_position_px']
     assert sorted(os.listdir(tmp_path / 'report')) == [
         'cartesian_errors.png', 'commands.png', 'summary.json', 'visual_errors.png']
+
+
+def test_camera_sim_replays_a_bags_target_motion_about_the_scene_target(context):
+    bag = os.path.join(ROOT, 'bags', 'moving_target')
+    node = StereoCameraSimNode(context=context, parameter_overrides=[
+        Parameter('supersample', value=1), Parameter('target_motion', value=f'bag:{bag}')])
+    probe = Probe(context)
+    probe.listen(PoseStamped, '/vcs/ground_truth/target')
+    loop = Lockstep([node, probe], context)
+    try:
+        loop.run_for(1.0)
+    finally:
+        node.destroy_node()
+        probe.destroy_node()
+    poses = [ros.pose_from_msg(m) for m in probe.got['/vcs/ground_truth/target']]
+    origin = CAMERA.origin_in_left
+    assert np.allclose(poses[0][0], SCENE.target_t - origin)  # the recording's first pose
+    moved = max(np.linalg.norm(t - poses[0][0]) for t, _ in poses)
+    assert 0.02 < moved < 0.3  # the hand-moved loop of the bag (+-0.15 m over 3 s)
+    with pytest.raises(ValueError, match='target_motion'):
+        StereoCameraSimNode(context=context, parameter_overrides=[
+            Parameter('target_motion', value='spiral')])

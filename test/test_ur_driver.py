@@ -212,8 +212,11 @@ def test_protective_stop_refuses_commands_until_the_recover_service(standin, dri
     st = s.ctl('state')
     assert st['safety_status'] == 'NORMAL' and st['scripts_started'] == 2
     assert st['script']['watchdog_hz'] == 10.0
+    q_before = s.ctl('state')['q'][1]
     d.send([0, 0.1, 0, 0, 0, 0], 0.3)
-    assert s.ctl('state')['dq'][1] == pytest.approx(0.1, abs=1e-3)
+    st = s.ctl('state')  # read after the last publish: the arm may already be stopping
+    assert st['script']['commanded']['speedj'] == [0, 0.1, 0, 0, 0, 0]
+    assert 0.015 < st['q'][1] - q_before < 0.035  # about 0.3 s at 0.1 rad/s
 
 
 def test_a_stalled_driver_lets_the_watchdog_stop_the_arm_and_reports_it(standin, driver):

@@ -30,10 +30,14 @@ MARKER_SIDE = 0.1  # m, the shipped bags' markers
 BAG_NAMES = ('static', 'moving_target', 'blur_noise_occlusion')
 
 
-def replay(bag, rig_file, refine_edges=True):
-    """Return ({topic: {stamp: msg}} the nodes published, tracker statistics) for one bag."""
+def replay(bag, rig_file, refine_edges=True, rate=1.0):
+    """
+    Return ({topic: {stamp: msg}} the nodes published, tracker statistics) for one bag.
+
+    ``rate`` < 1 plays slower than recorded, so that a loaded machine drops no frame.
+    """
     h = Harness(
-        lambda ctx, _: BagPlayer(bag, context=ctx),
+        lambda ctx, _: BagPlayer(bag, rate, context=ctx),
         lambda ctx, _: StereoTrackerNode(context=ctx, parameter_overrides=[
             Parameter('image_transport', value='compressed'),
             Parameter('refine_edges', value=refine_edges)]),
@@ -63,10 +67,10 @@ def ground_truth(bag):
     return truth
 
 
-def evaluate(bag, rig_file, refine_edges=True):
+def evaluate(bag, rig_file, refine_edges=True, rate=1.0):
     """Return {role: figures} and tracker statistics for one bag (see the module docstring)."""
     model = VirtualCompositeCamera.from_yaml(rig_file)
-    got, stats = replay(bag, rig_file, refine_edges)
+    got, stats = replay(bag, rig_file, refine_edges, rate)
     truth = ground_truth(bag)
     out = {}
     for role in ROLES:

@@ -13,13 +13,10 @@ p99 cycle period and the /joint_states rate. Prints a table and returns the figu
 """
 
 import argparse
-import ctypes
 import faulthandler
 import json
 import os
-import select
 import signal
-import subprocess
 import sys
 import time
 
@@ -29,27 +26,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
+from vcs_ibvs.robot.ur_controller_sim import spawn
 
 STEP = 0.1  # rad/s on wrist 3
 CHANGE = 1e-3  # rad/s: the smallest move that counts as the state showing the command
-
-
-def _die_with_parent():
-    ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-
-
-def start_standin(host, version):
-    """Start the stand-in on ``host``; return the process once it is ready."""
-    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    proc = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.robot.ur_controller_sim',
-                             '--host', host, '--version', version], cwd=root,
-                            stdout=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
-    ready, _, _ = select.select([proc.stdout], [], [], 30)
-    line = proc.stdout.readline().strip() if ready else ''
-    if line != f'ready {host}':
-        proc.kill()
-        raise RuntimeError(f'stand-in on {host} did not start: {line!r}')
-    return proc
 
 
 def measure(host, trials=100, hold=0.12):
@@ -116,7 +96,7 @@ def main(argv=None):
         parser.error('--trials must be >= 1')
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     faulthandler.dump_traceback_later(120 + args.trials * 0.5, exit=True)  # ur_rtde blocks in C++
-    proc = start_standin(args.host, args.version)
+    proc = spawn(args.host, '--version', args.version)
     try:
         result = measure(args.host, args.trials)
     finally:

@@ -58,7 +58,9 @@ class StereoCameraSimNode(Node):
         self.ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of left/ and right/',
                           True)
         transport = declare(self, 'image_transport', 'raw', "'raw' (Image) or 'compressed' "
-                            '(PNG CompressedImage)', True)
+                            '(CompressedImage)', True)
+        self.jpeg_quality = declare(self, 'jpeg_quality', 0, 'compressed images: 0 for PNG '
+                                    '(lossless), else JPEG of this quality (1-100)', True)
         noise = declare(self, 'noise_sigma', 0.0, 'sensor noise sigma (grey levels)', True)
         blur = declare(self, 'blur_sigma', 0.0, 'Gaussian blur sigma (px)', True)
         self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
@@ -69,6 +71,8 @@ class StereoCameraSimNode(Node):
             raise ValueError(f"image_transport must be 'raw' or 'compressed', not {transport!r}")
         if not rate > 0:
             raise ValueError('rate must be positive')
+        if not 0 <= self.jpeg_quality <= 100:
+            raise ValueError('jpeg_quality must be 0 (PNG) or 1-100')
         self.scene = load_scene(scene_file or None)
         self.scene = self.scene.with_target_path(self._target_path(motion))
         self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
@@ -133,8 +137,12 @@ class StereoCameraSimNode(Node):
             frame = FRAME_IDS[side]                               # pairs images with it
             cam = self.camera.rig.left if side == 'left' else self.camera.rig.right
             self.info_pubs[side].publish(ros.camera_info_msg(cam, now, frame))
-            msg = (ros.array_to_compressed(image, now, frame) if self.compressed
-                   else ros.array_to_image(image, now, frame))
+            if not self.compressed:
+                msg = ros.array_to_image(image, now, frame)
+            elif self.jpeg_quality:
+                msg = ros.array_to_compressed(image, now, frame, 'jpeg', self.jpeg_quality)
+            else:
+                msg = ros.array_to_compressed(image, now, frame)
             self.image_pubs[side].publish(msg)
         origin = self.camera.origin_in_left
         for role, marker in markers.items():

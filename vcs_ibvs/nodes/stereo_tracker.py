@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.io import ros
@@ -42,6 +42,9 @@ class StereoTrackerNode(Node):
         refine = declare(self, 'refine_edges', True, 'edge-line corner refinement', True)
         slop = declare(self, 'sync_slop', 0.0, 'stereo pairing tolerance in s (0 = exact)', True)
         queue = declare(self, 'queue_size', 10, 'images kept per camera while pairing', True)
+        depth = declare(self, 'image_qos_depth', 5, 'images the subscriptions keep while the '
+                        'tracker is busy (1: always the newest, lowest latency; more: no frame '
+                        'skipped on bursts, e.g. bag replay)', True)
         self.debug = declare(self, 'publish_debug_image', False, 'annotated /vcs/debug/image',
                              True)
         period = declare(self, 'diagnostics_period', 1.0, 'status publishing period in s', True)
@@ -58,10 +61,11 @@ class StereoTrackerNode(Node):
         msg_type = Image if transport == 'raw' else CompressedImage
         suffix = 'image_raw' if transport == 'raw' else 'image_raw/compressed'
         self.decode = ros.image_to_array if transport == 'raw' else ros.compressed_to_array
+        image_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                               history=HistoryPolicy.KEEP_LAST)
         for side in ('left', 'right'):
             self.create_subscription(msg_type, f'{ns}/{side}/{suffix}',
-                                     lambda m, s=side: self._on_image(s, m),
-                                     qos_profile_sensor_data)
+                                     lambda m, s=side: self._on_image(s, m), image_qos)
             self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
                                      lambda m, s=side: self.infos.update_msg(s, m),
                                      qos_profile_sensor_data)

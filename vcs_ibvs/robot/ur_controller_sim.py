@@ -43,10 +43,13 @@ temperatures and force-torque are constants. Control interface commands, one rep
 
 import argparse
 from collections import deque
+import ctypes
 import ipaddress
 import json
+import select
 import signal
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -661,6 +664,29 @@ def _fault(text):
     if not at >= 0:
         raise argparse.ArgumentTypeError(f'fault {text!r}: SECONDS must be >= 0')
     return at, kind
+
+
+def _die_with_parent():
+    ctypes.CDLL('libc.so.6', use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+def spawn(host, *args, stderr=None, timeout=30.0):
+    """
+    Start a stand-in on ``host`` in its own process; return it once it prints ``ready``.
+
+    The process gets SIGKILL when its parent dies, so a crashed test or demo leaves no
+    stand-in behind holding the address. Raises RuntimeError if it does not come up.
+    """
+    proc = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.robot.ur_controller_sim',
+                             '--host', host, *args], stdout=subprocess.PIPE, stderr=stderr,
+                            text=True, preexec_fn=_die_with_parent)
+    ready, _, _ = select.select([proc.stdout], [], [], timeout)
+    line = proc.stdout.readline().strip() if ready else ''
+    if line != f'ready {host}':
+        proc.kill()
+        proc.wait(5)
+        raise RuntimeError(f'stand-in on {host} did not start: {line!r}')
+    return proc
 
 
 def build_parser():

@@ -1,0 +1,180 @@
+"""
+The demo of ``make demo ROBOT=ur``: the same servoing, through ur_rtde and the UR stand-in.
+
+Starts the UR controller stand-in (``ur_controller_sim``, its own process, at the scene's
+initial joint positions), then ``ur_driver`` (ur_rtde to the stand-in), ``stereo_camera_sim``
+(rendering the cell from the driver's joint states), ``stereo_tracker``, ``virtual_composite``
+and ``visual_servo_controller`` as separate processes in real time, each with its block of
+``config/sim_bringup.yaml``, as ``launch/ur.launch.py`` does on a real install. This process
+prints progress once a second, records the run into ``<out>/bag``, stops everything after
+``--seconds`` (the controller first: its zero command reaches the robot) and prints the summary
+table and plots like ``make demo``. Torque mode needs ``--version 5.26.0`` (directTorque).
+"""
+
+import argparse
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from std_srvs.srv import SetBool, Trigger
+from vcs_ibvs.experiments import run_report
+from vcs_ibvs.nodes.bag_record import BagRecorder
+from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
+from vcs_ibvs.resources import config_path
+from vcs_ibvs.robot.scene import load_scene
+from vcs_ibvs.robot.ur_controller_sim import spawn
+
+NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
+          '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',
+          '/vcs/controller/status')
+NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
+         'visual_servo_controller')
+
+
+def node_process(name, params_file, *overrides):
+    """Start ``python -m vcs_ibvs.nodes.<name>`` with the parameter file and overrides."""
+    args = [sys.executable, '-m', f'vcs_ibvs.nodes.{name}', '--ros-args', '--params-file',
+            params_file]
+    for override in overrides:
+        args += ['-p', override]
+    return subprocess.Popen(args)
+
+
+def stop(proc, timeout=5.0):
+    """SIGINT a process, then SIGKILL it if it has not exited within ``timeout``."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
+    return proc.returncode
+
+
+def wait_for(executor, condition, seconds, what, procs):
+    """Spin until ``condition()``; RuntimeError after ``seconds`` or if a node exited."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        executor.spin_once(timeout_sec=0.02)
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f'{", ".join(dead)} exited early')
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'{what} within {seconds:g} s')
+
+
+def call(executor, client, request, procs):
+    """Call a service and return its response (spinning meanwhile)."""
+    wait_for(executor, client.service_is_ready, 30.0, f'{client.srv_name} is not up', procs)
+    future = client.call_async(request)
+    wait_for(executor, future.done, 30.0, f'{client.srv_name} did not answer', procs)
+    return future.result()
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--out', default=os.path.join('runs', 'demo_ur'), help='output folder')
+    parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity')
+    parser.add_argument('--version', default='3.15.7', help='PolyScope version of the '
+                        'stand-in (3.15.x: a CB3 UR5 at 125 Hz; 5.x an e-Series at 500 Hz; '
+                        '5.26.0 for torque mode)')
+    parser.add_argument('--host', default='127.0.0.2', help='loopback address of the stand-in')
+    parser.add_argument('--seconds', type=float, default=15.0, help='wall-clock seconds of '
+                        'servoing')
+    parser.add_argument('--config', default=config_path('sim_bringup.yaml'),
+                        help='parameter file')
+    parser.add_argument('--transport', choices=('raw', 'compressed'), default='raw',
+                        help='images between stereo_camera_sim and stereo_tracker '
+                        '(compressed: JPEG 90)')
+    parser.add_argument('--camera', nargs='*', default=['rate:=10.0', 'supersample:=2'],
+                        help='stereo_camera_sim overrides (name:=value); the defaults keep '
+                        'six real-time processes within two cores')
+    parser.add_argument('--controller', nargs='*', default=[
+        'control_rate:=125.0', 'stale_timeout:=0.5', 'K_p:=1.0'],
+        help='visual_servo_controller overrides (name:=value): the RTDE rate of a CB3, and '
+        'a tolerance and gain for 100-300 ms old images')
+    parser.add_argument('--driver', nargs='*', default=['watchdog_frequency:=2.0'],
+                        help='ur_driver overrides (name:=value): a 0.5 s watchdog, as a '
+                        'two-core machine running six real-time processes starves a thread '
+                        'for longer than the default 0.1 s')
+    args = parser.parse_args(argv)
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    if os.path.isdir(args.out):
+        shutil.rmtree(args.out)
+    os.makedirs(args.out)
+    bag = os.path.join(args.out, 'bag')
+    overrides = {'ur_driver': [f'robot_ip:={args.host}', *args.driver],
+                 'stereo_tracker': [f'image_transport:={args.transport}', 'image_qos_depth:=1'],
+                 'visual_servo_controller': [f'mode:={args.mode}', 'start_enabled:=false',
+                                             *args.controller],
+                 'stereo_camera_sim': [f'image_transport:={args.transport}', 'jpeg_quality:=90',
+                                       *args.camera]}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    recorder = BagRecorder(bag, RECORDED, context=context)
+    progress = Progress(context=context)
+    driver = {}
+    progress.create_subscription(DiagnosticArray, '/ur_driver/status', lambda m: driver.update(
+        {kv.key: kv.value for kv in m.status[0].values}), 10)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder)
+    executor.add_node(progress)
+    procs, standin = {}, None
+    try:
+        # the heavy start-up of the Python nodes first, so that the driver's watchdog (which
+        # a starved driver lets expire, as it should) does not fire while they import
+        for name in NODES[1:]:
+            procs[name] = node_process(name, args.config, *overrides.get(name, ()))
+        wait_for(executor, lambda: progress.status is not None, 60.0,
+                 'the controller did not come up', procs)
+        q0 = ','.join(str(v) for v in load_scene().initial_positions)
+        standin = spawn(args.host, '--version', args.version, '--q0', q0)
+        print(f'ur_controller_sim on {args.host} (PolyScope {args.version}) ready', flush=True)
+        procs['ur_driver'] = node_process('ur_driver', args.config, *overrides['ur_driver'])
+        wait_for(executor, lambda: driver.get('state') in ('running', 'program_stopped'), 60.0,
+                 'ur_driver did not connect', procs)
+        if driver['state'] != 'running':
+            print(f"ur_driver: {driver['state']}; recovering", flush=True)
+            call(executor, progress.create_client(Trigger, '/ur_driver/recover'),
+                 Trigger.Request(), procs)
+        wait_for(executor, lambda: all(t in recorder.subs for t in NEEDED), 30.0,
+                 'the recorder did not hear every topic', procs)
+        call(executor, progress.create_client(SetBool, '/visual_servo_controller/enable'),
+             SetBool.Request(data=True), procs)
+        print('all nodes up, servoing enabled', flush=True)
+        start = time.monotonic()
+        next_print = start + 1.0
+        while time.monotonic() - start < args.seconds:
+            wait_for(executor, lambda: time.monotonic() >= next_print, 5.0, 'clock', procs)
+            print(progress.line(time.monotonic() - start), flush=True)
+            next_print += 1.0
+    finally:
+        if 'visual_servo_controller' in procs:  # its zero command reaches the robot first
+            stop(procs.pop('visual_servo_controller'))
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        for proc in procs.values():
+            stop(proc)
+        if standin is not None:
+            stop(standin)
+        recorder.close()
+        executor.shutdown()
+        for node in (recorder, progress):
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    _, text = run_report.report(bag, args.out)
+    print()
+    print(text)
+    print(f'\nbag, summary.json and plots in {args.out}/')
+
+
+if __name__ == '__main__':
+    main()
