@@ -11,7 +11,6 @@ writes ``summary.json`` and the PNG plots (visual errors, commands, Cartesian er
 
 import argparse
 import os
-import shutil
 
 from vcs_ibvs.experiments import run_report
 from vcs_ibvs.nodes import sim_bringup
@@ -25,16 +24,10 @@ def main(argv=None):
     parser.add_argument('--target-motion', default='scene', help='stereo_camera_sim '
                         "target_motion: 'scene', 'static', 'lissajous' or 'bag:<path>'")
     args = parser.parse_args(argv)
-    bag = os.path.join(args.out, 'bag')
-    if os.path.isdir(args.out):
-        shutil.rmtree(args.out)
-    os.makedirs(args.out)
+    bag = run_report.prepare(args.out)
     sim_bringup.main(['--mode', args.mode, '--seconds', str(args.seconds), '--record', bag,
                       '--target-motion', args.target_motion])
-    _, text = run_report.report(bag, args.out)
-    print()
-    print(text)
-    print(f'\nbag, summary.json and plots in {args.out}/')
+    run_report.finish(bag, args.out)
 
 
 if __name__ == '__main__':

@@ -13,6 +13,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 
 import numpy as np
 from vcs_ibvs.core.composite import VirtualCompositeCamera
@@ -166,6 +167,22 @@ def report(bag, out=None, scene=None):
                        for k, v in figures.items()}, f, indent=2)
         plot(log, out, f"closed loop ({figures['mode']} mode)")
     return figures, text
+
+
+def prepare(out):
+    """Empty (or create) the output folder of a run; return the bag path inside it."""
+    if os.path.isdir(out):
+        shutil.rmtree(out)
+    os.makedirs(out)
+    return os.path.join(out, 'bag')
+
+
+def finish(bag, out):
+    """Report a recorded run into ``out`` and print the table."""
+    _, text = report(bag, out)
+    print()
+    print(text)
+    print(f'\nbag, summary.json and plots in {out}/')
 
 
 def main(argv=None):

@@ -13,7 +13,6 @@ table and plots like ``make demo``. Torque mode needs ``--version 5.26.0`` (dire
 
 import argparse
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -106,10 +105,7 @@ def main(argv=None):
                         'for longer than the default 0.1 s')
     args = parser.parse_args(argv)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    if os.path.isdir(args.out):
-        shutil.rmtree(args.out)
-    os.makedirs(args.out)
-    bag = os.path.join(args.out, 'bag')
+    bag = run_report.prepare(args.out)
     overrides = {'ur_driver': [f'robot_ip:={args.host}', *args.driver],
                  'stereo_tracker': [f'image_transport:={args.transport}', 'image_qos_depth:=1'],
                  'visual_servo_controller': [f'mode:={args.mode}', 'start_enabled:=false',
@@ -170,10 +166,7 @@ def main(argv=None):
         for node in (recorder, progress):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-    _, text = run_report.report(bag, args.out)
-    print()
-    print(text)
-    print(f'\nbag, summary.json and plots in {args.out}/')
+    run_report.finish(bag, args.out)
 
 
 if __name__ == '__main__':
