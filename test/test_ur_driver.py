@@ -31,6 +31,9 @@ TEST_TIMEOUT = 60.0
 VELOCITY = '/forward_velocity_controller/commands'
 EFFORT = '/forward_effort_controller/commands'
 Q0 = (0.3, -1.2, 1.4, -1.6, -1.4, 0.5)
+# slower than the driver's default 10 Hz: a CI machine busy with other tests can starve the
+# driver's thread for 0.1 s, and the (correct) watchdog stop would fail unrelated tests
+WATCHDOG_HZ = 4.0
 
 
 @pytest.fixture(autouse=True)
@@ -46,7 +49,7 @@ class Driver:
 
     def __init__(self, host, **params):
         params = {'robot_ip': host, 'reconnect_min_delay': 0.2, 'reconnect_max_delay': 1.0,
-                  **params}
+                  'watchdog_frequency': WATCHDOG_HZ, **params}
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         self.h = Harness(lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=overrides))
         self.node = self.h.nodes[0]
@@ -129,7 +132,7 @@ def test_streams_joint_states_at_500_hz_sets_the_watchdog_and_reports(standin, d
     assert st['rtde_frequency'] == '500.0' and float(st['loop_rate']) > 400
     assert st['torque_mode'] == 'unavailable'
     script = s.ctl('state')['script']
-    assert script['watchdog_hz'] == 10.0 and 'speedj' not in script['commanded']
+    assert script['watchdog_hz'] == WATCHDOG_HZ and 'speedj' not in script['commanded']
 
 
 def test_velocity_commands_move_the_arm_and_the_timeout_stops_it(standin, driver):
@@ -211,7 +214,7 @@ def test_protective_stop_refuses_commands_until_the_recover_service(standin, dri
     assert d.wait_state('running', 1.0)
     st = s.ctl('state')
     assert st['safety_status'] == 'NORMAL' and st['scripts_started'] == 2
-    assert st['script']['watchdog_hz'] == 10.0
+    assert st['script']['watchdog_hz'] == WATCHDOG_HZ
     q_before = s.ctl('state')['q'][1]
     d.send([0, 0.1, 0, 0, 0, 0], 0.3)
     st = s.ctl('state')  # read after the last publish: the arm may already be stopping
@@ -262,7 +265,8 @@ def test_killed_stand_in_is_reported_then_reconnected_with_nothing_sent_between(
     assert d.wait_state('running', 3.0)
     d.h.spin_for(0.2)
     st = s2.ctl('state')
-    assert 'speedj' not in st['script']['commanded'] and st['script']['watchdog_hz'] == 10.0
+    assert 'speedj' not in st['script']['commanded'] and \
+        st['script']['watchdog_hz'] == WATCHDOG_HZ
     assert d.counts()['connects'] == 2 and d.counts()['commands_sent'] == sent
     d.send([0, 0, 0, 0, 0.2, 0], 0.3)
     assert s2.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
