@@ -182,3 +182,29 @@ def test_mono16_images_are_tracked(harness, model, renderer):
             encoding='mono16', is_bigendian=1, step=1280, data=wide.tobytes()))
     assert harness.spin_until(lambda: harness.received['/vcs/features/target'], 10.0)
     assert not harness.nodes[0].errors
+
+
+def test_composite_reports_camera_info_that_differs_from_the_rig_file(model):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    h = Harness(node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1))
+    h.listen(DiagnosticArray, '/vcs/composite/status')
+    add_stereo_publishers(h)
+    try:
+        info = {s: ros.camera_info_msg(c, 0, s) for s, c in
+                (('left', model.rig.left), ('right', model.rig.right))}
+        wrong = ros.camera_info_msg(model.rig.left, 0, 'left')
+        wrong.k[0] *= 1.01  # a recalibrated focal length the rig file does not have
+        h.pubs['left/camera_info'].publish(wrong)
+        h.pubs['right/camera_info'].publish(info['right'])
+        h.spin_for(0.4)
+        values = {kv.key: kv.value for kv in h.received['/vcs/composite/status'][-1].status[0]
+                  .values}
+        level = h.received['/vcs/composite/status'][-1].status[0].level
+        assert values['intrinsics_mismatch'] == 'left' and level == DiagnosticStatus.WARN
+        h.pubs['left/camera_info'].publish(info['left'])
+        h.spin_for(0.4)
+        values = {kv.key: kv.value for kv in h.received['/vcs/composite/status'][-1].status[0]
+                  .values}
+        assert values['intrinsics_mismatch'] == ''
+    finally:
+        h.close()

@@ -131,8 +131,8 @@ def test_streams_joint_states_at_500_hz_sets_the_watchdog_and_reports(standin, d
     assert st['state'] == 'running' and st['controller_version'] == '5.11.1'
     assert st['rtde_frequency'] == '500.0' and float(st['loop_rate']) > 400
     assert st['torque_mode'] == 'unavailable'
-    script = s.ctl('state')['script']
-    assert script['watchdog_hz'] == WATCHDOG_HZ and 'speedj' not in script['commanded']
+    assert d.h.spin_until(lambda: s.ctl('state')['script']['watchdog_hz'] == WATCHDOG_HZ, 2.0)
+    assert 'speedj' not in s.ctl('state')['script']['commanded']
 
 
 def test_velocity_commands_move_the_arm_and_the_timeout_stops_it(standin, driver):
@@ -214,7 +214,7 @@ def test_protective_stop_refuses_commands_until_the_recover_service(standin, dri
     assert d.wait_state('running', 1.0)
     st = s.ctl('state')
     assert st['safety_status'] == 'NORMAL' and st['scripts_started'] == 2
-    assert st['script']['watchdog_hz'] == WATCHDOG_HZ
+    assert d.h.spin_until(lambda: s.ctl('state')['script']['watchdog_hz'] == WATCHDOG_HZ, 2.0)
     q_before = s.ctl('state')['q'][1]
     d.send([0, 0.1, 0, 0, 0, 0], 0.3)
     st = s.ctl('state')  # read after the last publish: the arm may already be stopping
@@ -241,7 +241,9 @@ def test_a_stalled_driver_lets_the_watchdog_stop_the_arm_and_reports_it(standin,
     c = d.counts()
     assert c['commands_sent'] == sent and c['refused_program_stopped'] >= count  # none sent
     assert d.recover().success and d.wait_state('running', 1.0)
-    assert s.ctl('state')['scripts_started'] == 2 and s.ctl('state')['script']['watchdog_hz'] == 10
+    assert s.ctl('state')['scripts_started'] == 2
+    # the driver re-arms the watchdog from its own thread right after the recovery
+    assert d.h.spin_until(lambda: s.ctl('state')['script']['watchdog_hz'] == 10, 2.0)
 
 
 def test_killed_stand_in_is_reported_then_reconnected_with_nothing_sent_between(standin, driver):
@@ -264,9 +266,8 @@ def test_killed_stand_in_is_reported_then_reconnected_with_nothing_sent_between(
     s2 = standin(s.host)
     assert d.wait_state('running', 3.0)
     d.h.spin_for(0.2)
-    st = s2.ctl('state')
-    assert 'speedj' not in st['script']['commanded'] and \
-        st['script']['watchdog_hz'] == WATCHDOG_HZ
+    assert d.h.spin_until(lambda: s2.ctl('state')['script']['watchdog_hz'] == WATCHDOG_HZ, 2.0)
+    assert 'speedj' not in s2.ctl('state')['script']['commanded']
     assert d.counts()['connects'] == 2 and d.counts()['commands_sent'] == sent
     d.send([0, 0, 0, 0, 0.2, 0], 0.3)
     assert s2.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)

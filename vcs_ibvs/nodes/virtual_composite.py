@@ -66,14 +66,20 @@ class VirtualCompositeNode(Node):
         for r in roles:
             self.create_subscription(PolygonStamped, f'/vcs/features/{r}',
                                      lambda m, role=r: self._on_features(role, m), 10)
-        if self.use_info:
-            for side in ('left', 'right'):
-                self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
-                                         lambda m, s=side: self._on_info(s, m),
-                                         qos_profile_sensor_data)
+        # camera_info is always heard: with intrinsics_from_camera_info it replaces the rig
+        # file's K and distortion; without, a K that differs from the rig file's is reported
+        # (the tracker undistorts with camera_info's K, this node would use the rig file's)
+        self.mismatch = {}
+        for side in ('left', 'right'):
+            self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
+                                     lambda m, s=side: self._on_info(s, m),
+                                     qos_profile_sensor_data)
         self.create_timer(period, self._publish_status)
 
     def _on_info(self, side, msg):
+        if not self.use_info:
+            self._check_intrinsics(side, msg)
+            return
         key = (tuple(msg.k), tuple(msg.d), msg.width, msg.height)
         if self.infos.get(side) == key:
             return
@@ -89,6 +95,19 @@ class VirtualCompositeNode(Node):
             return
         self.infos[side] = key
         self.model = model
+
+    def _check_intrinsics(self, side, msg):
+        if len(msg.k) != 9:
+            return  # malformed: nothing to compare (the tracker refuses such infos itself)
+        cam = self.model.rig.left if side == 'left' else self.model.rig.right
+        K = np.asarray(msg.k, float).reshape(3, 3)
+        differs = bool(np.abs(K - cam.K).max() > 1e-6 * max(1.0, np.abs(cam.K).max()))
+        if differs and not self.mismatch.get(side):
+            self.get_logger().warn(
+                f'{side} camera_info K differs from the rig file: {K.ravel().tolist()} vs '
+                f'{cam.K.ravel().tolist()}; the visual poses use the rig file '
+                '(set intrinsics_from_camera_info to use camera_info)')
+        self.mismatch[side] = differs
 
     def _on_features(self, role, msg):
         try:
@@ -110,13 +129,16 @@ class VirtualCompositeNode(Node):
         self.get_logger().warn(text, throttle_duration_sec=5.0)
 
     def _publish_status(self):
-        level = 'warn' if self.counts['refused'] else 'ok'
+        mismatch = sorted(s for s, bad in self.mismatch.items() if bad)
+        level = 'warn' if self.counts['refused'] or mismatch else 'ok'
         values = {**self.counts, 'angular_jacobian': self.mode,
+                  'intrinsics_mismatch': ','.join(mismatch),
                   'origin_in_left': np.round(self.model.origin_in_left, 4).tolist(),
                   'virtual_rotation_deg': self.model.virtual_rotation_deg,
                   'last_error': self.last_error}
-        self.status_pub.publish(diagnostics(self, 'virtual_composite', level,
-                                            self.last_error or 'ok', values))
+        message = self.last_error or (f'camera_info K differs from the rig file ({mismatch})'
+                                      if mismatch else 'ok')
+        self.status_pub.publish(diagnostics(self, 'virtual_composite', level, message, values))
 
 
 def main(args=None):
