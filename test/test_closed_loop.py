@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 from vcs_ibvs.core.servo import ServoSettings
-from vcs_ibvs.experiments.closed_loop import (ClosedLoop, goal_pose, LoopConfig, moving_path,
-                                              summary)
+from vcs_ibvs.experiments.closed_loop import (ClosedLoop, goal_pose, GoalPoses, LoopConfig,
+                                              moving_path, summary)
 from vcs_ibvs.robot.scene import load_scene
 
 
@@ -48,6 +48,11 @@ def test_the_goal_pose_has_the_desired_visual_pose(scene):
     assert np.allclose(goal.position, want.position + scene.desired_offset_px, atol=1e-6)
     assert np.allclose(goal.rotation, want.rotation, atol=1e-8)
     assert not np.allclose(R, target.R, atol=1e-3)  # R_s depends on the position too
+    goals = GoalPoses(cam, scene.desired_offset_px)
+    first = goals(target)
+    assert goals(target) is first and np.allclose(first[1], t)
+    moved = type(target)(target.marker_id, target.side, target.R, target.t + [0.01, 0, 0])
+    assert not np.allclose(goals(moved)[1], t)
 
 
 def adapted_run(scene, gamma):

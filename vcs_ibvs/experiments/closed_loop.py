@@ -101,6 +101,25 @@ def goal_pose(camera, target, offset_px, iterations=20):
     return marker.R, marker.t
 
 
+class GoalPoses:
+    """
+    :func:`goal_pose` for a stream of target poses, solved again only when the target moved.
+
+    A still target (the usual case) would otherwise cost a Newton solve every frame.
+    """
+
+    def __init__(self, camera, offset_px):
+        self.camera, self.offset_px = camera, offset_px
+        self._key, self._pose = None, None
+
+    def __call__(self, target):
+        """Return (R, t) of the goal for the target :class:`Marker`."""
+        key = (np.asarray(target.R).tobytes(), np.asarray(target.t).tobytes(), target.side)
+        if key != self._key:
+            self._key, self._pose = key, goal_pose(self.camera, target, self.offset_px)
+        return self._pose
+
+
 class ClosedLoop:
     """Everything of one run: scene, simulated arm, camera pipeline, servo."""
 
@@ -125,6 +144,7 @@ class ClosedLoop:
         self.rng = np.random.default_rng(c.seed)
         self.pending = deque()
         self.log = LoopLog()
+        self.goals = GoalPoses(self.camera, settings.offset_px)
 
     def markers(self, t):
         """Return {role: Marker} at sim time ``t`` (the arm's true state)."""
@@ -168,7 +188,7 @@ class ClosedLoop:
         e = truth['end_effector'].position - truth['target'].position - \
             self.servo.settings.offset_px
         e_w = log_so3(truth['end_effector'].rotation @ truth['target'].rotation.T)
-        R_g, t_g = goal_pose(self.camera, markers['target'], self.servo.settings.offset_px)
+        R_g, t_g = self.goals(markers['target'])
         ee = markers['end_effector']
         self.log.frame_t.append(t)
         self.log.visual_error.append(np.concatenate([e, e_w]))

@@ -18,7 +18,7 @@ import shutil
 import numpy as np
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import log_so3
-from vcs_ibvs.experiments.closed_loop import goal_pose, LoopLog, summary
+from vcs_ibvs.experiments.closed_loop import GoalPoses, LoopLog, summary
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.robot.scene import load_scene
@@ -67,12 +67,13 @@ def log_from_bag(path, scene=None):
     log.state = [s.get('state', '?') for s in status] or ['?']
     log.condition = [float(s.get('condition', 'nan')) for s in status]
     sides = {'end_effector': scene.end_effector_side, 'target': scene.target_side}
+    goals = GoalPoses(camera, scene.desired_offset_px)
     for stamp in sorted(set(truth['end_effector']) & set(truth['target'])):
         markers = {r: Marker(0, sides[r], truth[r][stamp][1], truth[r][stamp][0] + origin)
                    for r in sides}
         poses = {r: camera.visual_pose_of_corners(m.corners() - origin)
                  for r, m in markers.items()}
-        R_g, t_g = goal_pose(camera, markers['target'], scene.desired_offset_px)
+        R_g, t_g = goals(markers['target'])
         ee = markers['end_effector']
         log.frame_t.append(stamp * 1e-9 - t0)
         log.visual_error.append(np.concatenate([
