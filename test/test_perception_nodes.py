@@ -197,14 +197,12 @@ def test_composite_reports_camera_info_that_differs_from_the_rig_file(model):
         h.pubs['left/camera_info'].publish(wrong)
         h.pubs['right/camera_info'].publish(info['right'])
         h.spin_for(0.4)
-        values = {kv.key: kv.value for kv in h.received['/vcs/composite/status'][-1].status[0]
-                  .values}
+        values = ros.diagnostic_values(h.received['/vcs/composite/status'][-1])
         level = h.received['/vcs/composite/status'][-1].status[0].level
         assert values['intrinsics_mismatch'] == 'left' and level == DiagnosticStatus.WARN
         h.pubs['left/camera_info'].publish(info['left'])
         h.spin_for(0.4)
-        values = {kv.key: kv.value for kv in h.received['/vcs/composite/status'][-1].status[0]
-                  .values}
+        values = ros.diagnostic_values(h.received['/vcs/composite/status'][-1])
         assert values['intrinsics_mismatch'] == ''
     finally:
         h.close()

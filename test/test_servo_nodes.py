@@ -51,10 +51,6 @@ def context():
     rclpy.try_shutdown(context=ctx)
 
 
-def status_values(msg):
-    return {kv.key: kv.value for kv in msg.status[0].values}
-
-
 def true_error(msgs):
     """Return the true |dX_s| (px) from the last ground-truth poses of both markers."""
     poses = {}
@@ -82,7 +78,7 @@ def test_end_to_end_over_dds_moves_the_arm_to_the_target(context):
         loop.run_for(2.6)
         end = true_error(probe.got)
         commands = np.array([m.data for m in probe.got['/forward_velocity_controller/commands']])
-        states = [status_values(m)['state'] for m in probe.got['/vcs/controller/status']]
+        states = [ros.diagnostic_values(m)['state'] for m in probe.got['/vcs/controller/status']]
     finally:
         for node in nodes + [progress, probe]:
             node.destroy_node()
@@ -150,7 +146,7 @@ class ControllerRig:
             self.loop.step()
 
     def last_status(self):
-        return status_values(self.probe.got['/vcs/controller/status'][-1])
+        return ros.diagnostic_values(self.probe.got['/vcs/controller/status'][-1])
 
     def all_commands(self):
         return np.array([m.data for m in self.probe.got[self.commands]])
@@ -158,6 +154,19 @@ class ControllerRig:
     def close(self):
         for node in (self.node, self.probe):
             node.destroy_node()
+
+
+@pytest.fixture
+def controller(context):
+    """Make ControllerRigs (mode, parameters) in the test's context; close them at teardown."""
+    rigs = []
+
+    def make(mode='velocity', **params):
+        rigs.append(ControllerRig(context, mode, **params))
+        return rigs[-1]
+    yield make
+    for rig in rigs:
+        rig.close()
 
 
 def _pose_msg(stamp, position, rotation):
@@ -172,17 +181,14 @@ def _pose_msg(stamp, position, rotation):
 
 
 @pytest.mark.parametrize('mode', ['velocity', 'torque'])
-def test_controller_servoes_then_holds_when_the_camera_is_unplugged(context, mode):
-    rig = ControllerRig(context, mode)
-    try:
-        rig.run(0.5)
-        assert rig.last_status()['state'] == 'servoing'
-        moving = rig.all_commands()[-1]
-        rig.run(0.5, feed=False)  # features stop arriving
-        status = rig.last_status()
-        cmds = rig.all_commands()
-    finally:
-        rig.close()
+def test_controller_servoes_then_holds_when_the_camera_is_unplugged(controller, mode):
+    rig = controller(mode)
+    rig.run(0.5)
+    assert rig.last_status()['state'] == 'servoing'
+    moving = rig.all_commands()[-1]
+    rig.run(0.5, feed=False)  # features stop arriving
+    status = rig.last_status()
+    cmds = rig.all_commands()
     assert status['state'] == 'hold' and 'visual pose is stale' in status['reason']
     assert np.all(np.isfinite(cmds))
     if mode == 'velocity':
@@ -193,81 +199,66 @@ def test_controller_servoes_then_holds_when_the_camera_is_unplugged(context, mod
         assert np.all(np.abs(cmds) <= np.array([150, 150, 150, 28, 28, 28]) + 1e-9)
 
 
-def test_target_leaving_the_view_holds(context):
-    rig = ControllerRig(context)
-    try:
-        rig.run(0.3)
-        rig.run(0.3, target=False)
-        status = rig.last_status()
-    finally:
-        rig.close()
+def test_target_leaving_the_view_holds(controller):
+    rig = controller()
+    rig.run(0.3)
+    rig.run(0.3, target=False)
+    status = rig.last_status()
     assert status['state'] == 'hold' and 'target visual pose is stale' in status['reason']
 
 
-def test_nan_pose_and_bad_joint_states_are_refused(context):
-    rig = ControllerRig(context)
-    try:
-        rig.run(0.2)
-        rig.run(0.2, position=[np.nan, 1.0, 2.0])
-        status = rig.last_status()
-        assert int(status['refused/visual_pose']) > 0 and 'non-finite' in status['last_refusal']
-        for _ in range(60):  # joint_states without wrist_3
-            rig.joints(names=JOINT_NAMES[:5])
-            rig.loop.step()
-        status = rig.last_status()
-        cmds = rig.all_commands()
-    finally:
-        rig.close()
+def test_nan_pose_and_bad_joint_states_are_refused(controller):
+    rig = controller()
+    rig.run(0.2)
+    rig.run(0.2, position=[np.nan, 1.0, 2.0])
+    status = rig.last_status()
+    assert int(status['refused/visual_pose']) > 0 and 'non-finite' in status['last_refusal']
+    for _ in range(60):  # joint_states without wrist_3
+        rig.joints(names=JOINT_NAMES[:5])
+        rig.loop.step()
+    status = rig.last_status()
+    cmds = rig.all_commands()
     assert int(status['refused/joint_states']) > 0 and 'wrist_3_joint' in status['last_refusal']
     assert status['state'] == 'hold' and 'stale' in status['reason']
     assert np.all(np.isfinite(cmds)) and np.abs(cmds).max() <= 1.0 + 1e-9
 
 
-def test_reordered_joint_states_are_mapped_by_name(context):
-    rig = ControllerRig(context, start_enabled=False)
-    try:
-        names = list(reversed(JOINT_NAMES)) + ['gripper_joint']
-        rig.joints(names=names)
-        rig.loop.step()
-        rig.loop.step()
-        q, _ = rig.node.joints
-    finally:
-        rig.close()
+def test_reordered_joint_states_are_mapped_by_name(controller):
+    rig = controller(start_enabled=False)
+    names = list(reversed(JOINT_NAMES)) + ['gripper_joint']
+    rig.joints(names=names)
+    rig.loop.step()
+    rig.loop.step()
+    q, _ = rig.node.joints
     assert np.allclose(q, rig.q)
 
 
-def test_near_singular_jacobian_holds(context):
-    rig = ControllerRig(context)
-    try:
-        J = CAMERA.jacobian(CAMERA.visual_pose_of_corners(
-            SCENE.end_effector_marker(rig.robot, rig.q).corners() - CAMERA.origin_in_left))
-        J[5] = J[4] * (1 + 1e-9)
-        rig.run(0.3, jacobian=J)
-        status = rig.last_status()
-    finally:
-        rig.close()
+def test_near_singular_jacobian_holds(controller):
+    rig = controller()
+    J = CAMERA.jacobian(CAMERA.visual_pose_of_corners(
+        SCENE.end_effector_marker(rig.robot, rig.q).corners() - CAMERA.origin_in_left))
+    J[5] = J[4] * (1 + 1e-9)
+    rig.run(0.3, jacobian=J)
+    status = rig.last_status()
     assert status['state'] == 'hold' and 'near singular' in status['reason']
 
 
-def test_enable_service_and_zero_on_shutdown(context):
-    rig = ControllerRig(context)
+def test_enable_service_and_zero_on_shutdown(controller):
+    rig = controller()
     client = rig.probe.create_client(SetBool, '/visual_servo_controller/enable')
-    try:
-        rig.run(0.3)
-        future = client.call_async(SetBool.Request(data=False))
-        for _ in range(200):
-            rig.loop.step()
-            if future.done():
-                break
-        assert future.result().success
-        rig.run(0.5)
-        assert rig.last_status()['state'] == 'disabled'
-        assert np.all(rig.all_commands()[-1] == 0)
-        rig.node.stop()
-        rig.loop.run_for(0.02)
-        assert np.all(rig.all_commands()[-1] == 0)
-    finally:
-        rig.close()
+    rig.run(0.3)
+    future = client.call_async(SetBool.Request(data=False))
+    for _ in range(200):
+        rig.loop.step()
+        if future.done():
+            break
+    assert future.result().success
+    rig.run(0.5)
+    assert rig.last_status()['state'] == 'disabled'
+    assert np.all(rig.all_commands()[-1] == 0)
+    rig.node.stop()
+    rig.loop.run_for(0.02)
+    assert np.all(rig.all_commands()[-1] == 0)
 
 
 def test_camera_sim_renders_by_joint_state_and_publishes_ground_truth(context):

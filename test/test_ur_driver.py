@@ -22,6 +22,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
+from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
 from vcs_ibvs.robot.ur5 import JOINT_NAMES, UR5Model
@@ -70,7 +71,7 @@ class Driver:
         msgs = self.h.received['/ur_driver/status']
         if not msgs:
             return {}
-        return {kv.key: kv.value for kv in msgs[-1].status[0].values}
+        return ros.diagnostic_values(msgs[-1])
 
     def wait_state(self, state, timeout=5.0):
         ok = self.h.spin_until(lambda: self.node.bridge.state == state, timeout)

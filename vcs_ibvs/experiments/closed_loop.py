@@ -24,7 +24,7 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.validation import SingularConfigurationError
-from vcs_ibvs.robot.scene import load_scene, TargetPath
+from vcs_ibvs.robot.scene import load_scene
 from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.vision.render import StereoRenderer
 from vcs_ibvs.vision.tracker import StereoTracker
@@ -284,9 +284,7 @@ def summary(log, settle_from=None):
 
 def moving_path(scene):
     """Return the scene with its lissajous target path switched on (Fig. 6 style)."""
-    p = scene.target_path
-    return scene.with_target_path(TargetPath('lissajous', p.amplitude, p.rotation_amplitude,
-                                             p.period_s, p.start_s))
+    return scene.with_target_path(replace(scene.target_path, kind='lissajous'))
 
 
 def main(argv=None):

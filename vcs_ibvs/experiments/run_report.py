@@ -51,8 +51,7 @@ def log_from_bag(path, scene=None):
         measured = {r: {ros.to_ns(m.header.stamp): ros.pose_from_msg(m)
                         for _, m in _read(reader, f'/vcs/visual_pose/{r}')}
                     for r in ('end_effector', 'target')}
-        status = [{kv.key: kv.value for kv in m.status[0].values}
-                  for _, m in _read(reader, '/vcs/controller/status')]
+        status = [ros.diagnostic_values(m) for _, m in _read(reader, '/vcs/controller/status')]
     if not commands or not joints:
         raise ValueError(f'{path}: no commands or joint states recorded')
     t0 = commands[0][0]

@@ -23,6 +23,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
 from vcs_ibvs.experiments import run_report
+from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
@@ -117,8 +118,8 @@ def main(argv=None):
     recorder = BagRecorder(bag, RECORDED, context=context)
     progress = Progress(context=context)
     driver = {}
-    progress.create_subscription(DiagnosticArray, '/ur_driver/status', lambda m: driver.update(
-        {kv.key: kv.value for kv in m.status[0].values}), 10)
+    progress.create_subscription(DiagnosticArray, '/ur_driver/status',
+                                 lambda m: driver.update(ros.diagnostic_values(m)), 10)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder)
     executor.add_node(progress)

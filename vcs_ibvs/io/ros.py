@@ -157,6 +157,11 @@ def joint_state_arrays(msg, names, velocities=True):
     return out[0], out[1] if velocities else None
 
 
+def diagnostic_values(msg):
+    """Return {key: value} of the first status of a DiagnosticArray ({} if it has none)."""
+    return {kv.key: kv.value for kv in msg.status[0].values} if msg.status else {}
+
+
 def matrix_msg(matrix):
     """Return a Float64MultiArray of a 2-D matrix, row-major, with its layout filled."""
     M = np.asarray(matrix, float)

@@ -32,6 +32,7 @@ from rclpy.time import Time
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
 from vcs_ibvs.core.rig import load_yaml
+from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.sim_arm import SimArmNode
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
@@ -99,9 +100,7 @@ class Progress(Node):
 
     def values(self):
         """Return the key-value pairs of the controller's last status ({} before one)."""
-        if self.status is None or not self.status.status:
-            return {}
-        return {kv.key: kv.value for kv in self.status.status[0].values}
+        return {} if self.status is None else ros.diagnostic_values(self.status)
 
     def line(self, elapsed):
         """Return one progress line."""

@@ -12,6 +12,8 @@ lens distortion (:class:`StereoRenderer`). Publishes ``<ns>/{left,right}/image_r
 stamp. Without recent joint states only the target is drawn (the arm's pose is unknown).
 """
 
+from dataclasses import replace
+
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 import numpy as np
@@ -21,7 +23,7 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.robot.scene import load_scene, PATH_KINDS, recorded_path, TargetPath
+from vcs_ibvs.robot.scene import load_scene, PATH_KINDS, recorded_path
 from vcs_ibvs.robot.ur5 import JOINT_NAMES
 from vcs_ibvs.vision.render import Effects, StereoRenderer
 
@@ -108,8 +110,7 @@ class StereoCameraSimNode(Node):
             return recorded_path(bag_target_samples(motion[4:]), self.scene.target_R,
                                  self.scene.target_t)
         if motion in PATH_KINDS[:2]:
-            return TargetPath(motion, path.amplitude, path.rotation_amplitude, path.period_s,
-                              path.start_s)
+            return replace(path, kind=motion)
         raise ValueError(f"target_motion must be 'scene', 'static', 'lissajous' or "
                          f"'bag:<path>', not {motion!r}")
 
