@@ -51,6 +51,7 @@ setup(
             'ur_driver = vcs_ibvs.nodes.ur_driver:main',
             'stereo_camera_sim = vcs_ibvs.nodes.stereo_camera_sim:main',
             'visual_servo_controller = vcs_ibvs.nodes.visual_servo_controller:main',
+            'vcs_ibvs_calibrate = vcs_ibvs.calibration.cli:main',
         ],
     },
 )
