@@ -2,6 +2,7 @@
 
 import numbers
 
+import cv2
 import numpy as np
 from vcs_ibvs.core.validation import as_array, as_points, SingularConfigurationError
 import yaml
@@ -144,7 +145,41 @@ class PinholeCamera:
         return out, jac
 
     def _undistort(self, xy_d):
-        """Return undistorted normalized coordinates whose distortion is ``xy_d``."""
+        """
+        Return undistorted normalized coordinates whose distortion is ``xy_d``.
+
+        Fixed-point iteration (OpenCV's, in C: fast) gives the start, Newton's method with
+        the analytic Jacobian the root to machine precision. Where OpenCV's iteration gives
+        up (beyond the radius where the lens model folds back) a guarded fixed point in
+        numpy, which keeps its last good estimate, takes its place.
+        """
+        xy = cv2.undistortPoints(xy_d.reshape(-1, 1, 2), np.eye(3), self.dist, None, None, None,
+                                 (cv2.TERM_CRITERIA_COUNT, _FIXED_POINT_ITERS, 0.0))
+        xy = xy.reshape(-1, 2)
+        k1, k2, p1, p2, k3, k4, k5, k6 = self._coeffs
+        r2 = (xy * xy).sum(axis=1)
+        num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
+        bad = ~(np.isfinite(xy).all(axis=1) & (num > 0) & (den > 0))
+        if bad.any():
+            xy[bad] = self._fixed_point(xy_d[bad])
+        for _ in range(_NEWTON_ITERS):
+            dist, jac = self._distort(xy, jacobian=True)
+            res = dist - xy_d
+            if np.max(np.abs(res), initial=0.0) < _NEWTON_TOL:
+                break
+            a, b = jac[:, 0, 0], jac[:, 0, 1]
+            c, d = jac[:, 1, 0], jac[:, 1, 1]
+            det = a * d - b * c
+            safe = np.abs(det) > 1e-12
+            det = np.where(safe, det, 1.0)
+            step = np.stack([(d * res[:, 0] - b * res[:, 1]) / det,
+                             (a * res[:, 1] - c * res[:, 0]) / det], axis=1)
+            xy = xy - np.where(safe[:, None], step, 0.0)
+        return xy
+
+    def _fixed_point(self, xy_d):
+        """Return the guarded fixed-point estimate of undistorted normalized coordinates."""
         k1, k2, p1, p2, k3, k4, k5, k6 = self._coeffs
         xy = xy_d.copy()
         for _ in range(_FIXED_POINT_ITERS):
@@ -162,19 +197,6 @@ class PinholeCamera:
                                   (xy_d[:, 1] - dy) * inv_radial], axis=1)
             ok = np.all(np.isfinite(candidate), axis=1) & (num > 0) & (den > 0)
             xy = np.where(ok[:, None], candidate, xy)
-        for _ in range(_NEWTON_ITERS):
-            dist, jac = self._distort(xy, jacobian=True)
-            res = dist - xy_d
-            if np.max(np.abs(res), initial=0.0) < _NEWTON_TOL:
-                break
-            a, b = jac[:, 0, 0], jac[:, 0, 1]
-            c, d = jac[:, 1, 0], jac[:, 1, 1]
-            det = a * d - b * c
-            safe = np.abs(det) > 1e-12
-            det = np.where(safe, det, 1.0)
-            step = np.stack([(d * res[:, 0] - b * res[:, 1]) / det,
-                             (a * res[:, 1] - c * res[:, 0]) / det], axis=1)
-            xy = xy - np.where(safe[:, None], step, 0.0)
         return xy
 
     # -- public API ----------------------------------------------------------------------

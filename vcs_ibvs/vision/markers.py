@@ -1,7 +1,7 @@
 """
 ArUco marker detection for the stereo tracker: detection, role binding, undistortion, checks.
 
-``cv2.aruco.ArucoDetector`` (sub-pixel corner refinement) finds the markers; an optional edge
+``cv2.aruco.ArucoDetector`` finds the candidates, cornerSubPix refines them; an optional edge
 refinement then fits a straight line to each of the four outer edges in undistorted
 coordinates (where edges are straight) and intersects them, which is several times more
 accurate than corner windows on small markers. Corners come out undistorted (same K), in
@@ -16,6 +16,8 @@ from vcs_ibvs.vision.render import DICTIONARIES
 
 MAX_EDGE_RESIDUAL = 0.2  # px, RMS distance of the edge points from their fitted line
 MAX_SHIFT = 0.75         # px, largest move of a refined corner from the detector's corner
+NEXT = [1, 2, 3, 0]      # corner k's neighbours along the quad (cheaper than np.roll)
+PREVIOUS = [3, 0, 1, 2]
 
 
 @dataclass(frozen=True)
@@ -45,36 +47,41 @@ class MarkerDetector:
         if len(set(ids)) != len(ids):
             raise ValueError(f'two roles share a marker id: {roles}')
         self.roles = {int(i): str(r) for r, i in roles.items()}
+        self.dictionary = cv2.aruco.getPredefinedDictionary(DICTIONARIES[dictionary])
+        # candidates only: the corners are refined below on the whole image, so a window
+        # (whose crop shifts every coordinate) gives the same corners as the whole image
         params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        params.cornerRefinementWinSize = 3
-        params.relativeCornerRefinmentWinSize = 0.5
-        self.detector = cv2.aruco.ArucoDetector(
-            cv2.aruco.getPredefinedDictionary(DICTIONARIES[dictionary]), params)
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+        self.detector = cv2.aruco.ArucoDetector(self.dictionary, params)
+        self.border_px = params.minDistanceToBorder
+        self.module_bits = self.dictionary.markerSize + 2 * params.markerBorderBits
+        # a window's own edges are not the image's: the image-border rule is applied after
+        window_params = cv2.aruco.DetectorParameters()
+        window_params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+        window_params.minDistanceToBorder = 0
+        self.window_detector = cv2.aruco.ArucoDetector(self.dictionary, window_params)
         self.min_perimeter_px = float(min_perimeter_px)
         self.max_perimeter_px = float(max_perimeter_px)
         self.min_side_ratio = float(min_side_ratio)
         self.refine_edges = bool(refine_edges)
         self.rejected = {}  # reason -> count, for diagnostics
 
-    def detect(self, image, camera):
+    def detect(self, image, camera, windows=None):
         """
         Return {role: Detection} for the markers of the configured ids seen in ``image``.
 
         ``image`` is a mono8 or bgr8 numpy array; ``camera`` its :class:`PinholeCamera`.
-        Unknown ids are ignored; an id seen twice is rejected (ambiguous).
+        ``windows``: (x0, y0, x1, y1) pixel boxes to search instead of the whole image (the
+        tracker's windows around the last quads; overlapping boxes are merged). A marker well
+        inside a window gets the same corners as from the whole image: thresholding, contours
+        and corner refinement only look near the marker. Unknown ids are ignored; an id seen
+        twice is rejected (ambiguous).
         """
-        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        if gray.dtype != np.uint8:  # mono16: the detector takes 8-bit images
-            gray = (gray.astype(np.float64) * (255.0 / np.iinfo(gray.dtype).max)).round()
-            gray = gray.astype(np.uint8)
-        corners, ids, _ = self.detector.detectMarkers(gray)
-        found = {}
-        if ids is None:
-            return found
+        gray = to_gray8(image)
         seen = {}
-        for quad, marker_id in zip(corners, ids.ravel()):
-            seen.setdefault(int(marker_id), []).append(quad.reshape(4, 2).astype(float))
+        for quad, marker_id in self._find(gray, windows):
+            seen.setdefault(marker_id, []).append(quad)
+        accepted = []
         for marker_id, quads in seen.items():
             role = self.roles.get(marker_id)
             if role is None:
@@ -82,23 +89,61 @@ class MarkerDetector:
             if len(quads) > 1:
                 self._reject('duplicate id')
                 continue
-            quad = quads[0]
-            reason = self.implausible(quad)
+            reason = self.implausible(quads[0])
             if reason:
                 self._reject(reason)
                 continue
-            undistorted = camera.undistort_pixels(quad)
-            if self.refine_edges:
-                refined = refine_corners(gray, camera, quad, undistorted)
-                if refined is not None:
-                    undistorted = refined
-                    quad = camera.distort_pixels(refined)
-            found[role] = Detection(marker_id, role, quad, undistorted)
-        return found
+            accepted.append((marker_id, role, quads[0]))
+        if not accepted:
+            return {}
+        raw = np.array([quad for _, _, quad in accepted])
+        undistorted = camera.undistort_pixels(raw.reshape(-1, 2)).reshape(raw.shape)
+        if self.refine_edges:
+            refined = refine_corners(gray, camera, raw, undistorted)
+            kept = [q for q, r in enumerate(refined) if r is not None]
+            if kept:
+                undistorted[kept] = np.array([refined[q] for q in kept])
+                raw[kept] = camera.distort_pixels(
+                    undistorted[kept].reshape(-1, 2)).reshape(-1, 4, 2)
+        return {role: Detection(marker_id, role, raw[q], undistorted[q])
+                for q, (marker_id, role, _) in enumerate(accepted)}
+
+    def _find(self, gray, windows):
+        """Yield ((4, 2) quad in image pixels, id) of every marker the detector finds."""
+        if windows is None:
+            boxes, detector = [(0, 0, gray.shape[1], gray.shape[0])], self.detector
+        else:
+            boxes, detector = merge_boxes(windows, gray.shape), self.window_detector
+        height, width = gray.shape
+        b = self.border_px
+        for x0, y0, x1, y1 in boxes:
+            corners, ids, _ = detector.detectMarkers(gray[y0:y1, x0:x1])
+            if ids is None:
+                continue
+            for quad, marker_id in zip(corners, ids.ravel()):
+                quad = quad.reshape(4, 2) + np.float32((x0, y0))
+                if (quad.min() < b or quad[:, 0].max() > width - 1 - b
+                        or quad[:, 1].max() > height - 1 - b):
+                    continue  # the detector's own rule, on the image (not the window) border
+                yield self._subpixel(gray, quad), int(marker_id)
+
+    def _subpixel(self, gray, quad):
+        """
+        Return the candidate's corners refined as ArUco's CORNER_REFINE_SUBPIX does, (4, 2).
+
+        cornerSubPix on the whole image with a window of half the marker's module size (at
+        most 3 px), so the result does not depend on where the candidate was found.
+        """
+        sides = np.linalg.norm(quad - quad[NEXT], axis=1)
+        win = int(min(3, max(1, round(0.5 * sides.mean() / self.module_bits))))
+        refined = cv2.cornerSubPix(gray, np.ascontiguousarray(quad, np.float32).reshape(-1, 1, 2),
+                                   (win, win), (-1, -1),
+                                   (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 30, 0.1))
+        return refined.reshape(4, 2).astype(float)
 
     def implausible(self, quad):
         """Return why a quad is rejected (size, shape), or '' when it is plausible."""
-        sides = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)
+        sides = np.linalg.norm(quad - quad[NEXT], axis=1)
         perimeter = sides.sum()
         if perimeter < self.min_perimeter_px:
             return 'too small'
@@ -106,8 +151,8 @@ class MarkerDetector:
             return 'too large'
         if sides.min() < self.min_side_ratio * sides.max():
             return 'degenerate shape'
-        e = np.roll(quad, -1, axis=0) - quad
-        turn = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+        e = quad[NEXT] - quad
+        turn = e[:, 0] * e[NEXT][:, 1] - e[:, 1] * e[NEXT][:, 0]
         if not (np.all(turn > 0) or np.all(turn < 0)):
             return 'not convex'
         return ''
@@ -116,53 +161,110 @@ class MarkerDetector:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
 
-def refine_corners(gray, camera, quad_raw, quad_undistorted, samples=24, step=0.25):
-    """
-    Return undistorted corners from lines fitted to the four outer edges, or None.
+def to_gray8(image):
+    """Return a mono8 view of a mono8, mono16 or bgr8 image (the detector takes 8 bits)."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if gray.dtype != np.uint8:
+        gray = (gray.astype(np.float64) * (255.0 / np.iinfo(gray.dtype).max)).round()
+        gray = gray.astype(np.uint8)
+    return gray
 
-    Along each edge (away from the corners) the intensity profile across the edge is sampled
-    in the raw image; the centroid of its gradient magnitude is the edge point. The points are
-    undistorted and a total-least-squares line is fitted per edge; neighbouring lines meet at
-    the corners. ``None`` (keep the detector's corners) when an edge has too little contrast,
-    its points do not lie on a line, or the result strays from the detector's corners.
+
+def merge_boxes(boxes, shape):
     """
-    img = gray.astype(np.float64)
-    side = np.linalg.norm(quad_undistorted - np.roll(quad_undistorted, -1, axis=0), axis=1)
-    half = float(np.clip(0.07 * side.min(), 1.0, 3.0))  # stay inside the black border cell
-    offsets = np.arange(-half, half + 1e-9, step)
-    lines = []
-    for k in range(4):
-        a, b = quad_raw[k], quad_raw[(k + 1) % 4]
-        direction = (b - a) / np.linalg.norm(b - a)
-        normal = np.array([-direction[1], direction[0]])
-        along = np.linspace(0.15, 0.85, samples)
-        base = a + along[:, None] * (b - a)
-        pts = base[:, None, :] + offsets[None, :, None] * normal
-        profile = _sample(img, pts)
-        # the centroid of |gradient|: with linear interpolation between pixels it moves
-        # linearly with the edge's sub-pixel position (a squared weight would snap it to
-        # pixel centres)
-        weight = np.abs(np.diff(profile, axis=1))
-        total = weight.sum(axis=1)
-        contrast = np.abs(profile[:, -1] - profile[:, 0])
-        good = (total > 0) & (contrast > 20.0)
-        if good.sum() < samples // 2:
-            return None
-        mid = 0.5 * (offsets[1:] + offsets[:-1])
-        shift = (weight[good] @ mid) / total[good]
-        edge = base[good] + shift[:, None] * normal
-        line, residual = _fit_line(camera.undistort_pixels(edge))
-        if residual > MAX_EDGE_RESIDUAL:
-            return None
-        lines.append(line)
-    corners = np.array([_intersect(lines[(k - 1) % 4], lines[k]) for k in range(4)])
-    if not np.all(np.isfinite(corners)) or np.abs(corners - quad_undistorted).max() > MAX_SHIFT:
-        return None
-    return corners
+    Return (x0, y0, x1, y1) integer boxes clipped to an image of ``shape``, overlaps merged.
+
+    Overlapping windows become their bounding box, so no marker is found twice.
+    """
+    height, width = shape[:2]
+    merged = []
+    for box in boxes:
+        x0, y0, x1, y1 = (int(np.floor(box[0])), int(np.floor(box[1])),
+                          int(np.ceil(box[2])), int(np.ceil(box[3])))
+        box = [max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)]
+        if box[2] <= box[0] or box[3] <= box[1]:
+            continue
+        again = True
+        while again:  # a merged box may now overlap one merged before
+            again = False
+            for other in merged:
+                if (box[0] < other[2] and other[0] < box[2] and box[1] < other[3]
+                        and other[1] < box[3]):
+                    merged.remove(other)
+                    box = [min(box[0], other[0]), min(box[1], other[1]),
+                           max(box[2], other[2]), max(box[3], other[3])]
+                    again = True
+                    break
+        merged.append(box)
+    return [tuple(b) for b in merged]
+
+
+def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25):
+    """
+    Return undistorted corners from lines fitted to the outer edges of every quad, or None each.
+
+    ``quads_raw`` / ``quads_undistorted`` are (Q, 4, 2): all markers of one image at once.
+    Along each edge (away from the corners) the intensity profile across the edge is sampled
+    in the raw image; the centroid of its gradient magnitude is the edge point. All edge
+    points of all quads are undistorted in one call and a total-least-squares line is fitted
+    per edge; neighbouring lines meet at the corners. An entry is ``None`` (keep the
+    detector's corners) when an edge has too little contrast, its points do not lie on a
+    line, or the result strays from the detector's corners.
+    """
+    quads_raw = np.asarray(quads_raw, float).reshape(-1, 4, 2)
+    quads_undistorted = np.asarray(quads_undistorted, float).reshape(-1, 4, 2)
+    count = len(quads_raw)
+    if not count:
+        return []
+    side = np.linalg.norm(quads_undistorted - quads_undistorted[:, NEXT], axis=2)
+    half = np.clip(0.07 * side.min(axis=1), 1.0, 3.0)  # stay inside the black border cell
+    # quads whose sampling half-width differs get their own offsets: one pass per width
+    groups = {}
+    for q, h in enumerate(half):
+        groups.setdefault(float(h), []).append(q)
+    points = np.empty((count, 4, samples, 2))
+    good = np.zeros((count, 4, samples), bool)
+    for h, members in groups.items():
+        points[members], good[members] = _edge_points(gray, quads_raw[members],
+                                                      np.arange(-h, h + 1e-9, step), samples)
+    edge_ok = good.sum(axis=2) >= samples // 2
+    undistorted = camera.undistort_pixels(points.reshape(-1, 2)).reshape(points.shape)
+    lines, residual = _fit_lines(undistorted, good)
+    corners = _intersect(lines[:, PREVIOUS], lines)
+    with np.errstate(invalid='ignore'):
+        shift = np.abs(corners - quads_undistorted).reshape(count, -1).max(axis=1)
+        ok = (edge_ok.all(axis=1) & (residual <= MAX_EDGE_RESIDUAL).all(axis=1)
+              & np.isfinite(corners).reshape(count, -1).all(axis=1) & (shift <= MAX_SHIFT))
+    return [corners[q] if ok[q] else None for q in range(count)]
+
+
+def _edge_points(gray, quads, offsets, samples):
+    """
+    Return the edge points (Q, 4, S, 2) in raw pixels and which are usable (Q, 4, S).
+
+    Each edge is crossed by ``samples`` profiles at ``offsets`` along its normal; the centroid
+    of the profile's |gradient| moves linearly with the edge's sub-pixel position under
+    linear interpolation (a squared weight would snap it to pixel centres).
+    """
+    a, b = quads, quads[:, NEXT]
+    direction = (b - a) / np.linalg.norm(b - a, axis=2, keepdims=True)
+    normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)
+    along = np.linspace(0.15, 0.85, samples)
+    base = a[:, :, None, :] + along[None, None, :, None] * (b - a)[:, :, None, :]
+    pts = base[..., None, :] + offsets[:, None] * normal[:, :, None, None, :]
+    profile = _sample(gray, pts)
+    weight = np.abs(np.diff(profile, axis=-1))
+    total = weight.sum(axis=-1)
+    contrast = np.abs(profile[..., -1] - profile[..., 0])
+    good = (total > 0) & (contrast > 20.0)
+    mid = 0.5 * (offsets[1:] + offsets[:-1])
+    with np.errstate(invalid='ignore', divide='ignore'):
+        shift = np.where(good, (weight @ mid) / np.where(good, total, 1.0), 0.0)
+    return base + shift[..., None] * normal[:, :, None, :], good
 
 
 def _sample(img, pts):
-    """Bilinear samples of a float image at (..., 2) pixel positions (x, y), edge-clamped."""
+    """Bilinear samples of an image at (..., 2) pixel positions (x, y), edge-clamped, float."""
     x = np.clip(pts[..., 0], 0, img.shape[1] - 1.001)
     y = np.clip(pts[..., 1], 0, img.shape[0] - 1.001)
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
@@ -172,14 +274,28 @@ def _sample(img, pts):
     return top * (1 - fy) + bottom * fy
 
 
-def _fit_line(points):
-    """Return the total-least-squares line (a, b, c) of a x + b y + c = 0 and its RMS residual."""
-    center = points.mean(axis=0)
-    _, sv, vt = np.linalg.svd(points - center)
-    normal = vt[-1]
-    return np.array([normal[0], normal[1], -normal @ center]), sv[-1] / np.sqrt(len(points))
+def _fit_lines(points, mask):
+    """
+    Return total-least-squares lines (..., 3), a x + b y + c = 0, and their RMS residuals.
+
+    ``points`` (..., N, 2) with ``mask`` (..., N) choosing the points of each line: the normal
+    is the scatter matrix's eigenvector of the smallest eigenvalue, whose square root over
+    sqrt(N) is the RMS distance of the points from the line.
+    """
+    w = mask[..., None].astype(float)
+    n = np.maximum(w.sum(axis=-2), 1.0)
+    center = (points * w).sum(axis=-2) / n
+    dev = (points - center[..., None, :]) * w
+    scatter = np.einsum('...ni,...nj->...ij', dev, dev)
+    eigenvalues, eigenvectors = np.linalg.eigh(scatter)
+    normal = eigenvectors[..., :, 0]
+    c = -(normal * center).sum(axis=-1)
+    residual = np.sqrt(np.maximum(eigenvalues[..., 0], 0.0)) / np.sqrt(n[..., 0])
+    return np.concatenate([normal, c[..., None]], axis=-1), residual
 
 
 def _intersect(l1, l2):
+    """Return the intersection points (..., 2) of lines (..., 3); NaN for parallel lines."""
     p = np.cross(l1, l2)
-    return p[:2] / p[2] if abs(p[2]) > 1e-12 else np.array([np.nan, np.nan])
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return np.where(np.abs(p[..., 2:]) > 1e-12, p[..., :2] / p[..., 2:], np.nan)

@@ -3,6 +3,13 @@ The stereo tracker's work, without ROS: a stereo pair of images in, role feature
 
 A marker's features are published only when both cameras see it (DESIGN.md section 3);
 every frame's outcome is counted so the node can report detection rates and drops.
+
+Tracking, not only detection: once every role has been found in a camera, the next image of
+that camera is searched only in a window around each role's last quad, moved by its last
+image motion and grown by it. The whole image is searched when a role is not tracked, when a
+window misses its marker, and every ``full_frame_every`` images, so a new or jumping marker
+is found. A marker found in a window has the same corners as from the whole image (see
+:meth:`MarkerDetector.detect`), so windows change the cost, never the result.
 """
 
 from dataclasses import dataclass, field
@@ -10,6 +17,10 @@ import time
 
 import numpy as np
 from vcs_ibvs.vision.markers import MarkerDetector
+
+WINDOW_MARGIN_PX = 16.0   # beyond the quad: the quiet zone and the thresholding neighbourhood
+WINDOW_GROWTH = 0.25      # of the quad's size, for scale change and perspective
+MOTION_GAIN = 2.0         # the window is grown by this many last image motions
 
 
 @dataclass
@@ -21,6 +32,7 @@ class TrackerStats:
     one_camera: dict = field(default_factory=dict)   # role -> pairs with one view only
     rejected: dict = field(default_factory=dict)     # reason -> count
     processing_s: list = field(default_factory=list)
+    searches: dict = field(default_factory=dict)     # 'window' / 'full' / 'window_missed' -> n
 
     def processing_ms(self):
         """Return (median, max) processing time per pair in milliseconds."""
@@ -29,13 +41,60 @@ class TrackerStats:
         t = np.array(self.processing_s[-500:]) * 1e3
         return float(np.median(t)), float(t.max())
 
+    def count(self, key):
+        """Add one to a search counter."""
+        self.searches[key] = self.searches.get(key, 0) + 1
+
+
+@dataclass
+class Track:
+    """One camera's last quad (raw pixels) per role, its last motion, images since full search."""
+
+    quads: dict = field(default_factory=dict)
+    motion: dict = field(default_factory=dict)
+    since_full: int = 0
+
+    def windows(self, roles):
+        """Return a search box per role around its predicted quad, or None if one is untracked."""
+        if any(role not in self.quads for role in roles):
+            return None
+        boxes = []
+        for role in roles:
+            quad = self.quads[role] + self.motion.get(role, 0.0)
+            low, high = quad.min(axis=0), quad.max(axis=0)
+            grow = (WINDOW_MARGIN_PX + WINDOW_GROWTH * (high - low).max()
+                    + MOTION_GAIN * float(np.abs(self.motion.get(role, 0.0)).max()))
+            boxes.append((*(low - grow), *(high + grow)))
+        return boxes
+
+    def update(self, found):
+        """Keep the quads of this image; a role not found is no longer tracked."""
+        for role in list(self.quads):
+            if role not in found:
+                del self.quads[role]
+                self.motion.pop(role, None)
+        for role, detection in found.items():
+            quad = detection.corners_raw
+            if role in self.quads:
+                self.motion[role] = (quad - self.quads[role]).mean(axis=0)
+            self.quads[role] = quad
+
 
 class StereoTracker:
-    """Detect the role markers in a stereo pair and return their undistorted corners."""
+    """
+    Detect the role markers in a stereo pair and return their undistorted corners.
 
-    def __init__(self, roles, dictionary='DICT_4X4_50', refine_edges=True):
+    ``full_frame_every``: search the whole of each image at least this often (1 = every image,
+    no windows).
+    """
+
+    def __init__(self, roles, dictionary='DICT_4X4_50', refine_edges=True, full_frame_every=10):
+        if int(full_frame_every) < 1:
+            raise ValueError(f'full_frame_every must be >= 1, not {full_frame_every}')
         self.detector = MarkerDetector(roles, dictionary, refine_edges=refine_edges)
         self.roles = list(roles)
+        self.full_frame_every = int(full_frame_every)
+        self.tracks = {'left': Track(), 'right': Track()}
         self.stats = TrackerStats()
 
     def process(self, image_left, image_right, camera_left, camera_right):
@@ -51,8 +110,8 @@ class StereoTracker:
                 raise ValueError(f'{name} image is {img.shape[1]}x{img.shape[0]} but its '
                                  f'camera_info says {cam.width}x{cam.height}')
         t0 = time.perf_counter()
-        left = self.detector.detect(image_left, camera_left)
-        right = self.detector.detect(image_right, camera_right)
+        left = self._detect('left', image_left, camera_left)
+        right = self._detect('right', image_right, camera_right)
         out = {}
         for role in self.roles:
             if role in left and role in right:
@@ -65,3 +124,28 @@ class StereoTracker:
         self.stats.processing_s.append(time.perf_counter() - t0)
         del self.stats.processing_s[:-1000]
         return out, (left, right)
+
+    def _detect(self, side, image, camera):
+        """Search one camera's image: in the windows when they can be used, else all of it."""
+        track = self.tracks[side]
+        windows = track.windows(self.roles) if track.since_full < self.full_frame_every - 1 \
+            else None
+        found = None
+        if windows is not None:
+            found = self.detector.detect(image, camera, windows)
+            if all(role in found for role in self.roles):
+                self.stats.count('window')
+                track.since_full += 1
+            else:  # lost in its window: it may have jumped, look everywhere
+                self.stats.count('window_missed')
+                found = None
+        if found is None:
+            found = self.detector.detect(image, camera)
+            self.stats.count('full')
+            track.since_full = 0
+        track.update(found)
+        return found
+
+    def reset(self):
+        """Forget the tracks: the next pair is searched in full (e.g. after a camera change)."""
+        self.tracks = {'left': Track(), 'right': Track()}
