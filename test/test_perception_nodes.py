@@ -111,13 +111,11 @@ def test_marker_seen_by_one_camera_is_not_published(harness, model, renderer):
     assert harness.received['/vcs/features/target'] == []
 
 
-@pytest.mark.parametrize('fault', ['encoding', 'size', 'no_info', 'uncalibrated', 'empty'])
+@pytest.mark.parametrize('fault', ['encoding', 'size', 'uncalibrated', 'empty'])
 def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     left, right, _ = renderer.render(scene(model))
     infos = {s: ros.camera_info_msg(c, 5, s) for s, c in
              (('left', model.rig.left), ('right', model.rig.right))}
-    if fault == 'no_info':
-        infos['right'] = None
     if fault == 'uncalibrated':
         infos['right'].k = [0.0] * 9
     if fault == 'size':
@@ -129,9 +127,23 @@ def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     harness.spin_for(0.2)
     assert harness.received['/vcs/features/end_effector'] == []
     text = ' '.join(tracker.errors)
-    expected = {'encoding': 'encoding', 'size': 'camera_info says', 'no_info': 'no camera_info',
-                'uncalibrated': 'uncalibrated', 'empty': 'too short'}[fault]
+    expected = {'encoding': 'encoding', 'size': 'camera_info says', 'uncalibrated': 'uncalibrated', 'empty': 'too short'}[fault]
     assert expected in text
+
+
+def test_a_pair_that_comes_before_its_camera_info_waits_for_it(harness, model, renderer):
+    left, right, _ = renderer.render(scene(model))
+    infos = {'left': ros.camera_info_msg(model.rig.left, 5, 'left'), 'right': None}
+    send(harness, model, left, right, 3_500_000_000, infos)
+    tracker = harness.nodes[0]
+    assert harness.spin_until(lambda: tracker.waited_for_camera_info == 1, 5.0)
+    harness.spin_for(0.2)
+    assert harness.received['/vcs/features/end_effector'] == []
+    harness.pubs['right/camera_info'].publish(ros.camera_info_msg(model.rig.right, 6, 'right'))
+    assert harness.spin_until(lambda: harness.received['/vcs/features/end_effector'], 10.0)
+    msg = harness.received['/vcs/features/end_effector'][0]
+    assert ros.to_ns(msg.header.stamp) == 3_500_000_000  # the first pair itself, not dropped
+    assert not tracker.errors
 
 
 def test_unknown_ids_are_ignored(harness, model, renderer):

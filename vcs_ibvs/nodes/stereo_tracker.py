@@ -7,6 +7,8 @@ corners, the pair's stamp) for markers both cameras see, an optional annotated
 ``/vcs/debug/image`` and diagnostics on ``/vcs/tracker/status``.
 """
 
+import threading
+
 import cv2
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
@@ -50,9 +52,16 @@ class StereoTrackerNode(Node):
                         'skipped on bursts, e.g. bag replay)', True, low=1, high=100)
         self.debug = declare(self, 'publish_debug_image', False, 'annotated /vcs/debug/image',
                              True)
+        every = declare(self, 'full_frame_every', 10, 'search the whole image at least every N '
+                        'images (between them, windows around the last quads; 1: always the '
+                        'whole image)', True, low=1, high=10000)
+        threads = declare(self, 'opencv_threads', 1, "OpenCV's worker threads "
+                          '(cv2.setNumThreads; 1 leaves the cores to the other nodes, 0: '
+                          "OpenCV's default)", True, low=0, high=64)
+        cv2.setNumThreads(threads)
         period = declare(self, 'diagnostics_period', 1.0, 'status publishing period in s', True,
                          low=0.05, high=60.0)
-        self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine)
+        self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine, every)
         # pairs are taken from add()'s return, not a callback: a pair that raises must not
         # stop the ones completed with it from being processed
         self.sync = StereoSynchronizer(int(round(slop * 1e9)), queue)
@@ -62,6 +71,14 @@ class StereoTrackerNode(Node):
         self.errors = RecentCounts(10 * period)
         self.last_error = ''
         self.published = 0
+        # the executor's thread pairs the images; a worker tracks the newest complete pair,
+        # so a pair that waited is never tracked after a newer one (skipped and counted)
+        self._lock = threading.Condition()
+        self._newest = None
+        self._waiting = []  # pairs that arrived before both camera_infos, in order
+        self.skipped = 0
+        self.waited_for_camera_info = 0
+        self._stopping = False
         self.pubs = {r: self.create_publisher(PolygonStamped, f'/vcs/features/{r}', 10)
                      for r in names}
         self.debug_pub = self.create_publisher(Image, '/vcs/debug/image', 2)
@@ -75,9 +92,24 @@ class StereoTrackerNode(Node):
             self.create_subscription(msg_type, f'{ns}/{side}/{suffix}',
                                      lambda m, s=side: self._on_image(s, m), image_qos)
             self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
-                                     lambda m, s=side: self.infos.update_msg(s, m),
+                                     lambda m, s=side: self._on_camera_info(s, m),
                                      qos_profile_sensor_data)
         self.create_timer(period, self._publish_status)
+        self._worker = threading.Thread(target=self._work, name='stereo_tracker', daemon=True)
+        self._worker.start()
+
+    def destroy_node(self):
+        """Stop the worker (after the pair it is tracking), then the node."""
+        with self._lock:
+            self._stopping = True
+            self._lock.notify_all()
+        self._worker.join(timeout=5.0)
+        super().destroy_node()
+
+    def _on_camera_info(self, side, msg):
+        with self._lock:
+            self.infos.update_msg(side, msg)
+            self._lock.notify_all()
 
     def _on_image(self, side, msg):
         try:
@@ -85,18 +117,48 @@ class StereoTrackerNode(Node):
         except (TypeError, ValueError) as exc:  # a malformed stamp
             self._error(str(exc))
             return
-        for pair in pairs:
+        if not pairs:
+            return
+        with self._lock:
+            if not self._has_cameras():  # kept, so the first pairs of a bag are used
+                self._waiting.extend(pairs)
+                self.waited_for_camera_info += len(pairs)
+                overflow = len(self._waiting) - self.sync.queue_size
+                if overflow > 0:  # camera_info is long overdue: keep the newest
+                    self.skipped += overflow
+                    del self._waiting[:overflow]
+            else:
+                self.skipped += len(pairs) - 1 + (self._newest is not None)
+                self._newest = pairs[-1]
+            self._lock.notify_all()
+
+    def _has_cameras(self):
+        return all(self.infos.get(side) is not None for side in ('left', 'right'))
+
+    def _work(self):
+        """Track pairs until the node stops: the waiting ones in order, then the newest."""
+        while True:
+            with self._lock:
+                self._lock.wait_for(lambda: self._stopping or (
+                    self._has_cameras() and (self._waiting or self._newest is not None)))
+                if self._stopping:
+                    return
+                if self._waiting:
+                    pair = self._waiting.pop(0)
+                else:
+                    pair, self._newest = self._newest, None
             try:
                 self._on_pair(*pair)
             except (ValueError, cv2.error) as exc:  # an unusable pair is dropped, never half-used
                 self._error(str(exc))
 
     def _camera(self, side):
-        info = self.infos.get(side)
-        if info is None:
-            raise ValueError(f'no camera_info received yet for the {side} camera')
+        with self._lock:
+            info = self.infos.get(side)
         key = ros.camera_info_key(info)  # all of it: any change is rebuilt, or refused
         if self.cameras.get(side, (None,))[0] != key:
+            if side in self.cameras:  # the windows were in the old camera's pixels
+                self.tracker.reset()
             self.cameras[side] = (key, PinholeCamera.from_camera_info(info))
         return self.cameras[side][1]
 
@@ -117,8 +179,9 @@ class StereoTrackerNode(Node):
 
     def _error(self, text):
         # the text names the bad value (digits kept); RecentCounts bounds the set of keys
-        self.last_error = text.splitlines()[0] if text else 'error'
-        self.errors.add(self.last_error[:120], self._now())
+        with self._lock:  # from the worker and the executor's thread
+            self.last_error = text.splitlines()[0] if text else 'error'
+            self.errors.add(self.last_error[:120], self._now())
         self.get_logger().warn(text, throttle_duration_sec=5.0)
 
     def _publish_status(self):
@@ -129,6 +192,9 @@ class StereoTrackerNode(Node):
         # the tracker's pairs and the synchroniser's are different counts: a pair the
         # synchroniser made may be refused before tracking (bad image, no camera_info)
         values = {'pairs_processed': s.pairs, 'features_published': self.published,
+                  'pairs_skipped': self.skipped,
+                  'pairs_waited_for_camera_info': self.waited_for_camera_info,
+                  **{f'searches/{k}': n for k, n in sorted(s.searches.items())},
                   'processing_ms_median': f'{median:.2f}', 'processing_ms_max': f'{worst:.2f}',
                   **{f'detection_rate/{r}': f'{s.detections.get(r, 0) / max(s.pairs, 1):.3f}'
                      for r in self.tracker.roles},
@@ -141,7 +207,14 @@ class StereoTrackerNode(Node):
         window = f'the last {self.errors.window_s:g} s'
         message = (f'{recent} errors in {window}, last: {self.last_error}' if recent else
                    f'ok, no error in {window} ({total} before)' if total else 'ok')
-        self.status_pub.publish(diagnostics(self, 'stereo_tracker', 'warn' if recent else 'ok',
+        with self._lock:
+            missing = [side for side in ('left', 'right') if self.infos.get(side) is None]
+            waiting = len(self._waiting)
+        if waiting:
+            message = (f'{waiting} pairs kept until camera_info arrives for the '
+                       f'{" and ".join(missing)} camera; ' + message)
+        self.status_pub.publish(diagnostics(self, 'stereo_tracker',
+                                            'warn' if recent or waiting else 'ok',
                                             message, values))
 
 
