@@ -9,6 +9,7 @@ import time
 
 from geometry_msgs.msg import PoseStamped
 import pytest
+import rclpy
 from vcs_ibvs.io import bag as bag_io
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
@@ -191,3 +192,109 @@ def test_record_until_ctrl_c_keeps_every_message(tmp_path, stop):
               for _, t, _, d in reader.messages()]
     assert stamps == [START + k for k in range(25)]
     assert '25 messages' in err
+
+
+@pytest.fixture
+def camera_bag(tmp_path):
+    """Return a bag of 5 frames: camera_info and a compressed image per camera, and /poses."""
+    from sensor_msgs.msg import CameraInfo, CompressedImage
+    from std_msgs.msg import Header
+    path = str(tmp_path / 'cameras')
+    with BagWriter(path) as writer:
+        for k in range(5):
+            stamp, header = START + k * PERIOD, Header(stamp=ros.from_ns(START + k * PERIOD))
+            for side in ('left', 'right'):
+                writer.write(f'/stereo/{side}/camera_info', CameraInfo(header=header), stamp)
+                writer.write(f'/stereo/{side}/image_raw/compressed',
+                             CompressedImage(header=header, format='jpeg', data=b'x'), stamp)
+            writer.write('/poses', ros.pose_msg(stamp, 'x', [k, 0.0, 0.0], IDENTITY), stamp)
+    return path
+
+
+CAMERA_TOPICS = [f'/stereo/{s}/{t}' for s in ('left', 'right')
+                 for t in ('camera_info', 'image_raw/compressed')]
+
+
+def test_play_waits_for_a_subscriber_of_every_camera_topic(camera_bag, capfd):
+    from sensor_msgs.msg import CameraInfo, CompressedImage
+    h = Harness(lambda ctx, _: BagPlayer(camera_bag, context=ctx))
+    try:
+        player = h.nodes[0]
+        h.listen(PoseStamped, '/poses')
+        h.spin_for(1.5)  # /poses has a listener, the camera topics have none: no message yet
+        assert player.played == 0 and not player.done and player.waiting == CAMERA_TOPICS
+        for topic in CAMERA_TOPICS[:3]:
+            h.listen(CameraInfo if topic.endswith('info') else CompressedImage, topic)
+        h.spin_for(1.0)
+        assert player.played == 0  # one camera topic still without a subscriber
+        h.listen(CompressedImage, CAMERA_TOPICS[3])
+        assert h.spin_until(lambda: player.done, 20.0)
+        h.spin_for(0.3)
+        # every message reached its subscriber, the first frame's too
+        for topic in CAMERA_TOPICS + ['/poses']:
+            assert [ros.to_ns(m.header.stamp) for m in h.received[topic]] == \
+                [START + k * PERIOD for k in range(5)], topic
+        assert player.played == 25 and not player.error
+    finally:
+        h.close()
+    err = capfd.readouterr().err
+    assert ('waiting up to 30 s for a subscriber on each of /stereo/left/camera_info, '
+            '/stereo/left/image_raw/compressed, /stereo/right/camera_info, '
+            '/stereo/right/image_raw/compressed (--no-wait plays at once)') in err
+    assert '/stereo/right/image_raw/compressed: 1 subscriber after' in err
+    assert 'every topic waited for has a subscriber after' in err
+
+
+def test_play_without_subscribers_times_out_or_plays_at_once(camera_bag, capfd):
+    started = time.monotonic()
+    assert main([camera_bag, '--wait-timeout', '1.5']) == 1
+    assert time.monotonic() - started >= 1.5
+    err = capfd.readouterr().err
+    assert ('bag_play: no subscriber after 1.5 s on /stereo/left/camera_info, '
+            '/stereo/left/image_raw/compressed, /stereo/right/camera_info, '
+            '/stereo/right/image_raw/compressed; nothing played: start the nodes that '
+            'subscribe them first, raise --wait-timeout, or play at once with --no-wait') in err
+    assert 'Traceback' not in err
+    assert main([camera_bag, '--no-wait', '--rate', '10']) == 0
+    assert 'played 25 messages' in capfd.readouterr().err
+
+
+def test_play_waits_for_the_topics_named_only(camera_bag, capfd):
+    h = Harness(lambda ctx, _: BagPlayer(camera_bag, wait_for=['/renamed'], context=ctx,
+                                         remap={'/poses': '/renamed'}))
+    try:
+        player = h.nodes[0]
+        assert player.waiting == ['/poses']  # the remapped name names the recorded topic
+        h.spin_for(1.0)
+        assert player.played == 0
+        h.listen(PoseStamped, '/renamed')
+        assert h.spin_until(lambda: player.done, 20.0)
+        h.spin_for(0.3)
+        assert len(h.received['/renamed']) == 5
+    finally:
+        h.close()
+    assert 'waiting up to 30 s for a subscriber on each of /renamed (recorded as /poses)' in \
+        capfd.readouterr().err
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        with pytest.raises(ValueError, match='--wait-for /nope: not a topic this bag plays'):
+            BagPlayer(camera_bag, wait_for=['/nope'], context=context)
+    finally:
+        rclpy.shutdown(context=context)
+
+
+def test_wait_options_are_checked(camera_bag, capsys):
+    assert parse([camera_bag])[0].wait_for is None  # the default: the camera topics
+    assert parse([camera_bag, '--no-wait'])[0].wait_for == []
+    assert parse([camera_bag, '--wait-for', '/a', '/b'])[0].wait_for == ['/a', '/b']
+    for args, problem in ((['--wait-timeout', '0'], '--wait-timeout must be a positive number '
+                           'of seconds (inf: no limit), got 0'),
+                          (['--wait-timeout', 'nan'], '--wait-timeout must be a positive '
+                           'number of seconds (inf: no limit), got nan')):
+        with pytest.raises(SystemExit) as exit_info:
+            parse([camera_bag] + args)
+        assert exit_info.value.code == 2
+        assert one_line_error(capsys) == f'bag_play: error: {problem}\n'
+    with pytest.raises(SystemExit):
+        parse([camera_bag, '--no-wait', '--wait-for', '/a'])

@@ -2,11 +2,17 @@
 Console script ``bag_play``: replay a rosbag2 MCAP bag with its recorded timing.
 
 ``bag_play BAG [--rate R] [--loop] [--start-offset S] [--remap FROM:=TO ...] [--topics T ...]
-[--ros-args ...]``. Messages are published as recorded (serialized CDR, no decoding), each at
-its log time divided by the rate, relative to the first one played; ``--loop`` starts over
-(stamps then go backwards, which the tracker's pairing treats as a restart). A topic whose
-message type is not installed is skipped with a warning, as rosbag2 does; a bag that was not
-closed plays what is intact, with a warning of what was recovered.
+[--wait-for T ... | --no-wait] [--wait-timeout S] [--ros-args ...]``. Messages are published as
+recorded (serialized CDR, no decoding), each at its log time divided by the rate, relative to
+the first one played; ``--loop`` starts over (stamps then go backwards, which the tracker's
+pairing treats as a restart). A topic whose message type is not installed is skipped with a
+warning, as rosbag2 does; a bag that was not closed plays what is intact, with a warning of
+what was recovered.
+
+Before the first message it waits until each of its camera topics (Image, CompressedImage,
+CameraInfo; ``--wait-for`` names others) has a matching subscription, then SETTLE_S more;
+after ``--wait-timeout`` seconds without one it plays nothing and exits 1, naming the topics
+nobody subscribes to. ``--no-wait`` plays at once.
 """
 
 import argparse
@@ -19,6 +25,17 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from vcs_ibvs.io.bag import BagReader, message_class
 from vcs_ibvs.nodes.common import split_ros_args
+
+
+#: message types whose topics are waited for by default: what perception nodes consume
+CAMERA_TYPES = ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage',
+                'sensor_msgs/msg/CameraInfo')
+#: seconds the default waits for subscribers
+WAIT_TIMEOUT = 30.0
+#: seconds played later once every subscriber is matched: a publisher sees a subscription
+#: before that subscriber has matched the publisher, and best-effort messages sent in between
+#: are lost (30-80 ms measured with Fast DDS on this machine)
+SETTLE_S = 0.5
 
 
 def timing_problem(rate, start_offset):
@@ -34,7 +51,7 @@ class BagPlayer(Node):
     """Publish a bag's messages at their recorded pace from a timer."""
 
     def __init__(self, path, rate=1.0, loop=False, start_offset=0.0, remap=None, topics=None,
-                 **kwargs):
+                 wait_for=None, wait_timeout=WAIT_TIMEOUT, **kwargs):
         problem = timing_problem(rate, start_offset)
         if problem:
             raise ValueError(problem)
@@ -72,8 +89,72 @@ class BagPlayer(Node):
                              f'({", ".join(self.reader.topics())})')
         self.played = 0
         self.done = False
-        self._restart()
+        self.error = ''  # why nothing was played (no subscriber in time), else ''
+        self.waiting = self._wait_topics(wait_for)
+        self.wait_timeout = float(wait_timeout)
+        self._wait0 = time.monotonic()
+        self._ready_at = None  # when every subscriber was matched
+        self._found = {}
+        if self.waiting:
+            self.get_logger().info(
+                f'waiting up to {self.wait_timeout:g} s for a subscriber on each of '
+                f'{", ".join(self._shown(t) for t in self.waiting)} (--no-wait plays at once)')
+        else:
+            if wait_for is None:
+                self.get_logger().info('no camera topic to wait for: playing at once '
+                                       '(--wait-for TOPIC waits for a subscriber of others)')
+            self._restart()
         self.timer = self.create_timer(0.002, self._tick)
+
+    def _shown(self, topic):
+        """Return the name a recorded topic is published under, with its recorded one."""
+        name = self.pubs[topic].topic_name
+        return name if name == topic else f'{name} (recorded as {topic})'
+
+    def _wait_topics(self, wait_for):
+        """Return the played topics to wait for: ``wait_for``, or by default the camera ones."""
+        if wait_for is None:
+            return [t for t in self.pubs if self.reader.topics()[t] in CAMERA_TYPES]
+        recorded = {pub.topic_name: t for t, pub in self.pubs.items()}  # remapped names too
+        recorded.update((t, t) for t in self.pubs)
+        unknown = [t for t in wait_for if t not in recorded]
+        if unknown:
+            raise ValueError(f'--wait-for {" ".join(unknown)}: not a topic this bag plays '
+                             f'({", ".join(self.pubs)})')
+        return list(dict.fromkeys(recorded[t] for t in wait_for))
+
+    def _wait(self):
+        """Return whether playing may start: every waited topic matched, then settled."""
+        now = time.monotonic()
+        counts = {t: self.pubs[t].get_subscription_count() for t in self.waiting}
+        for topic, count in counts.items():
+            if count and count != self._found.get(topic):
+                self.get_logger().info(f'{self._shown(topic)}: {count} subscriber'
+                                       f'{"s" if count > 1 else ""} after '
+                                       f'{now - self._wait0:.1f} s')
+        self._found = counts
+        missing = [t for t, n in counts.items() if not n]
+        if not missing:
+            if self._ready_at is None:
+                self._ready_at = now
+            if now - self._ready_at < SETTLE_S:
+                return False
+            self.get_logger().info(f'every topic waited for has a subscriber after '
+                                   f'{now - self._wait0:.1f} s: playing')
+            self.waiting = []
+            self._restart()
+            return True
+        self._ready_at = None
+        if now - self._wait0 >= self.wait_timeout:
+            found = [f'{self._shown(t)} {n}' for t, n in counts.items() if n]
+            self.error = (f'no subscriber after {self.wait_timeout:g} s on '
+                          f'{", ".join(self._shown(t) for t in missing)}'
+                          + (f' (found: {", ".join(found)})' if found else '')
+                          + '; nothing played: start the nodes that subscribe them first, '
+                          'raise --wait-timeout, or play at once with --no-wait')
+            self.done = True
+            self.timer.cancel()
+        return False
 
     def _restart(self):
         self._messages = (m for m in self.reader.messages(list(self.pubs))
@@ -82,6 +163,8 @@ class BagPlayer(Node):
         self._wall0 = time.monotonic()
 
     def _tick(self):
+        if self.waiting and not self._wait():
+            return
         now = time.monotonic() - self._wall0
         while self._next is not None:
             topic, _, log_ns, data = self._next
@@ -109,8 +192,22 @@ def parse(argv):
     parser.add_argument('--remap', nargs='*', default=[], metavar='FROM:=TO',
                         help='publish a recorded topic under another name')
     parser.add_argument('--topics', nargs='*', default=None, help='play only these topics')
+    wait = parser.add_mutually_exclusive_group()
+    wait.add_argument('--wait-for', nargs='+', metavar='TOPIC',
+                      help='recorded topics that need a subscriber before playing (default: '
+                           'the Image, CompressedImage and CameraInfo topics)')
+    wait.add_argument('--no-wait', action='store_true',
+                      help='play at once, without waiting for subscribers')
+    parser.add_argument('--wait-timeout', type=float, default=WAIT_TIMEOUT, metavar='S',
+                        help='give up (exit 1, nothing played) when a topic waited for has '
+                             'no subscriber after S seconds (default %(default)g; inf: wait '
+                             'as long as it takes)')
     opts = parser.parse_args(argv)
     problem = timing_problem(opts.rate, opts.start_offset)
+    if not problem and not opts.wait_timeout > 0:
+        problem = f'--wait-timeout must be a positive number of seconds (inf: no limit), ' \
+                  f'got {opts.wait_timeout:g}'
+    opts.wait_for = [] if opts.no_wait else opts.wait_for
     if problem:  # one line, argparse's exit code
         parser.exit(2, f'bag_play: error: {problem}\n')
     remap = {}
@@ -130,9 +227,12 @@ def main(argv=None):
     node = None
     try:
         node = BagPlayer(opts.bag, opts.rate, opts.loop, opts.start_offset, opts.remap,
-                         opts.topics)
+                         opts.topics, opts.wait_for, opts.wait_timeout)
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.05)
+        if node.error:
+            print(f'bag_play: {node.error}', file=sys.stderr)
+            return 1
         node.get_logger().info(f'played {node.played} messages')
         return 0
     except (ValueError, FileNotFoundError) as exc:
