@@ -1,17 +1,14 @@
 """Tracking in windows and the vectorised edge refinement give the whole image's results."""
 
-import collections
 import glob
 import os
 
 import numpy as np
 import pytest
-from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.core.rig import StereoRig
-from vcs_ibvs.io import ros
-from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.vision import markers
+from vcs_ibvs.vision.bag_images import stereo_pairs
 from vcs_ibvs.vision.markers import MarkerDetector, merge_boxes
 from vcs_ibvs.vision.render import Marker, StereoRenderer
 from vcs_ibvs.vision.tracker import StereoTracker
@@ -23,21 +20,10 @@ ROLES = {'end_effector': 1, 'target': 2}
 @pytest.fixture(scope='module')
 def bag_pairs():
     """Return {bag name: [(left, right, camera_left, camera_right)]} of the shipped bags."""
-    out = {}
-    for folder in sorted(glob.glob(os.path.join(ROOT, 'bags', '*', ''))):
-        reader = BagReader(folder)
-        cameras, images = {}, collections.defaultdict(dict)
-        for topic, msg_type, _, data in reader.messages():
-            side = 'left' if '/left/' in topic else 'right' if '/right/' in topic else None
-            if side and topic.endswith('camera_info'):
-                cameras[side] = PinholeCamera.from_camera_info(reader.deserialize(msg_type, data))
-            elif side and topic.endswith('compressed'):
-                msg = reader.deserialize(msg_type, data)
-                images[ros.to_ns(msg.header.stamp)][side] = ros.compressed_to_array(msg)
-        out[os.path.basename(os.path.dirname(folder))] = [
-            (v['left'], v['right'], cameras['left'], cameras['right'])
-            for _, v in sorted(images.items()) if len(v) == 2]
+    out = {os.path.basename(os.path.dirname(folder)): [p[1:] for p in stereo_pairs(folder)]
+           for folder in sorted(glob.glob(os.path.join(ROOT, 'bags', '*', '')))}
     assert sorted(out) == ['blur_noise_occlusion', 'moving_target', 'static']
+    assert all(len(pairs) == 30 for pairs in out.values())
     return out
 
 

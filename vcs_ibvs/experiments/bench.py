@@ -13,11 +13,11 @@ import time
 
 import numpy as np
 from vcs_ibvs.core import classical
-from vcs_ibvs.core.composite import paper_points
+from vcs_ibvs.core.composite import paper_points, VirtualCompositeCamera
 from vcs_ibvs.core.laws import CompositeLaw, StereoObservation
 from vcs_ibvs.experiments.kinematic_sim import observe
 from vcs_ibvs.experiments.scenario import load_scenario
-from vcs_ibvs.resources import config_path
+from vcs_ibvs.resources import config_path, SOURCE_ROOT
 
 
 BATCH = 1000
@@ -81,33 +81,11 @@ def core_stages(scenario):
     }
 
 
-def perception_stages(rig_file):
-    """Return the tracker and composite-node stages on one rendered 640x480 stereo pair."""
-    import cv2
-    from vcs_ibvs.core.composite import VirtualCompositeCamera
-    from vcs_ibvs.core.rotations import rot_y
+def perception_stages(camera):
+    """Return the composite node's work per features message (the tracker: tracker_figures)."""
     from vcs_ibvs.io import ros
-    from vcs_ibvs.vision.render import Marker, StereoRenderer
-    from vcs_ibvs.vision.tracker import StereoTracker
-    camera = VirtualCompositeCamera.from_yaml(rig_file)
-    rig = camera.rig
-    facing = rot_y(np.radians(-22.5)) @ np.diag([1.0, -1.0, -1.0])  # between the cameras
-    markers = [Marker(i + 1, 0.1, facing, rig.workspace_center + [0.0, dy, 0.0])
-               for i, dy in enumerate((0.12, -0.12))]
-    left, right, _ = StereoRenderer(rig, supersample=2).render(markers,
-                                                               rng=np.random.default_rng(0))
-    tracker = StereoTracker({'end_effector': 1, 'target': 2})
-    found, _ = tracker.process(left, right, rig.left, rig.right)
-    feature = ros.features_msg(0, 'left', *found['end_effector'])
-    bare = cv2.aruco.ArucoDetector(tracker.detector.detector.getDictionary(),
-                                   cv2.aruco.DetectorParameters())
-
-    def two_bare_detect_markers():
-        bare.detectMarkers(left)
-        bare.detectMarkers(right)
-
-    def tracker_pair():
-        tracker.process(left, right, rig.left, rig.right)
+    first = textured_sequence(camera.rig)[0][4]['end_effector']  # exact corners of a pair
+    feature = ros.features_msg(0, 'left', *first)
 
     def composite_node_work():
         cl, cr = ros.features_from_msg(feature)
@@ -115,11 +93,107 @@ def perception_stages(rig_file):
         ros.pose_msg(0, 'v', pose.position, pose.rotation)
         ros.matrix_msg(camera.jacobian(pose, 'exact'))
 
-    return {
-        'two bare detectMarkers (640x480 pair)': (two_bare_detect_markers, None),
-        'stereo tracker per pair': (tracker_pair, 'two bare detectMarkers (640x480 pair)'),
-        'composite node work per features msg': (composite_node_work, None),
-    }
+    return {'composite node work per features msg': (composite_node_work, None)}
+
+
+_SEQUENCES = {}
+
+
+def textured_sequence(rig, count=90):
+    """
+    Return ``count`` rendered pairs [(left, right, camera_left, camera_right, exact corners)].
+
+    The issue's test scene: two 4x4 markers over the renderer's textured background, 30 fps,
+    Gaussian noise sigma 2 and blur 0.6 px; the end effector moves 0.1 m/s (3 mm per frame)
+    along a circle and turns, the target is still. Rendered once per process.
+    """
+    from vcs_ibvs.core.rotations import exp_so3, rot_y
+    from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
+    key = (id(rig), count)
+    if key not in _SEQUENCES:
+        renderer = StereoRenderer(rig, supersample=2)
+        facing = rot_y(np.radians(-22.5)) @ np.diag([1.0, -1.0, -1.0])  # between the cameras
+        center = np.asarray(rig.workspace_center, float)
+        rng = np.random.default_rng(0)
+        pairs = []
+        for k in range(count):
+            phase = 2.0 * np.pi * k / count
+            moving = Marker(1, 0.1, exp_so3([0.0, 0.0, 0.3 * np.sin(phase)]) @ facing,
+                            center + [0.05 * np.cos(phase), 0.12 + 0.05 * np.sin(phase), 0.0])
+            still = Marker(2, 0.1, facing, center + [0.0, -0.12, 0.0])
+            left, right, truth = renderer.render(
+                [moving, still], Effects(blur_sigma=0.6, noise_sigma=2.0), rng=rng)
+            exact = {role: (rig.left.undistort_pixels(truth[i][0]),
+                            rig.right.undistort_pixels(truth[i][1]))
+                     for role, i in (('end_effector', 1), ('target', 2))}
+            pairs.append((left, right, rig.left, rig.right, exact))
+        _SEQUENCES[key] = pairs
+    return _SEQUENCES[key]
+
+
+def bag_sequence(bag):
+    """Return a shipped bag's stereo pairs [(left, right, camera_left, camera_right, {})]."""
+    from vcs_ibvs.vision.bag_images import stereo_pairs
+    return [(p.left, p.right, p.camera_left, p.camera_right, {}) for p in stereo_pairs(bag)]
+
+
+def tracker_figures(sequences, rounds=7, threads=1):
+    """
+    Return, per image sequence, the tracker's time per pair beside two bare detectMarkers.
+
+    Each round runs a fresh :class:`StereoTracker` (as the node: windows, a whole-image
+    search every 10 images, refinement) over every pair, then two bare full-frame
+    ``detectMarkers`` (OpenCV's default parameters) on the same images; the medians over
+    the rounds are compared, with OpenCV at ``threads`` threads as in the nodes. Corner RMS
+    is against the exact corners where the sequence has them.
+    """
+    import cv2
+    from vcs_ibvs.vision.tracker import StereoTracker
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    roles = {'end_effector': 1, 'target': 2}
+    out = {}
+    try:
+        for name, pairs in sequences.items():
+            bare = cv2.aruco.ArucoDetector(
+                cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
+                cv2.aruco.DetectorParameters())
+            tracked, reference = [], []
+            for _ in range(rounds):
+                tracker = StereoTracker(roles)
+                errors = []
+                t0 = time.perf_counter()
+                for left, right, cam_l, cam_r, exact in pairs:
+                    found, _ = tracker.process(left, right, cam_l, cam_r)
+                    errors += [np.vstack(found[r]) - np.vstack(exact[r])
+                               for r in exact if r in found]
+                tracked.append((time.perf_counter() - t0) / len(pairs))
+                t0 = time.perf_counter()
+                for left, right, *_ in pairs:
+                    bare.detectMarkers(left)
+                    bare.detectMarkers(right)
+                reference.append((time.perf_counter() - t0) / len(pairs))
+            tracker_ms, bare_ms = np.median(tracked) * 1e3, np.median(reference) * 1e3
+            out[name] = {'pairs': len(pairs), 'tracker_ms_per_pair': float(tracker_ms),
+                         'two_bare_detect_markers_ms': float(bare_ms),
+                         'ratio': float(tracker_ms / bare_ms),
+                         'searches': dict(tracker.stats.searches),
+                         'corner_rms_px': float(np.sqrt(np.mean(np.square(errors))))
+                         if errors else None, 'opencv_threads': threads}
+    finally:
+        cv2.setNumThreads(before)
+    return out
+
+
+def print_tracker_figures(figures):
+    """Print the tracker table."""
+    print(f'{"images (640x480 pairs)":34s} {"pairs":>5s} {"tracker ms":>10s} '
+          f'{"2x bare ms":>10s} {"ratio":>6s} {"corner RMS px":>13s}  searches')
+    for name, r in figures.items():
+        rms = f'{r["corner_rms_px"]:.4f}' if r['corner_rms_px'] is not None else '-'
+        print(f'{name:34s} {r["pairs"]:5d} {r["tracker_ms_per_pair"]:10.2f} '
+              f'{r["two_bare_detect_markers_ms"]:10.2f} {r["ratio"]:6.2f} {rms:>13s}  '
+              + ', '.join(f'{k} {v}' for k, v in sorted(r['searches'].items())))
 
 
 def _timed(obj, name, times):
@@ -173,8 +247,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
     results = {}
     scenario = load_scenario()
-    stages = {**core_stages(scenario),
-              **perception_stages(config_path('stereo_verged.yaml'))}
+    camera = VirtualCompositeCamera.from_yaml(config_path('stereo_verged.yaml'))
+    stages = {**core_stages(scenario), **perception_stages(camera)}
     for name, (fn, ref) in stages.items():
         per_trial = BATCH if 'per trial' in name else 1
         times = time_call(fn, args.repeat, inner=1 if per_trial > 1 else 20) / per_trial
@@ -185,19 +259,26 @@ def main(argv=None):
         ratio = (f'{r["median_us"] / results[r["reference"]]["median_us"]:.2f}'
                  if r['reference'] else '-')
         print(f'{name:38s} {r["median_us"]:10.2f} {r["p90_us"]:10.2f} {ratio:>12s}')
+    print()
+    sequences = {'textured render, moving marker': textured_sequence(camera.rig)}
+    sequences.update({f'bag {name}': bag_sequence(os.path.join(SOURCE_ROOT, 'bags', name))
+                      for name in ('static', 'moving_target', 'blur_noise_occlusion')})
+    tracking = tracker_figures(sequences)
+    print_tracker_figures(tracking)
     loop = closed_loop_figures()
     print()
     for name, r in loop.items():
         if 'median_ms' in r:
             print(f'{name:38s} median {r["median_ms"]:.3f} ms, p99 {r["p99_ms"]:.3f} ms '
-                  f'({r["share_of_2ms_period_p99"] * 100:.0f} % of a 2 ms period)')
+                  + ''.join(f'({v * 100:.0f} % of a {k[9:-13]}ms period)'
+                            for k, v in r.items() if k.startswith('share_of_')))
         else:
             print(f'{name:52s} real-time factor {r["real_time_factor"]:.2f}')
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump({'machine': platform.platform(), 'cpus': os.cpu_count(),
-                       'stages': results, 'closed_loop': loop}, f, indent=2)
+                       'stages': results, 'tracker': tracking, 'closed_loop': loop}, f, indent=2)
         print(f'wrote {args.json}')
 
 
