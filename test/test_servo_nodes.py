@@ -374,3 +374,18 @@ def test_bad_jacobian_is_refused_under_its_own_key_and_named(controller):
     assert ('36 values from data_offset 3' in status['last_refusal']
             and '33' in status['last_refusal']), status['last_refusal']
     assert status['state'] == 'hold' and 'stale' in status['reason']
+
+
+@pytest.mark.parametrize('on_pose', [True, False])
+def test_a_new_visual_pose_is_acted_on_at_once(controller, on_pose):
+    rig = controller(control_rate=2.0, tick_on_visual_pose=on_pose)  # a tick every 0.5 s
+    rig.run(0.45)  # visual poses every 34 ms from t = 0
+    refs = [m for m in rig.probe.got['/vcs/joint_reference'] if m.header.frame_id != 'hold']
+    status = rig.last_status()
+    if on_pose:  # one reference per pose, each the instant its pose (and Jacobian) came
+        assert len(refs) >= 12 and status['state'] == 'servoing'
+        assert float(status['visual_latency_ms_p99']) <= 4.0  # lockstep: within 2 steps
+        stamps = [ros.to_ns(m.header.stamp) for m in refs]
+        assert len(set(stamps)) == len(stamps)  # each image once
+    else:  # the timer's first tick only (at t = 0, before any pose): nothing servoed yet
+        assert len(refs) <= 1

@@ -72,6 +72,8 @@ def log_from_bag(path, scene=None):
     sides = {'end_effector': scene.end_effector_side, 'target': scene.target_side}
     goals = GoalPoses(camera, scene.desired_offset_px)
     for stamp in sorted(set(truth['end_effector']) & set(truth['target'])):
+        if stamp * 1e-9 < t0:  # before servoing: the nodes were still coming up
+            continue
         markers = {r: Marker(0, sides[r], truth[r][stamp][1], truth[r][stamp][0] + origin)
                    for r in sides}
         poses = {r: camera.visual_pose_of_corners(m.corners() - origin)
@@ -95,6 +97,8 @@ def log_from_bag(path, scene=None):
               'tick_ms_p99': last(status, 'tick_ms_p99'),
               'visual_age_ms_median': last(status, 'visual_age_ms_median'),
               'visual_age_ms_p99': last(status, 'visual_age_ms_p99'),
+              'visual_latency_ms_median': last(status, 'visual_latency_ms_median'),
+              'visual_latency_ms_p99': last(status, 'visual_latency_ms_p99'),
               'joint_loop_rate_hz': last(arm, 'joint_loop_rate'),
               'joint_loop_period_ms_median': last(arm, 'joint_loop_period_ms_median'),
               'joint_loop_period_ms_p99': last(arm, 'joint_loop_period_ms_p99')}
@@ -119,7 +123,10 @@ def table(figures):
             ('frames with both markers measured', f"{figures['detection_rate'] * 100:.1f} %"),
             ('visual loop tick median / p99', f"{figures['tick_ms_median']:.3f} / "
                                               f"{figures['tick_ms_p99']:.3f} ms"),
-            ('image stamp to joint reference median / p99',
+            ('image stamp to its first joint reference median / p99',
+             f"{figures['visual_latency_ms_median']:.1f} / "
+             f"{figures['visual_latency_ms_p99']:.1f} ms"),
+            ('age of the image every joint reference acts on median / p99',
              f"{figures['visual_age_ms_median']:.1f} / {figures['visual_age_ms_p99']:.1f} ms"),
             ('joint loop rate, period median / p99',
              f"{figures['joint_loop_rate_hz']:.1f} Hz, "

@@ -99,13 +99,11 @@ def build_parser():
     parser.add_argument('--transport', choices=('raw', 'compressed'), default='raw',
                         help='images between stereo_camera_sim and stereo_tracker '
                         '(compressed: JPEG 90)')
-    parser.add_argument('--camera', nargs='*', default=['rate:=10.0', 'supersample:=2'],
-                        help='stereo_camera_sim overrides (name:=value); the defaults keep '
-                        'six real-time processes within two cores')
-    parser.add_argument('--controller', nargs='*', default=[
-        'control_rate:=50.0', 'stale_timeout:=0.5', 'K_p:=1.0'],
-        help='visual_servo_controller overrides (name:=value): the visual loop at 50 Hz, '
-        'and a tolerance and gain for 100-300 ms old images')
+    parser.add_argument('--camera', nargs='*', default=['supersample:=2'],
+                        help='stereo_camera_sim overrides (name:=value); the camera runs at '
+                        'the rate of the parameter file (30 Hz), rendered at 2x supersampling')
+    parser.add_argument('--controller', nargs='*', default=[],
+                        help='visual_servo_controller overrides (name:=value)')
     parser.add_argument('--driver', nargs='*', default=['watchdog_frequency:=2.0'],
                         help='ur_driver overrides (name:=value): a 0.5 s watchdog, as a '
                         'two-core machine running six real-time processes starves a thread '
@@ -144,7 +142,10 @@ RUN_COLUMNS = (('converged_s', 'converged (s)', '.2f'), ('final_position_px', 'e
                ('joint_loop_rate_hz', 'joint loop (Hz)', '.1f'),
                ('joint_loop_period_ms_median', 'period median (ms)', '.2f'),
                ('joint_loop_period_ms_p99', 'period p99 (ms)', '.2f'),
-               ('visual_age_ms_p99', 'image age p99 (ms)', '.0f'))
+               ('visual_latency_ms_median', 'image to command median (ms)', '.0f'),
+               ('visual_latency_ms_p99', 'image to command p99 (ms)', '.0f'),
+               ('visual_age_ms_p99', 'image age p99 (ms)', '.0f'),
+               ('detection_rate', 'frames measured', '.3f'))
 
 
 def runs_table(results, args):
@@ -164,7 +165,7 @@ def run(args, out):
     bag = run_report.prepare(out)
     overrides = {'ur_driver': [f'robot_ip:={args.host}', f'joint_loop_mode:={args.mode}',
                                *args.driver],
-                 'stereo_tracker': [f'image_transport:={args.transport}', 'image_qos_depth:=1'],
+                 'stereo_tracker': [f'image_transport:={args.transport}'],
                  'visual_servo_controller': ['start_enabled:=false', *args.controller],
                  'stereo_camera_sim': [f'image_transport:={args.transport}', 'jpeg_quality:=90',
                                        *args.camera]}

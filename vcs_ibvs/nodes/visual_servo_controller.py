@@ -61,6 +61,10 @@ class VisualServoControllerNode(Node):
         robot = scene.robot()  # its joint limits bound the command limits below
         rate = declare(self, 'control_rate', 100.0, 'visual loop ticks per second', True,
                        low=1.0, high=1000.0)
+        self.tick_on_pose = declare(self, 'tick_on_visual_pose', True, 'tick as soon as a new '
+                                    'end-effector visual pose arrives and restart the period '
+                                    'from it (the image reaches the robot without waiting for '
+                                    'the next tick)', True)
         slowdown = declare(self, 'condition_slowdown', 100.0, 'J_s condition number where the '
                            'slowdown starts', True, low=1.0, high=1e6)
         stale = declare(self, 'stale_timeout', 0.1, 'hold if visual data or joint states are '
@@ -122,6 +126,8 @@ class VisualServoControllerNode(Node):
         self.last_refusal = ''
         self.tick_s = deque(maxlen=2000)
         self.visual_age_s = deque(maxlen=2000)  # image stamp to publish, while servoing
+        self.visual_latency_s = deque(maxlen=2000)  # image stamp to its first command
+        self.last_stamp_used = None
         self.last = None
         self.stopped = False
         self.pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, 10)
@@ -133,7 +139,7 @@ class VisualServoControllerNode(Node):
         self.create_subscription(PoseStamped, '/vcs/visual_pose/target', self._on_target, 10)
         self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
         self.create_service(SetBool, '~/enable', self._on_enable)
-        self.create_timer(1.0 / rate, self._tick)
+        self.timer = self.create_timer(1.0 / rate, self._tick)
         self.create_timer(0.1, self._publish_status)
 
     def _now(self):
@@ -163,6 +169,10 @@ class VisualServoControllerNode(Node):
                                             rotation, J)
         except ValueError as exc:
             self._refuse('refused/visual_pose', f'end_effector: {exc}')
+            return
+        if self.tick_on_pose:
+            self.timer.reset()
+            self._tick()
 
     def _on_target(self, msg):
         try:
@@ -199,7 +209,11 @@ class VisualServoControllerNode(Node):
         self.pub.publish(ros.joint_reference_msg(self.names, int(stamp * 1e9), cmd.values,
                                                  cmd.ddq_r, hold=cmd.state != 'servoing'))
         if cmd.state == 'servoing':
-            self.visual_age_s.append(self._now() - cmd.stamp)
+            age = self._now() - cmd.stamp
+            self.visual_age_s.append(age)
+            if cmd.stamp != self.last_stamp_used:
+                self.visual_latency_s.append(age)
+                self.last_stamp_used = cmd.stamp
         self.last = cmd
         self.counts['ticks'] += 1
         self.tick_s.append(time.perf_counter() - t0)
@@ -222,6 +236,8 @@ class VisualServoControllerNode(Node):
             return
         ticks = np.array(self.tick_s) * 1e3
         ages = np.array(self.visual_age_s) * 1e3 if self.visual_age_s else np.full(1, np.nan)
+        latency = (np.array(self.visual_latency_s) * 1e3 if self.visual_latency_s
+                   else np.full(1, np.nan))
         values = {'state': cmd.state, 'reason': cmd.reason,
                   'enabled': self.servo.enabled, 'condition': f'{cmd.condition:.4g}',
                   'slowdown': f'{cmd.scale:.3f}', 'limited': ','.join(cmd.limited),
@@ -229,6 +245,8 @@ class VisualServoControllerNode(Node):
                   'tick_ms_p99': f'{np.percentile(ticks, 99):.3f}',
                   'visual_age_ms_median': f'{np.median(ages):.1f}',
                   'visual_age_ms_p99': f'{np.percentile(ages, 99):.1f}',
+                  'visual_latency_ms_median': f'{np.median(latency):.1f}',
+                  'visual_latency_ms_p99': f'{np.percentile(latency, 99):.1f}',
                   'last_refusal': self.last_refusal, **self.counts}
         if cmd.error is not None:
             values['position_error_px'] = f'{np.linalg.norm(cmd.error[:3]):.3f}'
