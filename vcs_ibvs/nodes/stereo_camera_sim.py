@@ -26,7 +26,8 @@ from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, run, topic_prefix
 from vcs_ibvs.robot.scene import load_scene, PATH_KINDS, recorded_path
 from vcs_ibvs.robot.ur5 import JOINT_NAMES
-from vcs_ibvs.vision.render import Effects, StereoRenderer
+from vcs_ibvs.vision.families import check_ids
+from vcs_ibvs.vision.render import DICTIONARIES, Effects, StereoRenderer
 
 FRAME_IDS = {'left': 'left_camera_optical_frame', 'right': 'right_camera_optical_frame'}
 GROUND_TRUTH_FRAME = 'vcs_0w'
@@ -84,11 +85,16 @@ class StereoCameraSimNode(Node):
                                      low=0.001, high=60.0)
         seed = declare(self, 'seed', 0, 'seed of the background texture and noise', True,
                        low=0)
+        dictionary = declare(self, 'dictionary', 'DICT_4X4_50', 'OpenCV ArUco dictionary of '
+                             "the scene's markers (the tracker's)", True,
+                             choices=sorted(DICTIONARIES))
         self.scene = load_scene(scene_file or None)
+        check_ids(dictionary, (self.scene.end_effector_id, self.scene.target_id),
+                  f"scene {scene_file or 'config/sim_scene.yaml'}")
         self.scene = self.scene.with_target_path(self._target_path(motion))
         self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
         self.robot = self.scene.robot()
-        self.renderer = StereoRenderer(self.camera.rig, supersample=supersample,
+        self.renderer = StereoRenderer(self.camera.rig, dictionary, supersample=supersample,
                                        background_seed=seed, background_noise=0.0)
         self.effects = Effects(blur_sigma=blur, noise_sigma=noise)
         self.rng = np.random.default_rng(seed)
