@@ -1,6 +1,7 @@
 """The stereo_tracker and virtual_composite nodes in-process on rendered stereo images."""
 
 from conftest import rig_path
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PolygonStamped, PoseStamped
 import numpy as np
 import pytest
@@ -127,7 +128,8 @@ def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     harness.spin_for(0.2)
     assert harness.received['/vcs/features/end_effector'] == []
     text = ' '.join(tracker.errors)
-    expected = {'encoding': 'encoding', 'size': 'camera_info says', 'uncalibrated': 'uncalibrated', 'empty': 'too short'}[fault]
+    expected = {'encoding': 'encoding', 'size': 'camera_info says', 'uncalibrated': 'uncalibrated',
+                'empty': 'too short'}[fault]
     assert expected in text
 
 
@@ -352,5 +354,27 @@ def test_composite_status_returns_to_ok_after_a_refused_feature():
         level, values = last()
         assert values['refused/features'] == '1' and values['refused_recent'] == '0'
         assert statuses[-1].status[0].message == 'ok' and '8 points' in values['last_error']
+    finally:
+        h.close()
+
+
+def test_no_images_are_reported_naming_the_other_transport(model):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import CompressedImage
+    h = Harness(node(StereoTrackerNode, no_image_warning=0.3, diagnostics_period=0.1))
+    try:
+        h.listen(DiagnosticArray, '/vcs/tracker/status')
+        pub = h.publisher(CompressedImage, '/stereo/left/image_raw/compressed')  # wrong transport
+
+        def status():
+            msgs = h.received['/vcs/tracker/status']
+            return msgs[-1].status[0] if msgs else None
+        assert h.spin_until(lambda: status() is not None and 'no image' in status().message, 10.0)
+        text = status().message
+        assert status().level == DiagnosticStatus.WARN
+        assert '/stereo/left/image_raw or /stereo/right/image_raw' in text
+        assert '/stereo/left/image_raw/compressed' in text
+        assert 'image_transport:=compressed' in text
+        del pub
     finally:
         h.close()

@@ -61,6 +61,9 @@ class StereoTrackerNode(Node):
         cv2.setNumThreads(threads)
         period = declare(self, 'diagnostics_period', 1.0, 'status publishing period in s', True,
                          low=0.05, high=60.0)
+        self.silence_s = declare(self, 'no_image_warning', 3.0, 'warn when no image has come '
+                                 'for this long (s), naming the topics and any publisher on '
+                                 "the other transport's topics", True, low=0.1, high=3600.0)
         self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine, every)
         # pairs are taken from add()'s return, not a callback: a pair that raises must not
         # stop the ones completed with it from being processed
@@ -88,8 +91,14 @@ class StereoTrackerNode(Node):
         self.decode = ros.image_to_array if transport == 'raw' else ros.compressed_to_array
         image_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
                                history=HistoryPolicy.KEEP_LAST)
-        for side in ('left', 'right'):
-            self.create_subscription(msg_type, f'{ns}/{side}/{suffix}',
+        self.image_topics = [f'{ns}/{side}/{suffix}' for side in ('left', 'right')]
+        other = 'image_raw/compressed' if transport == 'raw' else 'image_raw'
+        self.other_topics = [f'{ns}/{side}/{other}' for side in ('left', 'right')]
+        self.transport = transport
+        self.last_image = self._now()  # the silence is counted from the start
+        self.silence = ''
+        for side, topic in zip(('left', 'right'), self.image_topics):
+            self.create_subscription(msg_type, topic,
                                      lambda m, s=side: self._on_image(s, m), image_qos)
             self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
                                      lambda m, s=side: self._on_camera_info(s, m),
@@ -97,6 +106,10 @@ class StereoTrackerNode(Node):
         self.create_timer(period, self._publish_status)
         self._worker = threading.Thread(target=self._work, name='stereo_tracker', daemon=True)
         self._worker.start()
+        self.get_logger().info(
+            f'tracking {", ".join(f"{r}={i}" for r, i in zip(names, ids))} ({dictionary}) in '
+            f'{" and ".join(self.image_topics)} ({transport}) with {ns}/*/camera_info; '
+            f'publishing /vcs/features/<role>, status on /vcs/tracker/status')
 
     def destroy_node(self):
         """Stop the worker (after the pair it is tracking), then the node."""
@@ -112,6 +125,7 @@ class StereoTrackerNode(Node):
             self._lock.notify_all()
 
     def _on_image(self, side, msg):
+        self.last_image = self._now()
         try:
             pairs = self.sync.add(side, stamp_of(msg), msg)
         except (TypeError, ValueError) as exc:  # a malformed stamp
@@ -174,6 +188,23 @@ class StereoTrackerNode(Node):
             self.debug_pub.publish(ros.array_to_image(annotate(images[0], views[0]), stamp_left,
                                                       left.header.frame_id))
 
+    def _silence(self):
+        """Return why no image comes (logged when it changes), or '' while images come."""
+        quiet = self._now() - self.last_image
+        if quiet < self.silence_s:
+            self.silence = ''
+            return ''
+        why = f'on {" or ".join(self.image_topics)}'
+        publishing = [topic for topic in self.other_topics if self.count_publishers(topic)]
+        if publishing:
+            other = 'compressed' if self.transport == 'raw' else 'raw'
+            why += (f', but {" and ".join(publishing)} have publishers: set '
+                    f'image_transport:={other}')
+        if why != self.silence:
+            self.get_logger().warn(f'no image for {quiet:.0f} s {why}')
+        self.silence = why
+        return f'no image for {quiet:.0f} s {why}'
+
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
 
@@ -210,11 +241,14 @@ class StereoTrackerNode(Node):
         with self._lock:
             missing = [side for side in ('left', 'right') if self.infos.get(side) is None]
             waiting = len(self._waiting)
+        silence = self._silence()
+        if silence:
+            message = f'{silence}; {message}'
         if waiting:
             message = (f'{waiting} pairs kept until camera_info arrives for the '
                        f'{" and ".join(missing)} camera; ' + message)
         self.status_pub.publish(diagnostics(self, 'stereo_tracker',
-                                            'warn' if recent or waiting else 'ok',
+                                            'warn' if recent or waiting or silence else 'ok',
                                             message, values))
 
 
