@@ -1,12 +1,15 @@
 """
 Launch the servo on a UR through ur_rtde (or the ur_controller_sim stand-in), real time.
 
-``ros2 launch vcs_ibvs ur.launch.py robot_ip:=192.168.1.10 [mode:=velocity]
-[params:=FILE] [camera:=sim|none]``: ur_driver, the perception nodes and
-visual_servo_controller; with ``camera:=sim`` (default) also stereo_camera_sim, which renders
-the cell from the robot's joint states; ``camera:=none`` expects a real stereo driver on
-/stereo/{left,right}/image_raw and camera_info. Parameters come from the same file as the
-simulated loop (default: the installed config/sim_bringup.yaml).
+``ros2 launch vcs_ibvs ur.launch.py robot_ip:=192.168.1.10 rig:=RIG.yaml scene:=SCENE.yaml
+[mode:=velocity] [params:=FILE] [camera:=none|sim]``: ur_driver, the perception nodes and
+visual_servo_controller. ``camera:=none`` (default) expects a real stereo driver on
+/stereo/{left,right}/image_raw and camera_info; ``camera:=sim`` also starts
+stereo_camera_sim, which renders the cell from the robot's joint states (the stand-in). The
+parameters come from ``config/ur_cell.yaml`` by default: servoing starts disabled and at
+0.2 rad/s (enable: ``ros2 service call /visual_servo_controller/enable
+std_srvs/srv/SetBool "{data: true}"``). ``rig`` and ``scene`` (the files vcs_ibvs_calibrate
+writes; empty: the shipped simulation cell) are given to every node that reads them.
 """
 
 import os
@@ -25,24 +28,31 @@ def generate_launch_description():
     """Return the launch description."""
     share = get_package_share_directory('vcs_ibvs')
     params = LaunchConfiguration('params')
+    rig = {'rig_config': LaunchConfiguration('rig')}
+    scene = {'scene_config': LaunchConfiguration('scene')}
+    extra = {'stereo_tracker': {}, 'virtual_composite': rig}
     return LaunchDescription([
         DeclareLaunchArgument('robot_ip', description='address of the UR controller'),
+        DeclareLaunchArgument('rig', default_value='',
+                              description='rig file (vcs_ibvs_calibrate stereo / from-ros)'),
+        DeclareLaunchArgument('scene', default_value='',
+                              description='scene file: robot base and tool marker '
+                              '(vcs_ibvs_calibrate hand-eye)'),
         DeclareLaunchArgument('mode', default_value='velocity',
                               description="ur_driver's joint loop: velocity or torque "
                               '(PolyScope >= 5.26)'),
-        DeclareLaunchArgument('camera', default_value='sim',
-                              description='sim: render the cell; none: real cameras'),
+        DeclareLaunchArgument('camera', default_value='none',
+                              description='none: real cameras; sim: render the cell'),
         DeclareLaunchArgument('params', default_value=os.path.join(
-            share, 'config', 'sim_bringup.yaml'), description='parameter file'),
+            share, 'config', 'ur_cell.yaml'), description='parameter file'),
         Node(package='vcs_ibvs', executable='ur_driver', name='ur_driver', output='screen',
-             parameters=[{'robot_ip': LaunchConfiguration('robot_ip'),
-                          'joint_loop_mode': LaunchConfiguration('mode')}]),
+             parameters=[params, {'robot_ip': LaunchConfiguration('robot_ip'),
+                                  'joint_loop_mode': LaunchConfiguration('mode')}]),
         Node(package='vcs_ibvs', executable='stereo_camera_sim', name='stereo_camera_sim',
-             output='screen', parameters=[params],
+             output='screen', parameters=[scene],
              condition=LaunchConfigurationEquals('camera', 'sim')),
         *[Node(package='vcs_ibvs', executable=name, name=name, output='screen',
-               parameters=[params]) for name in PERCEPTION],
+               parameters=[params, extra[name]]) for name in PERCEPTION],
         Node(package='vcs_ibvs', executable='visual_servo_controller',
-             name='visual_servo_controller', output='screen',
-             parameters=[params]),
+             name='visual_servo_controller', output='screen', parameters=[params, scene]),
     ])

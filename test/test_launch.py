@@ -42,3 +42,56 @@ def test_launch_files_start_our_nodes_with_parameters():
             assert name in NODES and params[name], (path, name)
     assert executables(files[0]) == set(NODES)
     assert {'ur_driver', 'visual_servo_controller'} <= executables(files[1])
+
+
+def launch_arguments(path):
+    """Return {name: default or None} of a launch file's DeclareLaunchArgument calls."""
+    with open(path, encoding='utf-8') as f:
+        tree = ast.parse(f.read(), path)
+    out = {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and getattr(node.func, 'id', '') == 'DeclareLaunchArgument':
+            default = next((k.value for k in node.keywords if k.arg == 'default_value'), None)
+            out[node.args[0].value] = ast.unparse(default) if default is not None else None
+    return out
+
+
+def test_the_real_robot_launch_takes_the_cell_files_and_starts_safe():
+    import rclpy
+    from rclpy.node import Node
+    from vcs_ibvs.nodes.joint_loop_params import declare_joint_loop
+    from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
+    from vcs_ibvs.nodes.ur_driver import BRIDGE_PARAMETERS
+    from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
+    from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+    from vcs_ibvs.robot.scene import load_yaml
+    from vcs_ibvs.robot.ur5 import UR5Model
+    args = launch_arguments(os.path.join(ROOT, 'launch', 'ur.launch.py'))
+    assert {'robot_ip', 'rig', 'scene', 'mode', 'camera', 'params'} <= set(args)
+    assert "'ur_cell.yaml'" in args['params'] and args['camera'] == "'none'"
+    cell = {name: block['ros__parameters']
+            for name, block in load_yaml(config_path('ur_cell.yaml')).items()}
+    controller, driver = cell['visual_servo_controller'], cell['ur_driver']
+    assert controller['start_enabled'] is False
+    assert controller['max_joint_velocity'] <= 0.25 and driver['max_joint_velocity'] <= 0.25
+    assert 0.0 < cell['stereo_tracker']['sync_slop'] <= 0.02  # free-running 30 fps cameras
+    # every parameter of the file is one its node declares (a typo would be ignored)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        for name, cls in (('stereo_tracker', StereoTrackerNode),
+                          ('virtual_composite', VirtualCompositeNode),
+                          ('visual_servo_controller', VisualServoControllerNode)):
+            node = cls(context=context, start_parameter_services=False)
+            try:
+                unknown = [p for p in cell[name] if not node.has_parameter(p)]
+                assert not unknown, (name, unknown)
+            finally:
+                node.destroy_node()
+        probe = Node('ur_driver_names', context=context, start_parameter_services=False)
+        declare_joint_loop(probe, UR5Model(), 1.0, robot_gravity_compensation=True)
+        known = {p[0] for p in BRIDGE_PARAMETERS} | set(probe._parameters)
+        probe.destroy_node()
+        assert not set(driver) - known, set(driver) - known
+    finally:
+        rclpy.try_shutdown(context=context)
