@@ -6,9 +6,10 @@ and ``run(opts) -> int`` (exit code: 0 done, 1 refused with a message on stderr,
 written). Modules are imported only when their subcommand runs, so ``--help`` is quick.
 """
 
-import argparse
 import importlib
 import sys
+
+from vcs_ibvs.cli import ArgumentParser
 
 SUBCOMMANDS = {
     'stereo': ('vcs_ibvs.calibration.stereo_cli',
@@ -24,8 +25,8 @@ SUBCOMMANDS = {
 
 def main(argv=None):
     """Parse the subcommand, run it and return its exit code."""
-    parser = argparse.ArgumentParser(prog='vcs_ibvs_calibrate',
-                                     description=__doc__.strip().splitlines()[0])
+    parser = ArgumentParser(prog='vcs_ibvs_calibrate',
+                            description=__doc__.strip().splitlines()[0])
     sub = parser.add_subparsers(dest='command', required=True, metavar='SUBCOMMAND')
     argv = sys.argv[1:] if argv is None else list(argv)
     chosen = next((a for a in argv if not a.startswith('-')), None)

@@ -9,26 +9,34 @@ writes ``summary.json`` and the PNG plots (visual errors, commands, Cartesian er
 ``make paper``.
 """
 
-import argparse
 import os
+import sys
 
+from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.experiments import run_report
 from vcs_ibvs.nodes import sim_bringup
+from vcs_ibvs.nodes.stereo_camera_sim import target_motion
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    """Run the demo; return the exit code (2: an argument refused, before anything ran)."""
+    parser = ArgumentParser(prog='vcs_ibvs_demo', description=__doc__.splitlines()[1])
     parser.add_argument('--out', default=os.path.join('runs', 'demo'), help='output folder')
     parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity')
-    parser.add_argument('--seconds', type=float, default=10.0, help='simulated seconds')
-    parser.add_argument('--target-motion', default='scene', help='stereo_camera_sim '
+    parser.add_argument('--seconds', type=number(above=0.0), default=10.0,
+                        help='simulated seconds')
+    parser.add_argument('--target-motion', type=checked(target_motion), default='scene',
+                        help='stereo_camera_sim '
                         "target_motion: 'scene', 'static', 'lissajous' or 'bag:<path>'")
     args = parser.parse_args(argv)
     bag = run_report.prepare(args.out)
-    sim_bringup.main(['--mode', args.mode, '--seconds', str(args.seconds), '--record', bag,
-                      '--target-motion', args.target_motion])
+    code = sim_bringup.main(['--mode', args.mode, '--seconds', str(args.seconds), '--record',
+                             bag, '--target-motion', args.target_motion])
+    if code:
+        return code
     run_report.finish(bag, args.out)
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -14,9 +14,9 @@ summary table and plots like ``make demo``. The cascade as on a real cell: the v
 ``--version 5.26.0``).
 """
 
-import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -26,13 +26,14 @@ from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
+from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.experiments import run_report
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur_controller_sim import spawn
+from vcs_ibvs.robot.ur_controller_sim import build_parser as standin_parser, spawn
 
 NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
           '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',
@@ -82,9 +83,16 @@ def call(executor, client, request, procs):
     return future.result()
 
 
+def parameter_override(text):
+    """Check of an override item: ``NAME:=VALUE``, as after ``-p``."""
+    if not re.fullmatch(r'[A-Za-z_][A-Za-z0-9_.]*:=.+', text):
+        raise ValueError('NAME:=VALUE')
+
+
 def build_parser():
     """Return the command-line parser."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser = ArgumentParser(prog='ur_demo', description=__doc__.splitlines()[1])
+    item = checked(parameter_override)
     parser.add_argument('--out', default=os.path.join('runs', 'demo_ur'), help='output folder')
     parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity',
                         help="ur_driver's joint_loop_mode")
@@ -92,26 +100,27 @@ def build_parser():
                         'stand-in (3.15.x: a CB3 UR5 at 125 Hz; 5.x an e-Series at 500 Hz; '
                         '5.26.0 for torque mode)')
     parser.add_argument('--host', default='127.0.0.2', help='loopback address of the stand-in')
-    parser.add_argument('--seconds', type=float, default=15.0, help='wall-clock seconds of '
-                        'servoing')
+    parser.add_argument('--seconds', type=number(above=0.0), default=15.0,
+                        help='wall-clock seconds of servoing')
     parser.add_argument('--config', default=config_path('sim_bringup.yaml'),
                         help='parameter file')
     parser.add_argument('--transport', choices=('raw', 'compressed'), default='raw',
                         help='images between stereo_camera_sim and stereo_tracker '
                         '(compressed: JPEG 90)')
-    parser.add_argument('--camera', nargs='*', default=['supersample:=2'],
+    parser.add_argument('--camera', nargs='*', type=item, default=['supersample:=2'],
                         help='stereo_camera_sim overrides (name:=value); the camera runs at '
                         'the rate of the parameter file (30 Hz), rendered at 2x supersampling')
-    parser.add_argument('--controller', nargs='*', default=[],
+    parser.add_argument('--controller', nargs='*', type=item, default=[],
                         help='visual_servo_controller overrides (name:=value)')
-    parser.add_argument('--driver', nargs='*', default=['watchdog_frequency:=2.0'],
+    parser.add_argument('--driver', nargs='*', type=item, default=['watchdog_frequency:=2.0'],
                         help='ur_driver overrides (name:=value): a 0.5 s watchdog, as a '
                         'two-core machine running six real-time processes starves a thread '
                         'for longer than the default 0.1 s (rt_priority stays 0 here: on two '
                         'cores a SCHED_FIFO RTDE loop starved perception, images 320 ms old '
                         'instead of 150, and convergence slowed)')
-    parser.add_argument('--runs', type=int, default=1, help='repeat the run this many times '
-                        '(outputs in <out>/run_N) and print a table of the figures of all')
+    parser.add_argument('--runs', type=number(low=1, integer=True), default=1,
+                        help='repeat the run this many times (outputs in <out>/run_N) and '
+                        'print a table of the figures of all')
     return parser
 
 
@@ -119,8 +128,10 @@ def main(argv=None):
     """Run the demo ``--runs`` times; return the figures of each run."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.runs < 1 or not args.seconds > 0:
-        parser.error('--runs must be >= 1 and --seconds > 0')
+    # the stand-in's own parser refuses a host or version it would refuse after start-up
+    standin = standin_parser()
+    standin.prog = parser.prog
+    standin.parse_args(['--host', args.host, '--version', args.version])
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     if args.runs == 1:
         run(args, args.out)

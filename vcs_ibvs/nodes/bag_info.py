@@ -1,8 +1,8 @@
 """Console script ``bag_info BAG``: print a rosbag2 MCAP bag's summary like ``ros2 bag info``."""
 
-import argparse
 import sys
 
+from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io.bag import BagReader
 
 
@@ -13,7 +13,7 @@ def main(argv=None):
     A bag that was not closed (or was truncated) is summarised as far as it is intact; its
     warnings (messages recovered, where reading stopped, how to repair) also go to stderr.
     """
-    parser = argparse.ArgumentParser(prog='bag_info', description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog='bag_info', description=__doc__.splitlines()[0])
     parser.add_argument('bag', help='bag folder (with metadata.yaml) or .mcap file')
     opts = parser.parse_args(argv)
     try:

@@ -15,7 +15,6 @@ after ``--wait-timeout`` seconds without one it plays nothing and exits 1, namin
 nobody subscribes to. ``--no-wait`` plays at once.
 """
 
-import argparse
 import math
 import sys
 import time
@@ -23,6 +22,7 @@ import time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io.bag import BagReader, message_class
 from vcs_ibvs.nodes.common import split_ros_args
 
@@ -183,7 +183,7 @@ class BagPlayer(Node):
 def parse(argv):
     """Return (options, ROS arguments) of a command line."""
     argv, ros_args = split_ros_args(argv)
-    parser = argparse.ArgumentParser(prog='bag_play', description=__doc__.splitlines()[1])
+    parser = ArgumentParser(prog='bag_play', description=__doc__.splitlines()[1])
     parser.add_argument('bag', help='bag folder (with metadata.yaml) or .mcap file')
     parser.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
     parser.add_argument('--loop', action='store_true', help='start over at the end')

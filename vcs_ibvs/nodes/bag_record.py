@@ -9,7 +9,6 @@ to the file every S seconds (default 0.5) or BYTES bytes, whichever comes first,
 (``kill -9``) loses at most about S seconds: ``bag_reindex OUT_FOLDER`` repairs such a bag.
 """
 
-import argparse
 import math
 import signal
 import sys
@@ -19,6 +18,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io.bag import BagWriter, DEFAULT_CHUNK_SIZE, message_class
 from vcs_ibvs.nodes.common import split_ros_args
 
@@ -66,7 +66,7 @@ class BagRecorder(Node):
 def main(argv=None):
     """Record until Ctrl-C or SIGTERM, then close the bag; return the exit code."""
     argv, ros_args = split_ros_args(argv)
-    parser = argparse.ArgumentParser(prog='bag_record', description=__doc__.splitlines()[1])
+    parser = ArgumentParser(prog='bag_record', description=__doc__.splitlines()[1])
     parser.add_argument('bag', help='output bag folder (must not exist)')
     parser.add_argument('topics', nargs='+', help='topics to record')
     parser.add_argument('--max-chunk-interval', type=float,

@@ -8,15 +8,15 @@ the original); then the folder gets a new metadata.yaml. A bag that is already c
 gets its metadata.yaml rewritten.
 """
 
-import argparse
 import sys
 
+from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io.bag import reindex
 
 
 def main(argv=None):
     """Repair the bag and print what was done; return 1 with a clear message on failure."""
-    parser = argparse.ArgumentParser(prog='bag_reindex', description=__doc__.splitlines()[1])
+    parser = ArgumentParser(prog='bag_reindex', description=__doc__.splitlines()[1])
     parser.add_argument('bag', help='bag folder (or .mcap file) to repair')
     opts = parser.parse_args(argv)
     try:

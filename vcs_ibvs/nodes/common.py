@@ -3,25 +3,32 @@
 import array
 from collections import deque
 from collections.abc import Mapping
+import contextlib
+import difflib
 import math
 import os
 import re
 import signal
 import sys
+import tempfile
+import textwrap
 import threading
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
-from rclpy.exceptions import InvalidTopicNameException
+from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.validate_full_topic_name import validate_full_topic_name
+from vcs_ibvs.cli import ArgumentParser, EXIT_USAGE
 
 LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
           'error': DiagnosticStatus.ERROR, 'stale': DiagnosticStatus.STALE}
-EXIT_REFUSED = 2  # exit code of a node that refused its settings (as argparse's usage errors)
+EXIT_REFUSED = EXIT_USAGE  # exit code of a node that refused its settings (as argparse's)
 _INT64 = (-2 ** 63, 2 ** 63 - 1)
 _KINDS = {bool: ('true or false', 'booleans'), int: ('an integer', 'integers'),
           float: ('a number', 'numbers'), str: ('a string', 'strings')}
@@ -58,6 +65,8 @@ def declare(node, name, default, description, read_only=False, *, low=None, high
     if any(isinstance(b, (list, tuple)) for b in bounds) and length is None:
         raise TypeError(f'{name}: bounds per element need the length')
     allowed = _allowed(kind, is_array, length, bounds, choices, allow_nan)
+    if isinstance(node, _Declarations):  # --help: record, and go on with the default
+        return node.record(name, default, description, read_only, allowed, check)
     # dynamic typing so that any override reaches the checks below, which refuse it with
     # one line; rclpy would raise its own multi-line exceptions (and take no int for a double)
     node.declare_parameter(name, default, ParameterDescriptor(description=description,
@@ -276,20 +285,168 @@ class RecentCounts(Mapping):
             self._events.popleft()
 
 
+class _Declared(BaseException):
+    """The first call into rclpy of a node class whose declarations are being recorded."""
+
+
+class _Declarations(Node):
+    """
+    Where ``super().__init__`` of a node class lands in :func:`declarations`: no rclpy.
+
+    ``declare`` records each parameter and returns its default; the first use of anything
+    else of Node (a publisher, a timer, the logger) raises _Declared, which ends the node's
+    constructor there: its parameters are declared first, and nothing after them runs.
+    """
+
+    def __init__(self, node_name, **kwargs):  # Node's own __init__ is never run
+        object.__setattr__(self, 'recorded', (node_name, []))
+
+    def __getattribute__(self, name):
+        if name in _NODE_API:
+            raise _Declared(name)
+        return object.__getattribute__(self, name)
+
+    def record(self, name, default, description, read_only, allowed, check):
+        """Record one declaration; return its default (a list for an array)."""
+        rule = _check_rule(check)
+        if rule:
+            allowed = rule if allowed in ('a string', 'a list of strings') else \
+                f'{allowed}, {rule}'
+        self.recorded[1].append((name, default, description, read_only, allowed))
+        return list(default) if isinstance(default, (list, tuple)) else default
+
+
+_NODE_API = frozenset(n for n in dir(Node) if not n.startswith('__'))
+
+
+def _check_rule(check):
+    """Return what a ``declare`` check allows, from its docstring ('``declare`` check: ...')."""
+    line = ((getattr(check, '__doc__', None) or '').strip().splitlines() or [''])[0]
+    match = re.match(r'``declare`` check[^:]*: (.*?)\.?$', line)
+    return match.group(1) if match else ''
+
+
+def declarations(node_class):
+    """
+    Return (node name, [(name, default, description, read_only, allowed)]) of a node class.
+
+    Runs the class's constructor on a stand-in for rclpy's Node (see _Declarations), so
+    that ``--help`` is made by the same ``declare`` calls as the node: no table to keep.
+    """
+    stub_class = type(f'{node_class.__name__}Declarations', (node_class, _Declarations), {})
+    stub = stub_class.__new__(stub_class)
+    try:
+        stub.__init__()
+    except _Declared:
+        pass
+    return object.__getattribute__(stub, 'recorded')
+
+
+def _ros_value(value):
+    """Return a value as written after ``-p NAME:=`` (YAML): true, 'raw', [1.0, 2.0], .nan."""
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(_ros_value(v) for v in value) + ']'
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float) and math.isnan(value):
+        return '.nan'
+    return repr(value)
+
+
+def parameter_help(node_class, prog=None):
+    """Return a node's ``--help``: what it does, then each parameter, default and bounds."""
+    name, params = declarations(node_class)
+    prog = prog or name
+    doc = (sys.modules[node_class.__module__].__doc__ or '').strip()
+    lines = [f'usage: {prog} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE]]', '',
+             doc.splitlines()[0].replace('``', '') if doc else name, '',
+             'parameters, NAME:=DEFAULT (set at start-up with --ros-args -p NAME:=VALUE or',
+             '--params-file FILE; read-only unless said):']
+    for pname, default, description, read_only, allowed in params:
+        lines.append(f'  {pname}:={_ros_value(default)}')
+        text = f"{description}; {allowed}{'' if read_only else '; settable while running'}"
+        lines += textwrap.wrap(text, 99, initial_indent=' ' * 6, subsequent_indent=' ' * 6)
+    lines += ['', 'and, as every node, use_sim_time:=false (take the time from /clock)']
+    return '\n'.join(lines)
+
+
+def warn_undeclared(node):
+    """
+    Warn in one line of the parameters given to ``node`` that it never declared.
+
+    rclpy ignores them silently: a misspelt name would leave the default in force. Each is
+    named with the closest declared name, if one is close.
+    """
+    declared = list(node._parameters)
+    unknown = sorted(set(getattr(node, '_parameter_overrides', {})) - set(declared))
+    if unknown:
+        named = []
+        for name in unknown:
+            close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+            named.append(f'{name} (did you mean {close[0]}?)' if close else name)
+        node.get_logger().warning(f"unknown parameter{'s' if len(named) > 1 else ''} "
+                                  f"{', '.join(named)}: ignored")
+    return unknown
+
+
+def _program():
+    return os.path.basename(sys.argv[0] if sys.argv else '').removesuffix('.py') or 'node'
+
+
+@contextlib.contextmanager
+def _stderr_to(file):
+    """Redirect file descriptor 2 (C code's stderr too) to ``file`` inside the block."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        os.dup2(file.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _rcl_message(exc):
+    """Return an RCLError's message without rcl's source locations (one line)."""
+    text = re.sub(r',? at /\S+:\d+', '', ' '.join(str(exc).split()))
+    return text.removeprefix('failed to initialize rcl: ')
+
+
 def run(node_class, args=None):
     """
     Init rclpy, spin one node of ``node_class`` until SIGINT/SIGTERM, then clean up.
 
+    ``args``: the command line without the program (default: ``sys.argv[1:]``); before
+    ``--ros-args`` only ``-h``/``--help`` is taken, which prints the node's parameters
+    (:func:`parameter_help`) and returns without rclpy.
     rclpy's own signal handlers are off: they would shut the context down before the node
     could send its last messages (a zero command, a stop to the robot) in ``destroy_node``.
     The signals only set a flag that the spin loop checks every 0.1 s: an exception raised
     from a signal handler inside rclpy's C++ (a message being taken) ended a node with
     ``RuntimeError: Unable to convert call argument`` instead of a clean stop.
-    A setting the constructor refuses (ParameterError or any ValueError) is one line on
-    stderr, ``<node>: <message>``, and exit code 2: no traceback.
+    A setting refused (by the constructor: ParameterError or any ValueError; by rclpy: a
+    malformed ``-p``, a parameter file it cannot read, a value of the wrong type for one of
+    its own parameters) is one line on stderr, ``<node>: <message>``, and exit code 2: no
+    traceback. Parameters given but never declared are warned of (:func:`warn_undeclared`).
     """
+    own, ros_args = split_ros_args(args)
+    parser = ArgumentParser(prog=_program(), add_help=False, usage='%(prog)s [-h] [--ros-args '
+                            '...]')
+    parser.add_argument('-h', '--help', action='store_true')
+    if parser.parse_args(own).help:
+        print(parameter_help(node_class, parser.prog))
+        return
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    with tempfile.TemporaryFile() as rcl_log:
+        try:  # rcl logs its own line ('Failed to parse global arguments') before raising
+            with _stderr_to(rcl_log):
+                rclpy.init(args=[parser.prog] + ros_args,
+                           signal_handler_options=SignalHandlerOptions.NO)
+        except _rclpy.RCLError as exc:  # the command line's -p or --params-file
+            print(f'{parser.prog}: {_rcl_message(exc)}', file=sys.stderr)
+            sys.exit(EXIT_REFUSED)
+        rcl_log.seek(0)
+        sys.stderr.write(rcl_log.read().decode(errors='replace'))  # whatever else it said
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -297,9 +454,10 @@ def run(node_class, args=None):
     try:
         try:
             node = node_class()
-        except ValueError as exc:  # only the constructor's: one raised while spinning is a bug
-            refused = exc
+        except (ValueError, ParameterException) as exc:  # only the constructor's: one raised
+            refused = exc                                 # while spinning is a bug
         else:
+            warn_undeclared(node)
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             while not stop.is_set():
@@ -322,6 +480,5 @@ def refusal_line(exc, who=None):
     ``who``: the refusing node of a ParameterError from ``declare``, else ``who``, else the
     program's name.
     """
-    who = getattr(exc, 'node', None) or who or \
-        os.path.basename(sys.argv[0] if sys.argv else '').removesuffix('.py') or 'node'
+    who = getattr(exc, 'node', None) or who or _program()
     return f"{who}: {' '.join(str(exc).split()) or type(exc).__name__}"

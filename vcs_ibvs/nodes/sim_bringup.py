@@ -15,7 +15,6 @@ into an MCAP bag.
 bag closed).
 """
 
-import argparse
 import os
 import signal
 import sys
@@ -24,6 +23,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -31,11 +31,13 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
+from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.rig import load_yaml
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
+from vcs_ibvs.nodes.common import EXIT_REFUSED, refusal_line, warn_undeclared
 from vcs_ibvs.nodes.sim_arm import SimArmNode
-from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
+from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode, target_motion
 from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
@@ -181,6 +183,8 @@ def build(parameters, context, record=None, record_images=False):
     # rebuild, and the parameters of this bringup are fixed by its file anyway
     nodes = [cls(context=context, parameter_overrides=parameters[name],
                  start_parameter_services=False) for name, cls in NODES.items()]
+    for node in nodes:
+        warn_undeclared(node)  # a misspelt key of the file
     recorder = None
     if record:
         recorder = BagRecorder(record, RECORDED + (IMAGES if record_images else []),
@@ -190,21 +194,27 @@ def build(parameters, context, record=None, record_images=False):
 
 def main(argv=None):
     """Run the simulated loop; return the exit code."""
-    parser = argparse.ArgumentParser(prog='vcs_ibvs_sim', description=__doc__.splitlines()[1])
+    parser = ArgumentParser(prog='vcs_ibvs_sim', description=__doc__.splitlines()[1])
     parser.add_argument('--config', default=None, help='parameter file (default: shipped '
                         'config/sim_bringup.yaml)')
     parser.add_argument('--mode', choices=('velocity', 'torque'), help='override the '
                         "joint loop's mode (sim_arm joint_loop_mode)")
-    parser.add_argument('--target-motion', help='override stereo_camera_sim target_motion')
-    parser.add_argument('--seconds', type=float, default=0.0, help='stop after this many '
-                        'seconds (0: until Ctrl-C)')
+    parser.add_argument('--target-motion', type=checked(target_motion),
+                        help='override stereo_camera_sim target_motion')
+    parser.add_argument('--seconds', type=number(low=0.0), default=0.0, help='stop after this '
+                        'many seconds (0: until Ctrl-C)')
     parser.add_argument('--record', help='record the loop into this bag folder (new)')
     parser.add_argument('--record-images', action='store_true', help='also record the '
                         'images (large)')
     parser.add_argument('--quiet', action='store_true', help='no progress lines')
     args = parser.parse_args(argv)
+    if args.record and os.path.exists(args.record):
+        parser.error(f'argument --record: {args.record} exists (give a new folder)')
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    params = load_parameters(args.config or config_path('sim_bringup.yaml'))
+    try:
+        params = load_parameters(args.config or config_path('sim_bringup.yaml'))
+    except ValueError as exc:
+        parser.exit(EXIT_REFUSED, refusal_line(exc, parser.prog) + '\n')
     if args.mode:
         params['sim_arm'] = _override(params['sim_arm'], 'joint_loop_mode', args.mode)
     if args.target_motion:
@@ -215,7 +225,11 @@ def main(argv=None):
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(True))
-    nodes, recorder, progress = build(params, context, args.record, args.record_images)
+    try:
+        nodes, recorder, progress = build(params, context, args.record, args.record_images)
+    except (ValueError, ParameterException) as exc:  # a setting of the file refused
+        rclpy.try_shutdown(context=context)
+        parser.exit(EXIT_REFUSED, refusal_line(exc, parser.prog) + '\n')
     everyone = nodes + [progress] + ([recorder] if recorder else [])
     loop = Lockstep(everyone, context)
     wall0, next_print = time.monotonic(), 1.0

@@ -90,6 +90,7 @@ import threading
 import time
 
 import numpy as np
+from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.core.rotations import log_so3
 from vcs_ibvs.robot import rtde_wire as wire
 from vcs_ibvs.robot.control_script import ControlScript, Motion, PROGRAM_NAME, script_program
@@ -899,7 +900,7 @@ def spawn(host, *args, stderr=None, timeout=30.0):
 
 def build_parser():
     """Return the command-line parser."""
-    p = argparse.ArgumentParser(prog='ur_controller_sim', description=__doc__.split('\n')[1])
+    p = ArgumentParser(prog='ur_controller_sim', description=__doc__.split('\n')[1])
     p.add_argument('--host', type=_host, default='127.0.0.2',
                    help='loopback address to serve on (one per stand-in)')
     p.add_argument('--version', type=_version, default=parse_version('5.11.1'),

@@ -1,0 +1,191 @@
+"""Every console script answers --help with exit 0 and a bad argument with one line, exit != 0."""
+
+from concurrent.futures import ThreadPoolExecutor
+import os
+import re
+import select
+import subprocess
+import sys
+import time
+
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+with open(os.path.join(ROOT, 'setup.py'), encoding='utf-8') as _f:
+    SCRIPTS = dict(re.findall(r"'(\w+) = ([\w.]+):main'", _f.read()))
+NODES = {  # console script: node class (module, class name)
+    'stereo_tracker': 'StereoTrackerNode', 'virtual_composite': 'VirtualCompositeNode',
+    'sim_arm': 'SimArmNode', 'stereo_camera_sim': 'StereoCameraSimNode',
+    'visual_servo_controller': 'VisualServoControllerNode', 'ur_driver': 'URDriverNode'}
+OPTIONS = {  # what the --help of the other scripts must name
+    'ur_controller_sim': ['--host', '--version', '--q0', '--fault'],
+    'bag_play': ['bag', '--rate', '--loop', '--start-offset', '--remap', '--topics'],
+    'bag_record': ['bag', 'topics', '--max-chunk-interval'],
+    'bag_info': ['bag'], 'bag_reindex': ['bag'],
+    'vcs_ibvs_demo': ['--out', '--mode', '--seconds', '--target-motion'],
+    'vcs_ibvs_sim': ['--config', '--mode', '--target-motion', '--seconds', '--record'],
+    'vcs_ibvs_calibrate': ['SUBCOMMAND', 'stereo', 'hand-eye'],
+}
+BAD_YAML = 'sim_arm:\n  ros__parameters:\n    sim_rate: [1\n'
+# (script, arguments, a word the one line must contain); {tmp}: a fresh folder
+BAD = [
+    ('stereo_tracker', ['--ros-args', '-p', 'sync_slop:=-1.0'], 'sync_slop'),
+    ('virtual_composite', ['--ros-args', '-p', 'angular_jacobian:=fast'], 'angular_jacobian'),
+    ('sim_arm', ['--ros-args', '-p', 'sim_rate:=abc'], 'sim_rate'),
+    ('stereo_camera_sim', ['--ros-args', '-p', 'rate:=0'], 'rate'),
+    ('visual_servo_controller', ['--ros-args', '-p', 'desired_offset_px:=[1.0, 2.0]'],
+     'desired_offset_px:='),
+    ('visual_servo_controller', ['--ros-args', '-p', 'use_sim_time:=maybe'], 'use_sim_time'),
+    ('visual_servo_controller', ['--ros-args', '-p', 'K_p'], "'-p K_p'"),
+    ('visual_servo_controller', ['--ros-args', '--params-file', '{tmp}/none.yaml'],
+     'none.yaml'),
+    ('ur_driver', ['--ros-args', '-p', 'robot_ip:=127.0.0.58', '-p', 'status_rate:=0'],
+     'status_rate'),
+    ('ur_driver', ['--bogus'], '--bogus'),
+    ('ur_controller_sim', ['--q0', '1'], '--q0'),
+    ('bag_play', ['--rate', '0', '{tmp}/bag'], '--rate'),
+    ('bag_record', ['{tmp}/bag'], 'topics'),
+    ('bag_info', ['--bogus', '{tmp}/bag'], '--bogus'),
+    ('bag_reindex', [], 'bag'),
+    ('vcs_ibvs_demo', ['--seconds', '-1', '--out', '{tmp}/demo'], '--seconds'),
+    ('vcs_ibvs_demo', ['--target-motion', 'wobble', '--out', '{tmp}/demo'], 'wobble'),
+    ('vcs_ibvs_sim', ['--config', '{tmp}/bad.yaml'], 'bad.yaml'),
+    ('vcs_ibvs_sim', ['--seconds', 'nan'], '--seconds'),
+    ('vcs_ibvs_calibrate', ['calibrate-everything'], 'calibrate-everything'),
+] + [(name, ['--bogus'], '--bogus') for name in NODES if name != 'ur_driver']
+
+
+def command(name, args):
+    """Return the command line of a console script as its entry point runs it."""
+    code = (f'import sys; sys.argv[0] = {name!r}; from {SCRIPTS[name]} import main; '
+            'sys.exit(main())')
+    return [sys.executable, '-c', code, *args]
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+    """Run every --help and every bad argument at once, a few processes at a time."""
+    tmp = str(tmp_path_factory.mktemp('scripts'))
+    with open(os.path.join(tmp, 'bad.yaml'), 'w', encoding='utf-8') as f:
+        f.write(BAD_YAML)
+    jobs = {('help', n): command(n, ['--help']) for n in SCRIPTS}
+    jobs.update({('bad', i): command(n, [a.format(tmp=tmp) for a in args])
+                 for i, (n, args, _) in enumerate(BAD) if n in SCRIPTS})
+    jobs[('short', 'stereo_tracker')] = command('stereo_tracker', ['-h'])
+
+    def run(cmd):
+        try:
+            return subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=ROOT,
+                                  env=dict(os.environ, PYTHONPATH=ROOT))
+        except subprocess.TimeoutExpired:  # started and ran instead of answering
+            return subprocess.CompletedProcess(cmd, 'timed out after 60 s', '', '')
+    with ThreadPoolExecutor(4) as pool:
+        results = dict(zip(jobs, pool.map(run, jobs.values())))
+    results['tmp'] = tmp
+    return results
+
+
+def test_every_console_script_is_covered():
+    assert set(SCRIPTS) == set(NODES) | set(OPTIONS)
+    assert {name for name, _, _ in BAD} == set(SCRIPTS)
+
+
+@pytest.mark.parametrize('name', sorted(SCRIPTS))
+def test_help_exits_0_and_names_the_arguments(runs, name):
+    out = runs[('help', name)]
+    assert out.returncode == 0, out.stderr
+    assert 'Traceback' not in out.stderr
+    text = out.stdout
+    assert text.startswith('usage: ') and name in text.splitlines()[0]
+    if name in NODES:
+        assert 'parameters' in text
+    else:
+        missing = [o for o in OPTIONS[name] if o not in text]
+        assert not missing, text
+
+
+@pytest.mark.parametrize('i', range(len(BAD)), ids=[f'{n}-{" ".join(a)}' for n, a, _ in BAD])
+def test_a_bad_argument_is_one_line_and_a_non_zero_exit(runs, i):
+    name, _, word = BAD[i]
+    out = runs[('bad', i)]
+    assert out.returncode != 0
+    assert 'Traceback' not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert lines[0].startswith(f'{name}: '), lines
+    assert word.format(tmp=runs['tmp']) in lines[0]
+
+
+def test_the_demo_creates_no_output_folder_for_a_refused_argument(runs):
+    assert not os.path.exists(os.path.join(runs['tmp'], 'demo'))
+
+
+def test_a_wrong_length_offset_is_named_as_the_parameter(runs):
+    i = next(i for i, b in enumerate(BAD) if b[2] == 'desired_offset_px:=')
+    assert runs[('bad', i)].stderr.strip() == (
+        'visual_servo_controller: desired_offset_px:=[1.0, 2.0] refused: must be 3 numbers, '
+        'each in [-10000, 10000]')
+
+
+def test_dash_h_is_help(runs):
+    assert runs[('short', 'stereo_tracker')].stdout == runs[('help', 'stereo_tracker')].stdout
+
+
+@pytest.fixture(scope='module')
+def context():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.parametrize('name', sorted(NODES))
+def test_a_node_help_lists_exactly_what_the_node_declares(runs, context, name):
+    import importlib
+    cls = getattr(importlib.import_module(SCRIPTS[name]), NODES[name])
+    overrides = [Parameter('robot_ip', value='127.0.0.58')] if name == 'ur_driver' else []
+    node = cls(context=context, start_parameter_services=False, parameter_overrides=overrides)
+    try:
+        declared = [p for p in node._parameters
+                    if p not in ('use_sim_time', 'start_type_description_service')]
+        defaults = {p: node.get_parameter(p).value for p in declared}
+    finally:
+        node.destroy_node()
+    text = runs[('help', name)].stdout
+    listed = re.findall(r'^  (\w+):=(.*)$', text, re.M)
+    assert [p for p, _ in listed] == declared
+    for p, shown in listed:  # the default, as written after -p
+        if p != 'robot_ip':
+            assert shown == ros_value(defaults[p]), p
+
+
+def ros_value(value):
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float) and value != value:
+        return '.nan'
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, (int, float)):
+        return repr(value)
+    return '[' + ', '.join(ros_value(v) for v in value) + ']'
+
+
+def test_an_unknown_parameter_is_warned_of_with_the_closest_name():
+    proc = subprocess.Popen(command('visual_servo_controller', [
+        '--ros-args', '-p', 'K_pp:=2', '-p', 'K_p:=2', '-p', 'zzz:=1']),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    err = ''
+    try:
+        deadline = time.monotonic() + 60.0
+        while 'unknown parameter' not in err and proc.poll() is None and \
+                time.monotonic() < deadline:
+            if select.select([proc.stderr], [], [], 0.5)[0]:
+                err += proc.stderr.readline()
+    finally:
+        proc.terminate()
+        err += proc.communicate(timeout=30)[1]
+    assert 'unknown parameters K_pp (did you mean K_p?), zzz: ignored' in err, err
+    assert proc.returncode == 0, err  # K_p:=2, an integer for a double, was taken
