@@ -40,6 +40,7 @@ def figures(drawn):
 def test_family_facts():
     assert (families.cells(ARUCO), families.cells(APRILTAG)) == (6, 8)
     assert (families.id_count(ARUCO), families.id_count(APRILTAG)) == (50, 587)
+    assert (families.min_distance(ARUCO), families.min_distance(APRILTAG)) == (4, 11)
     # OpenCV's half-cell window: 22 px 4x4 and AprilTag markers get 2 and 1 px; at 4x4's
     # cell count both get 2, and big markers 3 px
     assert [families.subpixel_window(22, families.cells(n)) for n in (ARUCO, APRILTAG)] == [2, 1]

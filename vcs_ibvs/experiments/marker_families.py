@@ -5,7 +5,7 @@ Usage: ``python -m vcs_ibvs.experiments.marker_families [--scenes N] [--supersam
 [--threads T] [--repeat R] [--json FILE]``. Each scene is a seeded pair of markers (the two
 roles) about the rig's workspace centre, with random tilts, rendered for each family by
 :class:`StereoRenderer` with the same background, poses and noise seeds (only the marker
-pattern differs), at two marker sizes and two image conditions: clean, and the noisy shipped
+pattern differs), at three marker sizes and two image conditions: clean, and the noisy shipped
 bag's (Gaussian blur 0.7 px, noise sigma 4, JPEG 80). Every camera image is given to
 :class:`MarkerDetector` (edge refinement on and off) and to a bare ``detectMarkers`` (default
 parameters, as ``make bench`` times it). Prints one row per family, size and condition:
@@ -46,7 +46,7 @@ FAMILIES = {'DICT_4X4_50': (1, 2), 'DICT_APRILTAG_36h11': (61, 586)}
 # detector's own (half a cell), 'scaled' for 4x4's window in px (families.subpixel_window)
 VARIANTS = (('DICT_4X4_50', None), ('DICT_APRILTAG_36h11', None),
             ('DICT_APRILTAG_36h11', 'scaled'))
-SIDES = (0.1, 0.05)  # m: about 45 px and 22 px sides at the verged rig's 1.2 m
+SIDES = (0.1, 0.05, 0.035)  # m: about 45, 22 and 16 px sides at the verged rig's 1.2 m
 CONDITIONS = {'clean': (Effects(), 0),
               'blur 0.7, noise 4, JPEG 80': (Effects(blur_sigma=0.7, noise_sigma=4.0), 80)}
 
@@ -260,6 +260,9 @@ def main(argv=None):
     rows = run(args.scenes, args.supersample, args.repeat, args.seed, args.rig)
     print(f'{args.scenes} scenes x 2 cameras x 2 markers, supersample {args.supersample}, '
           f'{args.threads} OpenCV thread(s), OpenCV {cv2.__version__}')
+    print('; '.join(f'{name}: {families.id_count(name)} ids, {families.cells(name)} cells '
+                    f'across, codes >= {families.min_distance(name)} bits apart'
+                    for name in FAMILIES))
     print(table(rows))
     if args.json:
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)

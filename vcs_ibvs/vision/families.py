@@ -10,6 +10,7 @@ with the cell count at the same marker size in pixels: :func:`subpixel_window` w
 """
 
 import cv2
+import numpy as np
 from vcs_ibvs.vision.render import DICTIONARIES
 
 REFERENCE_CELLS = 6  # DICT_4X4_*: 4 bits + the border, where the shipped settings were tuned
@@ -30,6 +31,25 @@ def id_count(name):
 def cells(name):
     """Return the cells across a marker of dictionary ``name``: its bits and the border."""
     return int(dictionary(name).markerSize) + 2
+
+
+def min_distance(name):
+    """
+    Return the fewest bits by which two codes of ``name`` differ, rotations included.
+
+    Every code against every other in each of its four rotations, and against its own three
+    other rotations (a code that looks alike turned would give an ambiguous orientation).
+    """
+    d = dictionary(name)
+    n = int(d.markerSize)
+    bits = np.array([cv2.aruco.Dictionary.getBitsFromByteList(d.bytesList[i:i + 1], n)
+                     for i in range(id_count(name))]).astype(bool)
+    weights = np.left_shift(np.uint64(1), np.arange(n * n, dtype=np.uint64))
+    codes = np.stack([(np.rot90(bits, k, axes=(1, 2)).reshape(len(bits), -1) * weights)
+                      .sum(axis=1, dtype=np.uint64) for k in range(4)])  # (rotation, id)
+    apart = np.bitwise_count(codes[0][None, :, None] ^ codes[:, None, :])  # (rotation, i, j)
+    apart[0][np.diag_indices(len(bits))] = n * n + 1  # a code unturned is itself
+    return int(apart.min())
 
 
 def check_ids(name, ids, source=''):
