@@ -8,6 +8,7 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.experiments import marker_families as mf
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
 from vcs_ibvs.resources import config_path
@@ -15,6 +16,7 @@ from vcs_ibvs.robot.scene import load_scene
 from vcs_ibvs.vision import families
 from vcs_ibvs.vision.markers import MarkerDetector
 from vcs_ibvs.vision.render import Effects, Marker
+from vcs_ibvs.vision.tracker import StereoTracker
 import yaml
 
 APRILTAG = 'DICT_APRILTAG_36h11'
@@ -149,6 +151,29 @@ def ids_seen(detector, image):
     """Return every id the detector's OpenCV detector finds in ``image``, bound or not."""
     ids = detector.detector.detectMarkers(image)[1]
     return [] if ids is None else ids.ravel().tolist()
+
+
+def test_apriltags_tracked_in_windows_get_the_corners_of_a_whole_image_search(drawn):
+    # the tracker's windows (margins sized for 4x4's quiet zone) hold AprilTags just as well
+    roles = dict(zip(mf.ROLES, mf.FAMILIES[APRILTAG]))
+    windowed, whole = StereoTracker(roles, APRILTAG), StereoTracker(roles, APRILTAG,
+                                                                    full_frame_every=1)
+    (R0, t0), (R1, t1) = SCENES[1]
+    for k in range(6):  # the pair moves 4 mm and turns a little per frame
+        step = exp_so3([0.0, 0.01 * k, 0.0])
+        markers = [Marker(roles['end_effector'], 0.1, step @ R0, t0 + [0.004 * k, 0.0, 0.0]),
+                   Marker(roles['target'], 0.1, R1, t1 - [0.0, 0.002 * k, 0.0])]
+        left, right, _ = drawn[APRILTAG].render(markers, Effects(blur_sigma=0.7,
+                                                                 noise_sigma=4.0),
+                                                np.random.default_rng(k))
+        a, _ = windowed.process(left, right, RIG.left, RIG.right)
+        b, _ = whole.process(left, right, RIG.left, RIG.right)
+        assert sorted(a) == sorted(b) == sorted(roles)
+        for role in roles:
+            for ca, cb in zip(a[role], b[role]):
+                assert np.abs(ca - cb).max() < 1e-9
+    assert windowed.stats.searches.get('window', 0) >= 8  # 2 cameras x 5 frames after the first
+    assert 'window' not in whole.stats.searches
 
 
 def test_figure_command_prints_the_families_side_by_side(tmp_path, capsys):
