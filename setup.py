@@ -52,6 +52,7 @@ setup(
             'stereo_camera_sim = vcs_ibvs.nodes.stereo_camera_sim:main',
             'visual_servo_controller = vcs_ibvs.nodes.visual_servo_controller:main',
             'vcs_ibvs_calibrate = vcs_ibvs.calibration.cli:main',
+            'vcs_ibvs_monitor = vcs_ibvs.nodes.monitor:main',
         ],
     },
 )

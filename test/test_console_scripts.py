@@ -27,6 +27,7 @@ OPTIONS = {  # what the --help of the other scripts must name
     'vcs_ibvs_demo': ['--out', '--mode', '--seconds', '--target-motion'],
     'vcs_ibvs_sim': ['--config', '--mode', '--target-motion', '--seconds', '--record'],
     'vcs_ibvs_calibrate': ['SUBCOMMAND', 'stereo', 'hand-eye'],
+    'vcs_ibvs_monitor': ['--once', '--echo'],
 }
 BAD_YAML = 'sim_arm:\n  ros__parameters:\n    sim_rate: [1\n'
 # (script, arguments, a word the one line must contain); {tmp}: a fresh folder
@@ -54,6 +55,8 @@ BAD = [
     ('vcs_ibvs_sim', ['--config', '{tmp}/bad.yaml'], 'bad.yaml'),
     ('vcs_ibvs_sim', ['--seconds', 'nan'], '--seconds'),
     ('vcs_ibvs_calibrate', ['calibrate-everything'], 'calibrate-everything'),
+    ('vcs_ibvs_monitor', ['--echo'], '--echo'),
+    ('vcs_ibvs_monitor', ['--ros-args', '-p', 'x'], "'-p x'"),
 ] + [(name, ['--bogus'], '--bogus') for name in NODES if name != 'ur_driver']
 
 

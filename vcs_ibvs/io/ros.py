@@ -6,6 +6,8 @@ then 4 right corners, undistorted pixels, z = 0), visual poses PoseStamped (X_s 
 R_s as a quaternion), Jacobians Float64MultiArray (row-major with a filled layout).
 """
 
+import array
+
 from builtin_interfaces.msg import Time
 import cv2
 from geometry_msgs.msg import Point32, PolygonStamped, PoseStamped
@@ -261,3 +263,23 @@ def matrix_from_msg(msg, shape=None):
 
 def _header(stamp_ns, frame_id):
     return Header(stamp=from_ns(stamp_ns), frame_id=frame_id)
+
+
+def message_to_data(msg, longest=None):
+    """
+    Return any ROS message as plain data for YAML: dicts in field order, lists, numbers, str.
+
+    Generic over ``get_fields_and_field_types()`` (rosidl_runtime_py's message_to_yaml is
+    not in the venv). A sequence longer than ``longest`` (None: no limit) becomes the text
+    ``'<N values>'``, as an image's pixels would fill the screen.
+    """
+    if hasattr(msg, 'get_fields_and_field_types'):
+        return {name: message_to_data(getattr(msg, name), longest)
+                for name in msg.get_fields_and_field_types()}
+    if isinstance(msg, bytes) and len(msg) == 1:  # a byte field (DiagnosticStatus.level)
+        return msg[0]
+    if isinstance(msg, (bytes, bytearray, list, tuple, np.ndarray, array.array)):
+        if longest is not None and len(msg) > longest:
+            return f'<{len(msg)} values>'
+        return [message_to_data(v, longest) for v in msg]
+    return msg.item() if isinstance(msg, np.generic) else msg

@@ -412,6 +412,26 @@ def _rcl_message(exc):
     return text.removeprefix('failed to initialize rcl: ')
 
 
+def init(prog, ros_args, context=None):
+    """
+    Init rclpy (its signal handlers off) with ``--ros-args ...``; exit 2 if rcl refuses them.
+
+    A malformed ``-p``, a parameter file rcl cannot read or a bad ``--log-level`` is one
+    line on stderr, ``<prog>: <rcl's message>``, without rcl's source locations.
+    """
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    with tempfile.TemporaryFile() as rcl_log:
+        try:  # rcl logs its own line ('Failed to parse global arguments') before raising
+            with _stderr_to(rcl_log):
+                rclpy.init(args=[prog] + list(ros_args), context=context,
+                           signal_handler_options=SignalHandlerOptions.NO)
+        except _rclpy.RCLError as exc:
+            print(f'{prog}: {_rcl_message(exc)}', file=sys.stderr)
+            sys.exit(EXIT_REFUSED)
+        rcl_log.seek(0)
+        sys.stderr.write(rcl_log.read().decode(errors='replace'))  # whatever else it said
+
+
 def run(node_class, args=None):
     """
     Init rclpy, spin one node of ``node_class`` until SIGINT/SIGTERM, then clean up.
@@ -436,17 +456,7 @@ def run(node_class, args=None):
     if parser.parse_args(own).help:
         print(parameter_help(node_class, parser.prog))
         return
-    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    with tempfile.TemporaryFile() as rcl_log:
-        try:  # rcl logs its own line ('Failed to parse global arguments') before raising
-            with _stderr_to(rcl_log):
-                rclpy.init(args=[parser.prog] + ros_args,
-                           signal_handler_options=SignalHandlerOptions.NO)
-        except _rclpy.RCLError as exc:  # the command line's -p or --params-file
-            print(f'{parser.prog}: {_rcl_message(exc)}', file=sys.stderr)
-            sys.exit(EXIT_REFUSED)
-        rcl_log.seek(0)
-        sys.stderr.write(rcl_log.read().decode(errors='replace'))  # whatever else it said
+    init(parser.prog, ros_args)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
