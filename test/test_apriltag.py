@@ -101,28 +101,18 @@ def test_edge_refinement_is_applied_to_apriltags(figures):
 
 @pytest.fixture(scope='module')
 def small(drawn):
-    """Return figures(dictionary, window) of 5 cm markers (22 px: an AprilTag cell is 2.75 px)."""
-    def figures(name, window=None):
-        return mf.measure(RIG, drawn[name], name, mf.FAMILIES[name], SCENES, 0.05, 'clean',
-                          window=window)
+    """Return figures(dictionary) of 5 cm markers (22 px: an AprilTag cell is 2.75 px)."""
+    def figures(name):
+        return mf.measure(RIG, drawn[name], name, mf.FAMILIES[name], SCENES, 0.05, 'clean')
     return figures
 
 
-def test_small_apriltags_with_the_4x4_window_in_pixels_are_as_accurate_as_4x4(small):
-    # families.subpixel_window's window: 4x4's 2 px instead of half a 2.75 px cell, 1 px;
-    # then every corner is edge-refined and as accurate as 4x4's
-    aruco, april = small(ARUCO), small(APRILTAG, 'scaled')
+def test_small_apriltags_are_as_accurate_as_4x4(small):
+    # the sub-pixel window of a 4x4 marker of the same size in pixels (2 px at 22 px), not
+    # half an AprilTag cell (1 px): then every corner is edge-refined
+    aruco, april = small(ARUCO), small(APRILTAG)
     assert april['window_cells'] == aruco['window_cells'] == 12  # the window is side / 12
     assert april['detected'] == april['visible'] == aruco['detected'] == 16
-    assert april['refined'].all()
-    assert april['corner_rms_px'] <= 1.5 * aruco['corner_rms_px'] + 0.02
-
-
-@pytest.mark.xfail(strict=True, reason='MarkerDetector sizes its sub-pixel window in cells (1 '
-                   'px for a 22 px AprilTag): some corners start too far for the edge refinement '
-                   '(docs/perception.md, "Marker families")')
-def test_small_apriltags_are_as_accurate_as_4x4(small):
-    aruco, april = small(ARUCO), small(APRILTAG)
     assert april['refined'].all()
     assert april['corner_rms_px'] <= 1.5 * aruco['corner_rms_px'] + 0.02
 
@@ -183,7 +173,7 @@ def test_figure_command_prints_the_families_side_by_side(tmp_path, capsys):
     rows = [line for line in lines if line.startswith('| 4X4') or line.startswith('| APRIL')]
     assert len(rows) == len(mf.SIDES) * len(mf.CONDITIONS) * len(mf.VARIANTS)
     assert rows[0].startswith('| 4X4_50 (1, 2) | side/12 | 10 cm | clean | 4 / 4 |')
-    assert rows[1].startswith('| APRILTAG_36h11 (61, 586) | side/16 | 10 cm | clean | 4 / 4 |')
+    assert rows[1].startswith('| APRILTAG_36h11 (61, 586) | side/12 | 10 cm | clean | 4 / 4 |')
     figures = json.loads(out.read_text())
     assert figures[1]['dictionary'] == APRILTAG and figures[1]['ids'] == [61, 586]
     assert all(f['detect_ms'] > 0 and f['bare_detect_markers_ms'] > 0 for f in figures)

@@ -20,8 +20,8 @@ parameters, as ``make bench`` times it). Prints one row per family, size and con
   a size and condition taking turns on each view) of ``MarkerDetector.detect`` and of the
   bare ``detectMarkers``, and their ratio.
 
-Each AprilTag row comes twice: with MarkerDetector's own sub-pixel window (half a cell: 1 px
-on a 22 px AprilTag) and with 4x4's window in pixels (:func:`families.subpixel_window`).
+Both families get the sub-pixel window of a 4x4 marker of the same size in pixels
+(:func:`families.subpixel_window`: side / 12, 1 to 3 px), not half of their own cell.
 """
 
 import argparse
@@ -42,10 +42,8 @@ ROLES = ('end_effector', 'target')
 # role ids per family: AprilTag's above 50, outside any 4x4 dictionary, so that id binding
 # beyond the 4x4 range is exercised too
 FAMILIES = {'DICT_4X4_50': (1, 2), 'DICT_APRILTAG_36h11': (61, 586)}
-# the table's rows per size and condition: (dictionary, sub-pixel window): None for the
-# detector's own (half a cell), 'scaled' for 4x4's window in px (families.subpixel_window)
-VARIANTS = (('DICT_4X4_50', None), ('DICT_APRILTAG_36h11', None),
-            ('DICT_APRILTAG_36h11', 'scaled'))
+# the table's rows per size and condition
+VARIANTS = ('DICT_4X4_50', 'DICT_APRILTAG_36h11')
 SIDES = (0.1, 0.05, 0.035)  # m: about 45, 22 and 16 px sides at the verged rig's 1.2 m
 CONDITIONS = {'clean': (Effects(), 0),
               'blur 0.7, noise 4, JPEG 80': (Effects(blur_sigma=0.7, noise_sigma=4.0), 80)}
@@ -107,41 +105,23 @@ def corner_errors(detection, exact):
     return detection.corners - exact, radial / np.linalg.norm(radial, axis=1, keepdims=True)
 
 
-def detectors(dictionary, ids, window=None):
-    """
-    Return MarkerDetectors (edge refinement on, off) for the roles bound to ``ids``.
-
-    ``window`` None keeps the detector's sub-pixel window (half a cell: side / (2 cells));
-    'scaled' gives every family 4x4's window in pixels, side / 12, as
-    :func:`families.subpixel_window` with its default proposes, by setting the cell count
-    that ``MarkerDetector`` divides the side by (``module_bits``; a detector without one is
-    taken to use ``subpixel_window`` already).
-    """
-    if window not in (None, 'scaled'):
-        raise ValueError(f"window must be None or 'scaled', not {window!r}")
+def detectors(dictionary, ids):
+    """Return MarkerDetectors (edge refinement on, off) for the roles bound to ``ids``."""
     roles = dict(zip(ROLES, ids))
-    out = (MarkerDetector(roles, dictionary), MarkerDetector(roles, dictionary,
-                                                             refine_edges=False))
-    for det in out if window == 'scaled' else ():
-        if not hasattr(det, 'module_bits'):
-            continue  # a MarkerDetector that sizes its window by families.subpixel_window
-        if det.module_bits != families.cells(dictionary):
-            raise RuntimeError(f'MarkerDetector.module_bits is {det.module_bits}, not the '
-                               f'{families.cells(dictionary)} cells of {dictionary}')
-        det.module_bits = families.REFERENCE_CELLS
-    return out
+    return (MarkerDetector(roles, dictionary), MarkerDetector(roles, dictionary,
+                                                              refine_edges=False))
 
 
-def measure(rig, renderer, dictionary, ids, scenes, side, condition, seed=0, window=None):
+def measure(rig, renderer, dictionary, ids, scenes, side, condition, seed=0):
     """
     Return the accuracy figures of one family, marker size and condition (module docstring).
 
     Besides the table's figures the dict holds the arrays: ``errors`` (refined corners minus
     exact, (n, 4, 2)), ``raw_errors`` (``refine_edges`` off, same markers), ``outward`` (unit
     centre-to-corner vectors) and ``refined`` (per detection: did the refinement move its
-    corners). ``window`` as :func:`detectors` takes it.
+    corners).
     """
-    detector, raw_detector = detectors(dictionary, ids, window)
+    detector, raw_detector = detectors(dictionary, ids)
     visible, errors, raw_errors, outward = 0, [], [], []
     for image, cam, exact in views(rig, renderer, ids, scenes, side, condition, seed):
         visible += len(exact)
@@ -159,8 +139,8 @@ def measure(rig, renderer, dictionary, ids, scenes, side, condition, seed=0, win
     refined = np.abs(errors - raw_errors).max(axis=(1, 2)) > 1e-9
     found = len(errors) > 0
     nan = float('nan')
-    # the window's half-size is side / window_cells (1 to 3 px)
-    cells = 2 * getattr(detector, 'module_bits', families.REFERENCE_CELLS)
+    # the window's half-size is side / window_cells (1 to 3 px), as for a 4x4 marker
+    cells = 2 * families.REFERENCE_CELLS
     return {'visible': visible, 'detected': len(errors), 'window_cells': float(cells),
             'refined_share': float(refined.mean()) if found else nan,
             'corner_rms_px': rms(errors),
@@ -179,13 +159,13 @@ def cost(rig, drawn, scenes, side, condition, repeat=3, seed=0, variants=VARIANT
     them does not show as a difference of cost.
     """
     timed = []
-    for name, window in variants:
-        detector = detectors(name, FAMILIES[name], window)[0]
+    for name in variants:
+        detector = detectors(name, FAMILIES[name])[0]
         bare = cv2.aruco.ArucoDetector(families.dictionary(name),
                                        cv2.aruco.DetectorParameters())
         timed.append((detector, bare))
     streams = [views(rig, drawn[name], FAMILIES[name], scenes, side, condition, seed)
-               for name, _ in variants]
+               for name in variants]
     per_image = [([], []) for _ in variants]
     for view in zip(*streams):
         samples = np.zeros((len(variants), 2, repeat))
@@ -218,9 +198,9 @@ def run(scenes=20, supersample=3, repeat=3, seed=0, rig_file=None):
     for side in SIDES:
         for condition in CONDITIONS:
             costs = cost(rig, drawn, poses, side, condition, repeat, seed)
-            for (name, window), (detect_ms, bare_ms) in zip(VARIANTS, costs):
+            for name, (detect_ms, bare_ms) in zip(VARIANTS, costs):
                 figures = measure(rig, drawn[name], name, FAMILIES[name], poses, side,
-                                  condition, seed, window)
+                                  condition, seed)
                 figures.update(detect_ms=detect_ms, bare_detect_markers_ms=bare_ms)
                 rows.append((name, FAMILIES[name], side, condition, figures))
     return rows

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from vcs_ibvs.vision.families import subpixel_window
 from vcs_ibvs.vision.render import DICTIONARIES
 
 MAX_EDGE_RESIDUAL = 0.2  # px, RMS distance of the edge points from their fitted line
@@ -54,7 +55,6 @@ class MarkerDetector:
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
         self.detector = cv2.aruco.ArucoDetector(self.dictionary, params)
         self.border_px = params.minDistanceToBorder
-        self.module_bits = self.dictionary.markerSize + 2 * params.markerBorderBits
         # a window's own edges are not the image's: the image-border rule is applied after
         window_params = cv2.aruco.DetectorParameters()
         window_params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
@@ -131,11 +131,12 @@ class MarkerDetector:
         """
         Return the candidate's corners refined as ArUco's CORNER_REFINE_SUBPIX does, (4, 2).
 
-        cornerSubPix on the whole image with a window of half the marker's module size (at
-        most 3 px), so the result does not depend on where the candidate was found.
+        cornerSubPix on the whole image, so the result does not depend on where the candidate
+        was found, with the window of a 4x4 marker of the same size in pixels (ArUco's half a
+        module would give small AprilTags, 8 modules across, too small a window).
         """
         sides = np.linalg.norm(quad - quad[NEXT], axis=1)
-        win = int(min(3, max(1, round(0.5 * sides.mean() / self.module_bits))))
+        win = subpixel_window(sides.mean())
         refined = cv2.cornerSubPix(gray, np.ascontiguousarray(quad, np.float32).reshape(-1, 1, 2),
                                    (win, win), (-1, -1),
                                    (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 30, 0.1))
