@@ -1,5 +1,6 @@
 """vcs_ibvs_monitor: the screen names what it heard; --echo prints a message's fields as YAML."""
 
+from fnmatch import fnmatch
 import os
 import subprocess
 import sys
@@ -151,3 +152,45 @@ def test_echo_of_a_topic_not_in_the_graph_is_one_line_and_exit_1(harness):
                                 lambda: None)
     assert code == 1 and out == ''
     assert err.count('\n') == 1 and err.startswith('vcs_ibvs_monitor: no topic /nothing/here')
+
+
+CONDITIONAL = {'position_error_px', 'orientation_error_deg', 'S_q', 'reference_age_ms'}
+
+
+def test_the_real_nodes_statuses_carry_the_figures_the_screen_shows():
+    """A renamed status key would silently drop off the screen."""
+    from rclpy.parameter import Parameter
+    from vcs_ibvs.nodes.monitor import SHOWN
+    from vcs_ibvs.nodes.sim_arm import SimArmNode
+    from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
+    from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
+    from vcs_ibvs.nodes.ur_driver import URDriverNode
+    from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
+    from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+    h = Harness(
+        lambda ctx, _: Monitor(context=ctx),
+        lambda ctx, _: StereoCameraSimNode(context=ctx, parameter_overrides=[
+            Parameter('rate', value=2.0), Parameter('supersample', value=1)]),
+        lambda ctx, _: StereoTrackerNode(context=ctx),
+        lambda ctx, _: VirtualCompositeNode(context=ctx),
+        lambda ctx, _: VisualServoControllerNode(context=ctx),
+        lambda ctx, _: SimArmNode(context=ctx),
+        lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=[  # nothing listens there
+            Parameter('robot_ip', value='127.0.0.58')]))
+    monitor = h.nodes[0]
+    try:
+        def heard():
+            return all(monitor.statuses[t] for t in monitor.statuses)
+        assert h.spin_until(heard, timeout=30.0), [t for t, v in monitor.statuses.items()
+                                                   if not v]
+        text = monitor.screen(width=100)
+    finally:
+        h.close()
+    for name, wanted in SHOWN.items():
+        assert any(line.startswith(name) for line in text.splitlines()), (name, text)
+    for history in monitor.statuses.values():
+        status = history[-1][2].status[0]
+        keys = [kv.key for kv in status.values]
+        missing = [w for w in SHOWN[status.name] if w not in CONDITIONAL and
+                   not any(fnmatch(k, w) for k in keys)]
+        assert not missing, (status.name, missing, keys)
