@@ -24,7 +24,7 @@ def _positive_int(value, name):
     return int(value)
 
 
-def _matrix_block(data, key, source, rows=None, cols=None):
+def matrix_block(data, key, source, rows=None, cols=None):
     """Return the flat data of a ``{rows, cols, data}`` YAML block, checked against its size."""
     if key not in data:
         raise ValueError(f'{source}: missing key {key!r}')
@@ -296,6 +296,21 @@ class PinholeCamera:
             'p': p.ravel().tolist(),
         }
 
+    def to_dict(self, camera_name='camera'):
+        """Return the ROS camera_calibration YAML structure of this camera (see from_dict)."""
+        def block(values, rows, cols):
+            return {'rows': rows, 'cols': cols, 'data': [float(v) for v in np.ravel(values)]}
+        return {
+            'image_width': self.width,
+            'image_height': self.height,
+            'camera_name': str(camera_name),
+            'camera_matrix': block(self.K, 3, 3),
+            'distortion_model': self.distortion_model,
+            'distortion_coefficients': block(self.dist, 1, self.dist.size),
+            'rectification_matrix': block(np.eye(3), 3, 3),
+            'projection_matrix': block(np.hstack([self.K, np.zeros((3, 1))]), 3, 4),
+        }
+
     @classmethod
     def from_dict(cls, data, source='<dict>'):
         """Build a camera from a loaded ROS camera_calibration YAML structure."""
@@ -310,15 +325,15 @@ class PinholeCamera:
             height = _positive_int(data['image_height'], 'image_height')
         except ValueError as exc:
             raise ValueError(f'{source}: {exc}') from None
-        K = _matrix_block(data, 'camera_matrix', source, rows=3, cols=3).reshape(3, 3)
+        K = matrix_block(data, 'camera_matrix', source, rows=3, cols=3).reshape(3, 3)
         model = data.get('distortion_model', 'plumb_bob')
         if model not in DIST_LENGTHS:
             raise ValueError(f'{source}: unsupported distortion_model {model!r}; '
                              f'expected one of {sorted(DIST_LENGTHS)}')
-        dist = _matrix_block(data, 'distortion_coefficients', source)
+        dist = matrix_block(data, 'distortion_coefficients', source)
         for key, rows, cols in (('rectification_matrix', 3, 3), ('projection_matrix', 3, 4)):
             if key in data:
-                _matrix_block(data, key, source, rows=rows, cols=cols)
+                matrix_block(data, key, source, rows=rows, cols=cols)
         try:
             return cls(K, width, height, dist=dist if dist.size else None,
                        distortion_model=model)

@@ -130,6 +130,15 @@ class StereoRig:
                    workspace_center=data.get('workspace_center'),
                    name=data.get('name', os.path.splitext(os.path.basename(path))[0]))
 
+    def to_dict(self):
+        """Return the rig file structure :meth:`from_yaml` reads (cameras inline)."""
+        data = {'name': self.name, 'left': self.left.to_dict('left'),
+                'right': self.right.to_dict('right'),
+                'extrinsics': {'R_lr': self.R_lr.tolist(), 't_lr': self.t_lr.tolist()}}
+        if self.workspace_center is not None:
+            data['workspace_center'] = self.workspace_center.tolist()
+        return data
+
     def __repr__(self):
         return (f'StereoRig({self.name!r}, baseline={self.baseline:.3f} m, '
                 f't_lr={np.round(self.t_lr, 4).tolist()})')

@@ -6,7 +6,8 @@ the homography of its plane, over a textured background; the canvas is then resa
 through the camera's lens distortion (every output pixel looks up where its ray lands in the
 ideal image), area-averaged down to the sensor, blurred, lit and made noisy. The exact
 corner pixels come from :meth:`PinholeCamera.project` with distortion, so the tracker's
-undistortion is exercised for real.
+undistortion is exercised for real. A :class:`TexturedPlane` (e.g. a ChArUco calibration
+board) goes through the same pipeline with its own texture and its own truth points.
 """
 
 from dataclasses import dataclass
@@ -32,6 +33,38 @@ class Marker:
         h = 0.5 * self.side
         local = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
         return local @ np.asarray(self.R, float).T + np.asarray(self.t, float)
+
+
+@dataclass(frozen=True)
+class TexturedPlane:
+    """
+    A planar target with its own texture, e.g. a calibration board, in the left camera frame.
+
+    The plane's frame has x along the texture's columns, y along its rows and z into the plane;
+    ``texture`` (float32 grey levels) covers ``extent`` = (x0, y0, x1, y1) (m) of its x-y
+    plane, its pixel edges on the extent's edges. ``points`` (N, 3) in the plane's frame are
+    the points whose exact distorted pixels :meth:`StereoRenderer.render` returns under
+    ``key`` (e.g. a board's chessboard corners). ``R``, ``t``: the plane's pose.
+    """
+
+    key: object
+    texture: np.ndarray
+    extent: tuple
+    points: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+    def _to_left(self, local):
+        return np.asarray(local, float) @ np.asarray(self.R, float).T + np.asarray(self.t, float)
+
+    def outline(self):
+        """Return the texture's four corners in the left camera frame (its TL, TR, BR, BL)."""
+        x0, y0, x1, y1 = self.extent
+        return self._to_left([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+
+    def object_points(self):
+        """Return ``points`` in the left camera frame, (N, 3)."""
+        return self._to_left(self.points)
 
 
 @dataclass(frozen=True)
@@ -125,8 +158,10 @@ class StereoRenderer:
         """
         Return (left image, right image, {marker_id: (corners_left, corners_right)}).
 
-        Images are uint8 mono8; corners are the exact distorted pixel positions of each
-        marker's outer corners (ArUco order), for markers in front of both cameras.
+        ``markers`` holds :class:`Marker` and :class:`TexturedPlane` items. Images are uint8
+        mono8; corners are the exact distorted pixel positions of each marker's outer corners
+        (ArUco order), or of a plane's ``points`` under its ``key`` (inside the images or
+        not), for targets in front of both cameras.
         """
         rng = rng or np.random.default_rng()
         images, truth = {}, {}
@@ -147,20 +182,15 @@ class StereoRenderer:
         setup = self._cameras[side]
         cam, pad, s = setup['camera'], setup['pad'], self.supersample
         image = setup['sensor_background'].copy()
-        views = [(m, m.corners() if side == 'left' else self.rig.to_right(m.corners()))
-                 for m in markers]
         placed, boxes = [], []
-        for marker, pts in sorted(views, key=lambda v: -v[1][:, 2].mean()):  # far ones first
-            if np.any(pts[:, 2] <= 0.05):
+        for key, tex, outer, pts in sorted((self._placement(m, side) for m in markers),
+                                           key=lambda v: -v[2][:, 2].mean()):  # far ones first
+            if np.any(outer[:, 2] <= 0.05):
                 continue
-            tex, inner, m = self.texture(marker.marker_id)
-            scale = (inner + 2 * m) / inner  # the textured square includes the quiet zone
-            center = pts.mean(axis=0)
-            outer = center + (pts - center) * scale
             dst = ((cam.project(outer, distort=False) + pad + 0.5) * s - 0.5).astype(np.float32)
             placed.append((tex, dst))
             boxes.append(cam.project(_edge_points(outer), distort=True))
-            truth.setdefault(marker.marker_id, {})[side] = cam.project(pts, distort=True)
+            truth.setdefault(key, {})[side] = cam.project(pts, distort=True)
         if not placed:
             return self._effects(image, side, effects, rng)
         seen = np.concatenate(boxes)
@@ -183,6 +213,18 @@ class StereoRenderer:
         image[by0:by1, bx0:bx1] = cv2.resize(roi, (int(bx1 - bx0), int(by1 - by0)),
                                              interpolation=cv2.INTER_AREA)
         return self._effects(image, side, effects, rng)
+
+    def _placement(self, item, side):
+        """Return (truth key, texture, textured quad, truth points) in one camera's frame."""
+        frame = (lambda p: p) if side == 'left' else self.rig.to_right
+        if isinstance(item, TexturedPlane):
+            return (item.key, np.asarray(item.texture, np.float32), frame(item.outline()),
+                    frame(item.object_points()))
+        pts = frame(item.corners())
+        tex, inner, m = self.texture(item.marker_id)
+        scale = (inner + 2 * m) / inner  # the textured square includes the quiet zone
+        center = pts.mean(axis=0)
+        return item.marker_id, tex, center + (pts - center) * scale, pts
 
     @staticmethod
     def _effects(image, side, effects, rng):
@@ -215,9 +257,9 @@ def _edge_points(square, per_edge=16):
 
 def _paste(canvas, tex, dst):
     """Warp ``tex`` onto ``canvas`` (in place) with its corners at ``dst``, inside their box."""
-    n = tex.shape[0]
-    src = np.array([[-0.5, -0.5], [n - 0.5, -0.5], [n - 0.5, n - 0.5], [-0.5, n - 0.5]],
-                   np.float32)
+    rows, cols = tex.shape
+    src = np.array([[-0.5, -0.5], [cols - 0.5, -0.5], [cols - 0.5, rows - 0.5],
+                    [-0.5, rows - 0.5]], np.float32)
     h, w = canvas.shape
     x0, y0 = np.clip(np.floor(dst.min(axis=0)).astype(int) - 2, 0, [w, h])
     x1, y1 = np.clip(np.ceil(dst.max(axis=0)).astype(int) + 3, 0, [w, h])

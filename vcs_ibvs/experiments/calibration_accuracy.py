@@ -1,0 +1,175 @@
+"""
+Stereo calibration accuracy on rendered ChArUco views of each shipped rig, against the truth.
+
+Usage: ``python -m vcs_ibvs.experiments.calibration_accuracy [--views 24] [--seeds 1]
+[--rigs paper,parallel,verged] [--modes refine,fix]``.
+
+For each rig and seed, :func:`board_poses` places the board (:data:`BOARD`, an A1 print) at
+``--views`` poses seen by both cameras around the rig's workspace center (a protocol of places
+and tilts, seeded variations), :class:`StereoRenderer` draws them with lens distortion, blur
+and noise (:data:`EFFECTS`) and :func:`vcs_ibvs.calibration.stereo.calibrate` calibrates from
+the images. Printed per rig,
+mode and seed: the RMS reprojection error, the translation and rotation errors of the
+extrinsics beside the 1-sigma uncertainty the calibration states (jackknife), and the largest
+intrinsic error (fx, fy, cx, cy, % of the true value) beside its stated uncertainty.
+"""
+
+import argparse
+import time
+
+import numpy as np
+from vcs_ibvs.calibration.stereo import calibrate, detect_views, Settings
+from vcs_ibvs.core.rig import StereoRig
+from vcs_ibvs.core.rotations import exp_so3, rotation_angle
+from vcs_ibvs.resources import config_path
+from vcs_ibvs.vision.charuco import CharucoBoardSpec
+from vcs_ibvs.vision.render import Effects, StereoRenderer
+
+RIGS = ('paper', 'parallel', 'verged')
+BOARD = CharucoBoardSpec(9, 6, 0.08, 0.056)  # 720 x 480 mm: fits an A1 sheet
+EFFECTS = Effects(blur_sigma=0.7, noise_sigma=2.0)
+RENDERER = {'supersample': 3, 'background_seed': 3, 'background_cell': 24}
+MAX_OBLIQUITY_DEG = 55.0  # beyond it the 5x5 markers of a far board stop decoding
+MIN_SEEN = 0.9            # fraction of the corners inside each image (8 px margin)
+# board_poses: places (across, up, along the viewing direction) and tilts (pitch, yaw)
+SPOTS = ((-1, 1, -1), (0, -1, -1), (1, 1, -1), (-1, 1, 1), (0, -1, 1), (1, 1, 1))
+TILTS = ((1, 0), (-1, 0), (0, 1), (0, -1))
+
+
+def rig_path(name):
+    """Return the path of a shipped rig file by short name."""
+    return config_path(f'stereo_{name}.yaml')
+
+
+def _facing(z):
+    """Return a board rotation whose z axis (into the board) is ``z`` and x stays level."""
+    z = np.asarray(z, float) / np.linalg.norm(z)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(z, x), z], axis=1)
+
+
+def seen_by(rig, board, R, t):
+    """Return (left, right): whether each camera sees the board posed at (R, t) well."""
+    pts = board.corners @ R.T + t
+    center = R @ np.r_[0.5 * np.array(board.size), 0.0] + t
+    out = []
+    for cam, local, eye in ((rig.left, pts, np.zeros(3)), (rig.right, rig.to_right(pts),
+                                                           rig.t_lr)):
+        ray = (center - eye) / np.linalg.norm(center - eye)
+        obliquity = np.degrees(np.arccos(np.clip(ray @ R[:, 2], -1.0, 1.0)))
+        out.append(bool(np.all(local[:, 2] > 0.2) and obliquity < MAX_OBLIQUITY_DEG
+                        and cam.in_image(cam.project(local), 8).mean() >= MIN_SEEN))
+    return tuple(out)
+
+
+def board_poses(rig, count=24, seed=0, board=BOARD, lateral=0.3, depth=0.25, pitch=0.6,
+                yaw=0.3, roll=0.25, jitter=0.3):
+    """
+    Return ``count`` (<= 24) board poses (R, t), left frame, that both cameras see well.
+
+    The protocol docs/calibration.md recommends: six places about the workspace center (three
+    across the mean viewing direction, +-``lateral`` m, alternately high and low, each near and
+    far, +-``depth`` m) times four tilts from facing the midway of the two cameras (top
+    towards and away by ``pitch`` rad, sides by ``yaw`` rad), rolled by +-``roll`` rad; each
+    value varied by up to +-``jitter`` of itself (seeded). A pose that a camera would not see
+    well is pulled towards the center and its tilt reduced, step by step.
+    """
+    if not 0 < count <= len(SPOTS) * len(TILTS):
+        raise ValueError(f'count must be 1..{len(SPOTS) * len(TILTS)}, got {count}')
+    rng = np.random.default_rng(seed)
+    c0 = np.asarray(rig.workspace_center, float)
+    toward = _facing(c0 / np.linalg.norm(c0) + (c0 - rig.t_lr) / np.linalg.norm(c0 - rig.t_lr))
+    middle = np.r_[0.5 * np.array(board.size), 0.0]
+    poses = []
+    for k in range(count):
+        spot = np.array(SPOTS[k % len(SPOTS)]) * [lateral, 0.5 * lateral, depth]
+        tilt = np.r_[np.array(TILTS[(k + k // len(SPOTS)) % len(TILTS)]) * [pitch, yaw],
+                     roll * (1 if k % 2 else -1)]
+        for shrink in np.linspace(1.0, 0.0, 11):
+            p = c0 + toward @ (spot * (1 + jitter * rng.uniform(-1.0, 1.0, 3)) * shrink)
+            base = _facing(p / np.linalg.norm(p) + (p - rig.t_lr) / np.linalg.norm(p - rig.t_lr))
+            R = exp_so3(base @ (tilt * (1 + jitter * rng.uniform(-1.0, 1.0, 3)) * shrink)) @ base
+            t = p - R @ middle
+            if all(seen_by(rig, board, R, t)):
+                poses.append((R, t))
+                break
+        else:
+            raise RuntimeError(f'board pose {k} is not seen well by both cameras of {rig.name}, '
+                               'even at the workspace center')
+    return poses
+
+
+def render_views(rig, poses, seed=0, board=BOARD, effects=EFFECTS, renderer=None):
+    """Yield (name, left image, right image) of the board at each pose, seeded."""
+    renderer = renderer or StereoRenderer(rig, **RENDERER)
+    for k, (R, t) in enumerate(poses):
+        left, right, _ = renderer.render([board.plane(R, t)], effects,
+                                         np.random.default_rng([seed, k]))
+        yield f'view{k:02d}', left, right
+
+
+def intrinsic_errors(estimated, true):
+    """Return {fx, fy, cx, cy: error in % of the true value} of one camera."""
+    return {k: abs(getattr(estimated, k) - getattr(true, k)) / getattr(true, k) * 100
+            for k in ('fx', 'fy', 'cx', 'cy')}
+
+
+def errors(result, truth):
+    """Return the calibration's errors against the true rig, with its stated uncertainty."""
+    rig, u = result.rig, result.uncertainty
+    intr = {s: intrinsic_errors(getattr(rig, s), getattr(truth, s)) for s in ('left', 'right')}
+    stated = u.get('intrinsics_percent', {})
+    return {
+        'rms_px': result.rms['stereo'],
+        'translation_mm': float(np.linalg.norm(rig.t_lr - truth.t_lr) * 1e3),
+        'translation_sigma_mm': u.get('translation_mm_norm', float('nan')),
+        'rotation_deg': float(np.degrees(rotation_angle(rig.R_lr @ truth.R_lr.T))),
+        'rotation_sigma_deg': u.get('rotation_deg_norm', float('nan')),
+        'intrinsics_percent': max(max(e.values()) for e in intr.values()),
+        'intrinsics_sigma_percent': max((max(e.values()) for e in stated.values()),
+                                        default=float('nan')),
+        'dropped': len(result.dropped),
+        'views': result.views['stereo'],
+    }
+
+
+def run(name, views=24, seed=1, settings=Settings()):
+    """Render, detect and calibrate one shipped rig; return (result, errors, seconds)."""
+    truth = StereoRig.from_yaml(rig_path(name))
+    start = time.perf_counter()
+    found, sizes, notes = detect_views(render_views(truth, board_poses(truth, views, seed),
+                                                    seed), BOARD)
+    result = calibrate(found, BOARD, sizes, settings, name=f'{name}_calibrated', notes=notes)
+    return result, errors(result, truth), time.perf_counter() - start
+
+
+def main(argv=None):
+    """Print the accuracy table of the stereo calibration for each shipped rig."""
+    parser = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
+    parser.add_argument('--views', type=int, default=24, help='board poses per rig (<= 24)')
+    parser.add_argument('--seeds', type=int, default=1, help='seeds 1..N per rig')
+    parser.add_argument('--rigs', default=','.join(RIGS), help='comma-separated rig names')
+    parser.add_argument('--modes', default='refine',
+                        help='comma-separated: refine (stereoCalibrate refines the '
+                        "intrinsics, the default) and/or fix (keeps calibrateCamera's)")
+    args = parser.parse_args(argv)
+    print(f'board {BOARD.describe()}, {args.views} poses, blur sigma {EFFECTS.blur_sigma} px, '
+          f'noise sigma {EFFECTS.noise_sigma} grey levels')
+    print('| rig | mode | seed | views | RMS px | t error mm | t sigma mm | R error deg | '
+          'R sigma deg | intrinsics error % | sigma % | s |')
+    print('|---|---|---|---|---|---|---|---|---|---|---|---|')
+    for name in args.rigs.split(','):
+        for mode in args.modes.split(','):
+            settings = Settings(fix_intrinsics=(mode == 'fix'))
+            for seed in range(1, args.seeds + 1):
+                _, e, seconds = run(name, args.views, seed, settings)
+                print(f'| {name} | {mode} | {seed} | {e["views"]} | {e["rms_px"]:.3f} | '
+                      f'{e["translation_mm"]:.3f} | {e["translation_sigma_mm"]:.3f} | '
+                      f'{e["rotation_deg"]:.4f} | {e["rotation_sigma_deg"]:.4f} | '
+                      f'{e["intrinsics_percent"]:.3f} | {e["intrinsics_sigma_percent"]:.3f} | '
+                      f'{seconds:.1f} |', flush=True)
+
+
+if __name__ == '__main__':
+    main()
