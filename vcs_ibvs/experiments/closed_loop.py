@@ -127,19 +127,25 @@ class GoalPoses:
 
 
 class ClosedLoop:
-    """Everything of one run: scene, simulated arm, camera pipeline, servo."""
+    """
+    Everything of one run: scene, simulated arm, camera pipeline, servo.
 
-    def __init__(self, config=None, scene=None):
+    ``calibration`` is the cell as the controller knows it (a scene whose base and tool
+    marker it uses, e.g. hand-eye's result); default: the true one, ``scene``.
+    """
+
+    def __init__(self, config=None, scene=None, calibration=None):
         self.config = c = config or LoopConfig()
         self.scene = scene or load_scene()
+        known = calibration or self.scene
         self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
         self.sim = ArmSim(self.scene.initial_positions,
                           ArmSimConfig(rate_hz=c.sim_rate_hz, payload=c.payload,
                                        gravity_compensation=c.gravity_compensation),
                           self.scene.marker_in_tool0)
-        self.robot = self.scene.robot()  # nominal: what the controller knows
+        self.robot = known.robot()  # nominal: what the controller knows
         settings = replace(c.settings, offset_px=self.scene.desired_offset_px)
-        self.servo = VisualServo(self.robot, self.scene.base_R, settings)
+        self.servo = VisualServo(self.robot, known.base_R, settings)
         self.joint_loop = JointLoop(self.robot, replace(
             c.joint, mode=c.mode, robot_gravity_compensation=c.gravity_compensation),
             theta0=self.robot.parameters * c.theta_scale)

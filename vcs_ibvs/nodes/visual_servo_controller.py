@@ -57,7 +57,8 @@ class VisualServoControllerNode(Node):
         scene_file = declare(self, 'scene_config', '', 'cell calibration: robot base in the '
                              'left camera frame, marker on tool0 (scene file; default: '
                              'config/sim_scene.yaml)', True, check=existing_file)
-        scene = load_scene(scene_file or None)
+        # a cell calibration file (hand-eye's) will do: the simulation's keys are not used
+        scene = load_scene(scene_file or None, require_simulation=False)
         robot = scene.robot()  # its joint limits bound the command limits below
         rate = declare(self, 'control_rate', 100.0, 'visual loop ticks per second', True,
                        low=1.0, high=1000.0)

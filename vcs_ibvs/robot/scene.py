@@ -9,7 +9,10 @@ end-effector marker (ArUco id, side, pose in ``tool0``), the target marker (id, 
 the left camera frame) and how the target moves: ``static``, a scripted ``lissajous`` path
 (Fig. 6 style), or a ``recorded`` list of poses (e.g. a bag's ground truth, looped). The
 controller takes from it only what a real cell's calibration gives: the base rotation and the
-marker's mounting on the tool.
+marker's mounting on the tool. A cell calibration file (what ``vcs_ibvs_calibrate hand-eye``
+writes: ``rig``, ``robot_base_in_left``, ``end_effector``) lacks the simulation's ``target``,
+``initial_positions`` and ``desired_offset_px``: ``load_scene(path, require_simulation=False)``
+reads it, with those fields None.
 """
 
 from dataclasses import dataclass
@@ -25,6 +28,7 @@ from vcs_ibvs.vision.render import Marker
 
 PATH_KINDS = ('static', 'lissajous', 'recorded')
 BASE_FRAMES = ('base_link', 'base')
+SIMULATION_KEYS = ('target', 'initial_positions', 'desired_offset_px')
 
 
 @dataclass(frozen=True)
@@ -181,8 +185,13 @@ def _path(block, source):
                       start_s=float(block.get('start_s', 0.0)))
 
 
-def load_scene(path=None):
-    """Load a scene file (default: the shipped config/sim_scene.yaml); errors name the key."""
+def load_scene(path=None, require_simulation=True):
+    """
+    Load a scene file (default: the shipped config/sim_scene.yaml); errors name the key.
+
+    ``require_simulation=False`` also accepts a cell calibration file without the simulation
+    keys (target, initial_positions, desired_offset_px): their fields are then None.
+    """
     path = path or config_path('sim_scene.yaml')
     data = load_yaml(path)
     base_R, base_t = _base_link(require(data, 'robot_base_in_left', path),
@@ -191,16 +200,20 @@ def load_scene(path=None):
     ee_id, ee_side = _marker(ee, f'{path} [end_effector]')
     R_m, t_m = _transform(require(ee, 'in_tool0', f'{path} [end_effector]'),
                           f'{path} [end_effector.in_tool0]')
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R_m, t_m
+    rig = os.path.join(os.path.dirname(os.path.abspath(path)), require(data, 'rig', path))
+    if not require_simulation and not any(k in data for k in SIMULATION_KEYS):
+        return Scene(rig_file=rig, base_R=base_R, base_t=base_t, end_effector_id=ee_id,
+                     end_effector_side=ee_side, marker_in_tool0=T, target_id=None,
+                     target_side=None, target_R=None, target_t=None, target_path=TargetPath(),
+                     initial_positions=None, desired_offset_px=None)
     target = require(data, 'target', path)
     target_id, target_side = _marker(target, f'{path} [target]')
     if target_id == ee_id:
         raise ValueError(f'{path}: the target and the end effector share marker id {ee_id}')
     target_R, target_t = _transform(target, f'{path} [target]')
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R_m, t_m
-    rig = require(data, 'rig', path)
-    return Scene(rig_file=os.path.join(os.path.dirname(os.path.abspath(path)), rig),
-                 base_R=base_R, base_t=base_t, end_effector_id=ee_id,
+    return Scene(rig_file=rig, base_R=base_R, base_t=base_t, end_effector_id=ee_id,
                  end_effector_side=ee_side, marker_in_tool0=T, target_id=target_id,
                  target_side=target_side, target_R=target_R, target_t=target_t,
                  target_path=_path(target.get('path'), f'{path} [target.path]'),

@@ -1,0 +1,466 @@
+"""
+Hand-eye calibration of the cell: the math, the bag reader, the pose collector, end to end.
+
+End to end: ``poses`` moves the simulated arm (sim_arm, stereo_camera_sim, lockstep on
+simulated time) through its plan around the start of a random cell and records the bag;
+``hand-eye`` calibrates from it; the result is within 2 mm / 0.1 deg (base) and 1 mm / 0.1 deg
+(marker) of the cell, and the closed loop converges with it in place of the truth.
+"""
+
+import dataclasses
+import json
+import os
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs.calibration import hand_eye as he
+from vcs_ibvs.calibration.cli import main
+from vcs_ibvs.calibration.poses import PoseCollector, PosesConfig, Profile
+from vcs_ibvs.core.rig import StereoRig
+from vcs_ibvs.core.rotations import exp_so3
+from vcs_ibvs.experiments import hand_eye_cells as cells
+from vcs_ibvs.io import ros
+from vcs_ibvs.io.bag import BagReader, BagWriter
+from vcs_ibvs.robot.scene import load_scene
+from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES, UR5Model
+from vcs_ibvs.vision.render import Effects, StereoRenderer
+
+SIDE = 0.15
+
+
+def random_scene(tmp_path, seed, name='cell.yaml'):
+    """Write a random cell (another base and marker mounting than the shipped) and load it."""
+    path = str(tmp_path / name)
+    cells.write_yaml(path, cells.random_cell(np.random.default_rng(seed)))
+    return path, load_scene(path)
+
+
+def cell_poses(scene, count=10, seed=0):
+    """Return the start and the poses planned around it with the shipped mounting as guess."""
+    rig = StereoRig.from_yaml(scene.rig_file)
+    q0 = scene.initial_positions
+    T0 = marker_in_left(scene, q0)
+    guess = UR5Model(load_scene().marker_in_tool0)
+    return rig, [q0] + he.plan_poses(rig, guess, q0, T0, SIDE, count=count, seed=seed)
+
+
+def marker_in_left(scene, q):
+    R, p = scene.robot().marker_pose(q)
+    return he.transform(scene.base_R, scene.base_t) @ he.transform(R, p)
+
+
+def exact_observations(scene, rig, qs, noise=0.05, seed=0):
+    """Return observations with the exact undistorted corners plus Gaussian pixel noise."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for q in qs:
+        T = marker_in_left(scene, q)
+        pts = he.square_marker_model(SIDE) @ T[:3, :3].T + T[:3, 3]
+        left = rig.left.project(pts, distort=False) + rng.normal(0, noise, (4, 2))
+        right = rig.right.project(rig.to_right(pts), distort=False) + rng.normal(0, noise, (4, 2))
+        out.append(he.PoseObservation(np.array(q), left, right))
+    return out
+
+
+def within(result, scene, base=(2.0, 0.1), marker=(1.0, 0.1)):
+    err = cells.errors(result, scene)
+    assert err['base_mm'] < base[0] and err['base_deg'] < base[1], err
+    assert err['marker_mm'] < marker[0] and err['marker_deg'] < marker[1], err
+    return err
+
+
+def test_closed_form_and_refinement_recover_a_cell_from_noisy_corners(tmp_path):
+    _, scene = random_scene(tmp_path, 3)
+    rig, qs = cell_poses(scene)
+    assert len(qs) == 11
+    result = he.calibrate(rig, exact_observations(scene, rig, qs), SIDE)
+    err = within(result, scene, (0.6, 0.06), (0.5, 0.08))
+    assert result.used == 11 and 0.03 < result.rms_px < 0.1   # 0.05 px of noise per axis
+    assert result.rms_px < result.initial['rms_px']
+    s = result.sigma  # the stated 1-sigma is of the size of the actual error
+    for key in err:
+        assert s[key] > 0 and err[key] < 3 * s[key], (key, err, s)
+    report = json.loads(json.dumps(result.report()))
+    assert report['poses_used'] == 11 and len(report['per_pose']) == 11
+
+
+def test_an_outlier_pose_is_flagged_and_dropped(tmp_path):
+    _, scene = random_scene(tmp_path, 4)
+    rig, qs = cell_poses(scene)
+    obs = exact_observations(scene, rig, qs)
+    bad = obs[4]
+    obs[4] = dataclasses.replace(bad, q=bad.q + np.array([0, 0, 0.005, 0, 0, 0]),
+                                 label='moved')   # the arm was not where its joints said
+    result = he.calibrate(rig, obs, SIDE)
+    flagged = [p for p in result.poses if not p.used]
+    assert [p.label for p in flagged] == ['moved'] and 'outlier' in flagged[0].reason
+    assert flagged[0].rms_px > 1.0
+    within(result, scene, (0.6, 0.06), (0.5, 0.08))
+
+
+def test_one_camera_poses_are_dropped_and_too_few_refused(tmp_path):
+    _, scene = random_scene(tmp_path, 5)
+    rig, qs = cell_poses(scene)
+    obs = exact_observations(scene, rig, qs)
+    obs[2] = dataclasses.replace(obs[2], right=None, label='half')
+    result = he.calibrate(rig, obs, SIDE)
+    assert [(p.label, p.reason) for p in result.poses if not p.used] == \
+        [('half', 'marker seen by the left camera only')]
+    few = [dataclasses.replace(o, left=None) for o in obs[:6]] + obs[6:]
+    with pytest.raises(he.HandEyeError, match=r'5 usable poses, at least 6 needed .*'
+                                              r'marker seen by the right camera only'):
+        he.calibrate(rig, few, SIDE)
+
+
+def test_poses_turning_about_one_axis_are_refused(tmp_path):
+    _, scene = random_scene(tmp_path, 6)
+    rig = StereoRig.from_yaml(scene.rig_file)
+    q0 = scene.initial_positions
+    qs = [q0 + np.array([0, 0, 0, 0, 0, a]) for a in np.radians([-20, -10, -5, 5, 10, 20])]
+    with pytest.raises(he.HandEyeError, match='about axes at most 0.0 deg apart'):
+        he.calibrate(rig, exact_observations(scene, rig, [q0] + qs), SIDE)
+
+
+def test_still_intervals_split_at_motion_and_merge_jitter():
+    t = np.arange(0, 6.0, 0.01)
+    q = np.zeros((len(t), 6))
+    q[:, 0] = np.interp(t, [0, 1.0, 2.0, 4.0, 4.5], [0, 0, 0.3, 0.3, 0.5])
+    q[(t > 3.0) & (t < 3.02), 1] += 5e-4    # a jitter while still: one pose, not two
+    spans = he.still_intervals(t, q, min_duration=0.5)
+    assert [(round(a, 2), round(b, 2)) for a, b, _ in spans] == \
+        [(0.0, 1.0), (2.0, 4.0), (4.5, 5.99)]
+    assert np.allclose(spans[1][2][0], 0.3)
+
+
+def test_profile_stays_within_its_limits():
+    q_a, q_b = np.zeros(6), np.array([0.4, -0.2, 0.1, 0.0, 0.3, -0.5])
+    p = Profile(q_a, q_b, 0.3, 0.6)
+    t = np.linspace(0, p.duration, 2001)
+    q, dq, ddq = (np.array(x) for x in zip(*(p.at(s) for s in t)))
+    assert np.allclose(q[0], q_a) and np.allclose(q[-1], q_b)
+    assert np.abs(dq).max() <= 0.3 + 1e-9 and np.abs(ddq).max() <= 0.6 + 1e-9
+    assert np.allclose(dq[[0, -1]], 0) and np.allclose(ddq[[0, -1]], 0)
+
+
+# -- the bag side ---------------------------------------------------------------------------
+
+def write_pose_bag(path, scene, qs, occlude=None, joint_states=True, images=True,
+                   features=False, still=0.8, move=0.4):
+    """
+    Write a bag as the collector would.
+
+    Joint states at 100 Hz, still ``still`` s at each q, moving linearly ``move`` s between,
+    three rendered stereo pairs in each still span (the right image of pose ``occlude`` hides
+    the marker), and/or the exact features.
+    """
+    rig = StereoRig.from_yaml(scene.rig_file)
+    renderer = StereoRenderer(rig, supersample=2, background_noise=0.0)
+    t0 = 1_000_000_000_000
+    with BagWriter(path) as bag:
+        if not joint_states:
+            bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+        t, q_prev = 0.0, None
+        for k, q in enumerate(qs):
+            if q_prev is not None:
+                for s in np.arange(0, move, 0.01):
+                    _joints(bag, t0, t + s, q_prev + (q - q_prev) * s / move, joint_states)
+                t += move
+            for s in np.arange(0, still, 0.01):
+                _joints(bag, t0, t + s, q, joint_states)
+            marker = scene.end_effector_marker(scene.robot(), q)
+            for i in range(3):
+                stamp = t0 + int((t + 0.3 + 0.05 * i) * 1e9)
+                if features:
+                    T = marker_in_left(scene, q)
+                    pts = he.square_marker_model(SIDE) @ T[:3, :3].T + T[:3, 3]
+                    bag.write('/vcs/features/end_effector', ros.features_msg(
+                        stamp, 'left', rig.left.project(pts, distort=False),
+                        rig.right.project(rig.to_right(pts), distort=False)), stamp)
+                if not images:
+                    continue
+                box = (('right', 0, 0, rig.right.width, rig.right.height),) if k == occlude \
+                    else ()
+                left, right, _ = renderer.render([marker], Effects(occlusion=box))
+                for side, img in (('left', left), ('right', right)):
+                    bag.write(f'/stereo/{side}/image_raw', ros.array_to_image(img, stamp, side),
+                              stamp)
+            t += still
+            q_prev = q
+
+
+def _joints(bag, t0, t, q, write):
+    if write:
+        stamp = t0 + int(t * 1e9)
+        msg = JointState(name=list(JOINT_NAMES), position=[float(v) for v in q])
+        msg.header.stamp = ros.from_ns(stamp)
+        bag.write('/joint_states', msg, stamp)
+
+
+def hand_eye(tmp_path, bag, rig, *extra):
+    out, report = str(tmp_path / 'cal.yaml'), str(tmp_path / 'cal.json')
+    code = main(['hand-eye', '--bag', bag, '--rig', rig, '--marker-id', '1', '--marker-size',
+                 str(SIDE), '--out', out, '--report', report, *extra])
+    return code, out, report
+
+
+def test_a_pose_seen_by_one_camera_is_dropped_from_a_bag(tmp_path, capsys):
+    path, scene = random_scene(tmp_path, 7)
+    rig, qs = cell_poses(scene, count=7)
+    bag = str(tmp_path / 'bag')
+    write_pose_bag(bag, scene, qs, occlude=3)
+    code, out, report = hand_eye(tmp_path, bag, scene.rig_file, '--frame', 'base')
+    text, err = capsys.readouterr()
+    assert code == 0, err
+    assert 'marker seen by the left camera only' in text and '7 of 8 poses used' in text
+    data = json.load(open(report))
+    assert [p['used'] for p in data['per_pose']] == [k != 3 for k in range(8)]
+    calibrated = load_scene(out, require_simulation=False)
+    assert os.path.samefile(calibrated.rig_file, scene.rig_file)
+    within(he.HandEyeResult(he.transform(calibrated.base_R, calibrated.base_t),
+                            calibrated.marker_in_tool0, [], 0, 0, 0, {}), scene)
+    with open(out) as f:   # written in the controller's base frame, as asked
+        assert 'frame: base\n' in f.read()
+    assert np.allclose(he.transform(calibrated.base_R, calibrated.base_t)[:3, :3] @
+                       BASE_IN_BASE_LINK, _written_R(out), atol=1e-9)
+
+
+def _written_R(path):
+    from vcs_ibvs.core.rig import load_yaml
+    return np.array(load_yaml(path)['robot_base_in_left']['R'])
+
+
+def test_features_serve_when_the_bag_has_no_images(tmp_path, capsys):
+    _, scene = random_scene(tmp_path, 8)
+    rig, qs = cell_poses(scene, count=6)
+    bag = str(tmp_path / 'bag')
+    write_pose_bag(bag, scene, qs, images=False, features=True)
+    code, out, _ = hand_eye(tmp_path, bag, scene.rig_file)
+    assert code == 0, capsys.readouterr()
+    calibrated = load_scene(out, require_simulation=False)
+    err = cells.errors(he.HandEyeResult(he.transform(calibrated.base_R, calibrated.base_t),
+                                        calibrated.marker_in_tool0, [], 0, 0, 0, {}), scene)
+    assert err['base_mm'] < 1e-3 and err['marker_deg'] < 1e-4   # exact features
+
+
+@pytest.mark.parametrize('case, message', [
+    ('no joint states', 'has no /joint_states messages'),
+    ('no images', 'has neither stereo images'),
+    ('too few', '6 usable poses, at least 8 needed'),
+    ('missing bag', 'no rosbag2 bag folder or MCAP file at'),
+])
+def test_bad_bags_are_refused_and_nothing_written(tmp_path, capsys, case, message):
+    path, scene = random_scene(tmp_path, 9)
+    rig, qs = cell_poses(scene, count=6)
+    bag = str(tmp_path / 'bag')
+    if case != 'missing bag':
+        write_pose_bag(bag, scene, qs, occlude=2, joint_states=case != 'no joint states',
+                       images=case != 'no images')
+    extra = ['--min-poses', '8'] if case == 'too few' else []
+    code, out, report = hand_eye(tmp_path, bag, scene.rig_file, *extra)
+    err = capsys.readouterr().err
+    assert code == 1 and message in err and 'nothing written' in err, err
+    assert not os.path.exists(out) and not os.path.exists(report)
+
+
+def test_a_calibration_file_is_a_scene_config_for_the_controller(tmp_path):
+    from rclpy.parameter import Parameter
+    from vcs_ibvs.nodes.inprocess import Harness
+    from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+    _, scene = random_scene(tmp_path, 10)
+    rig, qs = cell_poses(scene)
+    result = he.calibrate(rig, exact_observations(scene, rig, qs), SIDE)
+    from vcs_ibvs.calibration.hand_eye_cli import scene_text
+    out = tmp_path / 'cal.yaml'
+    opts = type('Opts', (), {'frame': 'base_link', 'rig': scene.rig_file, 'out': str(out),
+                             'bag': 'synthetic', 'marker_id': 1, 'marker_size': SIDE})
+    out.write_text(scene_text(result, opts))
+    with pytest.raises(ValueError, match="missing key 'target'"):
+        load_scene(str(out))   # a simulation still needs its extras
+    h = Harness(lambda ctx, _: VisualServoControllerNode(context=ctx, parameter_overrides=[
+        Parameter('scene_config', value=str(out))]))
+    try:
+        servo = h.nodes[0].servo
+        assert np.allclose(servo.R6[:3, :3], result.base_in_left[:3, :3])
+        R, p = servo.model.marker_pose(scene.initial_positions)
+        R2, p2 = UR5Model(result.marker_in_tool0).marker_pose(scene.initial_positions)
+        assert np.allclose(R, R2) and np.allclose(p, p2)   # the calibrated mounting
+    finally:
+        h.close()
+
+
+# -- the collector on the simulated arm -----------------------------------------------------
+
+@pytest.fixture(scope='module')
+def collected(tmp_path_factory):
+    """One random cell: poses on sim_arm + stereo_camera_sim, then hand-eye on the bag."""
+    tmp = tmp_path_factory.mktemp('cell')
+    path, scene = random_scene(tmp, 11)
+    bag = str(tmp / 'bag')
+    collector = cells.collect(path, bag, count=8, seed=1)
+    return tmp, path, scene, bag, collector
+
+
+def test_poses_then_hand_eye_calibrate_a_random_cell(collected, capsys):
+    tmp, _, scene, bag, collector = collected
+    assert collector.fault is None
+    assert len(collector.poses) == 9 and all(p['seen'] == 'both cameras' and p['pairs'] == 3
+                                             for p in collector.poses)
+    counts = BagReader(bag).topic_counts()
+    assert counts['/stereo/left/image_raw'] == counts['/stereo/right/image_raw'] == 27
+    code, out, report = hand_eye(tmp, bag, scene.rig_file)
+    assert code == 0, capsys.readouterr()
+    data = json.load(open(report))
+    assert data['poses_used'] == 9 and data['rms_px'] < 0.1
+    calibrated = load_scene(out, require_simulation=False)
+    result = he.HandEyeResult(he.transform(calibrated.base_R, calibrated.base_t),
+                              calibrated.marker_in_tool0, [], 0, 0, 0, {})
+    within(result, scene)
+
+
+def test_the_references_were_slow_and_within_the_joint_limits(collected):
+    _, _, scene, bag, _ = collected
+    limits = UR5Model()
+    dq, q = [], []
+    for topic, _, msg in BagReader(bag).read_messages('/joint_states'):
+        q.append(msg.position)
+        dq.append(msg.velocity)
+    q, dq = np.array(q), np.array(dq)
+    assert np.abs(dq).max() <= cells.FAST['max_velocity'] * 1.05
+    assert np.all(q > limits.lower + 0.05) and np.all(q < limits.upper - 0.05)
+    assert np.abs(q - scene.initial_positions).max() < 1.2
+
+
+def test_the_closed_loop_converges_with_the_calibrated_cell(collected):
+    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, summary
+    tmp, _, scene, _, _ = collected
+    ship = load_scene()
+    calibrated = load_scene(str(tmp / 'cal.yaml'), require_simulation=False)
+    # the calibrated cell with the shipped target in view
+    true = dataclasses.replace(scene, target_R=ship.target_R, target_t=ship.target_t)
+    log = ClosedLoop(LoopConfig(render=False, seconds=6.0), true, calibrated).run()
+    s = summary(log)
+    assert s['final_position_px'] < 1.0 and s['final_orientation_deg'] < 0.5, s
+    assert s['converged_s'] < 5.0
+
+
+def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, **overrides):
+    """Run the collector on the simulated cell until ``until(collector, loop)``."""
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from vcs_ibvs.nodes.sim_arm import SimArmNode
+    from vcs_ibvs.nodes.sim_bringup import Lockstep
+    from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
+    scene = load_scene(scene_file)
+    config = PosesConfig(bag=str(tmp_path / 'bag'), rig=scene.rig_file, marker_id=1,
+                         marker_size=SIDE, count=6, **{**cells.FAST, **overrides})
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    kw = {'context': context, 'start_parameter_services': False}
+    arm = SimArmNode(**kw, parameter_overrides=[
+        Parameter('initial_positions', value=scene.initial_positions.tolist()),
+        Parameter('publish_rate', value=100.0)])
+    camera = StereoCameraSimNode(**kw, parameter_overrides=[
+        Parameter('scene_config', value=scene_file), Parameter('rate', value=10.0),
+        Parameter('supersample', value=2)])
+    collector = PoseCollector(config, **kw)
+    listener = Node('listener', **kw)
+    references = []
+    listener.create_subscription(JointTrajectory, '/vcs/joint_reference', references.append, 50)
+    status = listener.create_publisher(DiagnosticArray, '/sim_arm/status', 10)
+    nodes = [arm, camera, collector, listener]
+    loop = Lockstep(nodes, context)
+    try:
+        while not until(collector, loop) and loop.elapsed < seconds:
+            loop.step()
+        if probe:
+            probe(loop, arm, status)
+        while not collector.finished and loop.elapsed < seconds:
+            loop.step()
+        loop.run_for(0.02)   # the last message (a hold) arrives
+        sent = len(references)
+        loop.run_for(0.3)
+        assert len(references) == sent   # nothing is sent once the collection ended
+        return collector, references, arm
+    finally:
+        collector.close()
+        for node in nodes:
+            loop.executor.remove_node(node)
+            node.destroy_node()
+        loop.executor.shutdown()
+        rclpy.shutdown(context=context)
+
+
+def moving(collector, _):
+    return collector.state == 'move' and collector.profile_time > 0.3
+
+
+def test_stale_joint_states_stop_the_arm(collected, tmp_path):
+    _, path, _, _, _ = collected
+
+    def silence_the_arm(loop, arm, _):
+        loop.executor.remove_node(arm)   # its joint states stop; the collector must hold
+    collector, references, _ = collector_run(tmp_path, path, moving, probe=silence_the_arm)
+    assert collector.fault.startswith('joint states are') and collector.state == 'fault'
+    assert '> 0.2 s' in collector.fault
+    last = references[-1]
+    assert ros.reference_is_hold(last) and not any(last.points[0].velocities)
+    assert any(any(r.points[0].velocities) for r in references)   # it was moving
+    assert os.path.isdir(tmp_path / 'bag')   # kept as far as it got
+
+
+def test_a_driver_error_stops_the_collection(collected, tmp_path):
+    _, path, _, _, _ = collected
+
+    def report_error(loop, _, status):
+        msg = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.ERROR,
+                                                       name='sim_arm', message='overspeed')])
+        status.publish(msg)
+    collector, references, arm = collector_run(tmp_path, path, moving, probe=report_error)
+    assert collector.fault == 'the driver reports an error: sim_arm: overspeed'
+    assert ros.reference_is_hold(references[-1])
+
+
+def test_no_marker_at_the_start_is_refused_and_nothing_recorded(tmp_path):
+    data = cells.random_cell(np.random.default_rng(12))
+    data['end_effector']['marker_id'] = 7   # the collector looks for id 1: never seen
+    path = str(tmp_path / 'cell.yaml')
+    cells.write_yaml(path, data)
+    collector, references, _ = collector_run(tmp_path, path, lambda c, _: c.finished,
+                                             start_timeout=1.0)
+    assert collector.fault == 'marker 1 is seen by no camera: move the arm so that both ' \
+        'cameras see it, then start again'
+    assert not any(any(r.points[0].velocities) for r in references)
+    assert not os.path.exists(tmp_path / 'bag')
+
+
+def test_a_dry_run_plans_and_moves_nothing(collected, tmp_path):
+    _, path, _, _, _ = collected
+    collector, references, arm = collector_run(tmp_path, path, lambda c, _: c.finished,
+                                               dry_run=True)
+    assert collector.fault is None and len(collector.goals) == 7
+    assert not references and not os.path.exists(tmp_path / 'bag')
+
+
+def test_a_bag_of_the_wrong_marker_offers_a_clear_error(collected, tmp_path, capsys):
+    tmp, _, scene, bag, _ = collected
+    code = main(['hand-eye', '--bag', bag, '--rig', scene.rig_file, '--marker-id', '3',
+                 '--marker-size', str(SIDE), '--out', str(tmp_path / 'x.yaml')])
+    err = capsys.readouterr().err
+    assert code == 1 and '0 usable poses' in err and 'seen by neither camera' in err
+    assert not os.path.exists(tmp_path / 'x.yaml')
+
+
+def test_turned_marker_guess_does_not_stop_the_plan(tmp_path):
+    """A guess off by 15 deg and 4 cm still yields a full plan that keeps the marker in view."""
+    _, scene = random_scene(tmp_path, 13)
+    rig = StereoRig.from_yaml(scene.rig_file)
+    q0 = scene.initial_positions
+    wrong = he.transform(exp_so3(np.radians([15.0, 0, 0])), [0.04, 0, 0]) @ scene.marker_in_tool0
+    plan = he.plan_poses(rig, UR5Model(wrong), q0, marker_in_left(scene, q0), SIDE)
+    assert len(plan) == 10
+    seen = [he.marker_view(rig, marker_in_left(scene, q), SIDE, margin_px=0.0) for q in plan]
+    assert seen.count('') >= 9, seen

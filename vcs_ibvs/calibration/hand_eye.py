@@ -1,0 +1,483 @@
+"""
+Eye-to-hand calibration of the cell: the robot base in the left camera, the marker on tool0.
+
+The stereo rig is fixed, the marker rides on the tool. At each still pose i the rig sees the
+marker's four corners in both images and the UR5 model gives tool0 in ``base_link``:
+
+  T_left_marker,i = T_left_base  T_base_tool0(q_i)  T_tool0_marker.
+
+The marker's pose is measured by triangulating its corners and fitting a square of the known
+side; ``cv2.calibrateRobotWorldHandEye`` solves the two unknowns in closed form (its
+"camera" is our marker, its "world" our left camera, its "gripper" tool0); Levenberg-Marquardt
+then minimises the corners' pixel reprojection error in both cameras over both unknowns. A
+pose whose reprojection is far above the others' (``outlier_factor`` times the median) is
+dropped, the worst first, and the problem solved again. The expected error is the 1-sigma
+of the covariance s^2 (J^T J)^-1 at the solution, s^2 the residual variance: it holds for
+independent corner noise, not for errors shared by all poses (the rig's calibration, the
+arm's kinematics), which it does not see.
+
+Also here: finding the still poses in a joint-state stream (:func:`still_intervals`) and
+planning poses around the current one that keep the marker in view (:func:`plan_poses`). No
+ROS: the bag and node sides are ``hand_eye_cli`` and ``poses``.
+"""
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from vcs_ibvs.core.pbvs import fit_pose, square_marker_model
+from vcs_ibvs.core.rotations import exp_so3, log_so3, rotation_angle
+from vcs_ibvs.core.validation import as_array, SingularConfigurationError
+
+MIN_POSES = 6
+OUTLIER_FACTOR = 3.0
+OUTLIER_FLOOR_PX = 0.2     # a pose is not an outlier below this RMS, however small the median
+MIN_TURN_DEG = 5.0         # rotations between poses smaller than this do not count
+MIN_AXIS_SPREAD_DEG = 10.0  # two of those must turn about axes this far apart
+
+
+class HandEyeError(ValueError):
+    """The calibration is refused: too few or unusable poses; the message says which."""
+
+
+def transform(R, t):
+    """Return the 4x4 homogeneous transform of (R, t)."""
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def invert(T):
+    """Return the inverse of a rigid 4x4 transform."""
+    R, t = T[:3, :3], T[:3, 3]
+    return transform(R.T, -R.T @ t)
+
+
+def pose_error(T, T_ref):
+    """Return (position error m, rotation error rad) of T against T_ref."""
+    return (float(np.linalg.norm(T[:3, 3] - T_ref[:3, 3])),
+            float(rotation_angle(T[:3, :3] @ T_ref[:3, :3].T)))
+
+
+@dataclass(frozen=True)
+class PoseObservation:
+    """One still pose: joint positions and the marker's undistorted corners (None: not seen)."""
+
+    q: np.ndarray
+    left: object = None    # (4, 2) undistorted pixels in the left image, or None
+    right: object = None   # the same in the right image
+    label: str = ''        # for messages, e.g. 'pose 3 (t 12.4-13.1 s)'
+    reason: str = ''       # set: the pose is unusable for this reason (e.g. no images)
+
+
+@dataclass
+class PoseResult:
+    """What became of one pose: used or why not, and its residuals at the solution."""
+
+    label: str
+    used: bool
+    reason: str = ''               # why it was dropped ('' if used)
+    rms_px: float = float('nan')   # RMS corner reprojection distance, both cameras
+    position_mm: float = float('nan')   # stereo marker pose against the calibrated chain
+    rotation_deg: float = float('nan')
+
+
+@dataclass
+class HandEyeResult:
+    """Both unknowns (4x4, base_link), the residuals, the expected error and every pose."""
+
+    base_in_left: np.ndarray
+    marker_in_tool0: np.ndarray
+    poses: list
+    rms_px: float
+    position_mm_rms: float
+    rotation_deg_rms: float
+    sigma: dict                 # 1-sigma: base_mm, base_deg, marker_mm, marker_deg
+    initial: dict = field(default_factory=dict)   # the closed-form solution's RMS px
+
+    @property
+    def used(self):
+        """Return the number of poses the solution rests on."""
+        return sum(p.used for p in self.poses)
+
+    def report(self):
+        """Return the figures as a JSON-able dict."""
+        def rows(T):
+            return {'R': T[:3, :3].tolist(), 't': T[:3, 3].tolist()}
+        return {'poses_used': self.used, 'poses_total': len(self.poses),
+                'rms_px': self.rms_px, 'position_mm_rms': self.position_mm_rms,
+                'rotation_deg_rms': self.rotation_deg_rms,
+                'expected_error_1sigma': self.sigma, 'initial': self.initial,
+                'robot_base_in_left': {'frame': 'base_link', **rows(self.base_in_left)},
+                'marker_in_tool0': rows(self.marker_in_tool0),
+                'per_pose': [{k: None if isinstance(v, float) and not np.isfinite(v) else v
+                              for k, v in p.__dict__.items()} for p in self.poses]}
+
+
+def stereo_corners(detector, image_left, image_right, rig, role):
+    """
+    Return (left corners or None, right corners or None) of ``role`` in a stereo pair.
+
+    Every image is searched whole by the :class:`MarkerDetector` (no tracking from image to
+    image: calibration poses are far apart, and each is measured on its own).
+    """
+    return tuple(detector.detect(image, cam).get(role) for image, cam in
+                 ((image_left, rig.left), (image_right, rig.right)))
+
+
+def marker_pose(rig, left, right, side):
+    """
+    Return (4x4 T_left_marker, RMS fit residual m) from the marker's stereo corners.
+
+    The four corners are triangulated (undistorted pixels) and a square of ``side`` (ArUco
+    order, :func:`square_marker_model`) is fitted to them (Kabsch).
+    """
+    points = rig.triangulate(as_array(left, (4, 2), 'left corners'),
+                             as_array(right, (4, 2), 'right corners'))
+    model = square_marker_model(side)
+    R, t = fit_pose(model, points)
+    fit = float(np.sqrt(np.mean(np.sum((model @ R.T + t - points) ** 2, axis=1))))
+    return transform(R, t), fit
+
+
+def closed_form(T_left_marker, T_base_tool0):
+    """
+    Return (T_left_base, T_tool0_marker) by ``cv2.calibrateRobotWorldHandEye`` (Shah).
+
+    OpenCV solves A X = Z B with A = camera<-world, X = world<-base, Z = camera<-gripper,
+    B = gripper<-base. Eye-to-hand maps onto it with the marker as the camera and the left
+    camera as the world: A = T_marker_left, B = T_tool0_base, so X = T_left_base and
+    Z = T_marker_tool0.
+    """
+    A = [invert(T) for T in T_left_marker]
+    B = [invert(T) for T in T_base_tool0]
+    R_x, t_x, R_z, t_z = cv2.calibrateRobotWorldHandEye(
+        [a[:3, :3] for a in A], [a[:3, 3:] for a in A], [b[:3, :3] for b in B],
+        [b[:3, 3:] for b in B], method=cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH)
+    return (transform(_orthonormal(R_x), t_x.ravel()),
+            invert(transform(_orthonormal(R_z), t_z.ravel())))
+
+
+def _orthonormal(R):
+    U, _, Vt = np.linalg.svd(np.asarray(R, float))
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def _project(K, P):
+    """Return pinhole pixels (..., 2) of points (..., 3), inf for points not in front."""
+    z = P[..., 2:3]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        uv = (P[..., :2] / z) @ K[:2, :2].T + K[:2, 2]
+    return np.where(z > 1e-6, uv, np.inf)
+
+
+class _Problem:
+    """The reprojection residuals of both cameras as a function of the 12 parameters."""
+
+    def __init__(self, rig, side, T_base_tool0, left, right):
+        self.rig, self.model = rig, square_marker_model(side)
+        self.R_bt = np.array([T[:3, :3] for T in T_base_tool0])
+        self.t_bt = np.array([T[:3, 3] for T in T_base_tool0])
+        self.observed = np.concatenate([left, right], axis=1)   # (N, 8, 2)
+
+    def chain(self, T_lb, T_tm):
+        """Return the marker's predicted corners in the left frame, (N, 4, 3)."""
+        in_tool0 = self.model @ T_tm[:3, :3].T + T_tm[:3, 3]
+        in_base = np.einsum('nij,kj->nki', self.R_bt, in_tool0) + self.t_bt[:, None, :]
+        return in_base @ T_lb[:3, :3].T + T_lb[:3, 3]
+
+    def residuals(self, T_lb, T_tm):
+        """Return the (N, 8, 2) pixel residuals: 4 left corners, then 4 right ones."""
+        P = self.chain(T_lb, T_tm)
+        right = (P - self.rig.t_lr) @ self.rig.R_lr
+        uv = np.concatenate([_project(self.rig.left.K, P), _project(self.rig.right.K, right)],
+                            axis=1)
+        return uv - self.observed
+
+    @staticmethod
+    def apply(T_lb, T_tm, x):
+        """Return both transforms moved by x = [d t_lb, d w_lb, d t_tm, d w_tm] (left-mult.)."""
+        return (transform(exp_so3(x[3:6]) @ T_lb[:3, :3], T_lb[:3, 3] + x[:3]),
+                transform(exp_so3(x[9:12]) @ T_tm[:3, :3], T_tm[:3, 3] + x[6:9]))
+
+    def jacobian(self, T_lb, T_tm, step=1e-6):
+        """Return d residuals / d x (central differences), (N*16, 12)."""
+        cols = []
+        for k in range(12):
+            dx = np.zeros(12)
+            dx[k] = step
+            plus = self.residuals(*self.apply(T_lb, T_tm, dx))
+            minus = self.residuals(*self.apply(T_lb, T_tm, -dx))
+            cols.append(((plus - minus) / (2 * step)).ravel())
+        return np.stack(cols, axis=1)
+
+
+def refine(problem, T_lb, T_tm, iterations=100):
+    """Return (T_lb, T_tm, J) minimising the pixel residuals (Levenberg-Marquardt)."""
+    r = problem.residuals(T_lb, T_tm).ravel()
+    cost, lam = float(r @ r), 1e-3
+    if not np.isfinite(cost):
+        raise HandEyeError('the closed-form solution puts the marker behind a camera: the '
+                           'poses do not fit one cell (wrong rig, marker side or joint states?)')
+    J = problem.jacobian(T_lb, T_tm)
+    for _ in range(iterations):
+        H, g = J.T @ J, J.T @ r
+        x = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), -g)
+        T_lb2, T_tm2 = problem.apply(T_lb, T_tm, x)
+        r2 = problem.residuals(T_lb2, T_tm2).ravel()
+        cost2 = float(r2 @ r2)
+        if np.isfinite(cost2) and cost2 < cost:
+            done = cost - cost2 < 1e-12 * cost or np.abs(x).max() < 1e-12
+            T_lb, T_tm, r, cost = T_lb2, T_tm2, r2, cost2
+            lam = max(lam / 10, 1e-12)
+            J = problem.jacobian(T_lb, T_tm)
+            if done:
+                break
+        else:
+            lam *= 10
+            if lam > 1e8:
+                break
+    return T_lb, T_tm, J
+
+
+def rotation_spread(T_base_tool0):
+    """
+    Return (largest turn deg, largest angle deg between two turn axes) of the tool's poses.
+
+    Hand-eye needs the tool turned about two different axes; turns below MIN_TURN_DEG do
+    not count.
+    """
+    axes, largest = [], 0.0
+    for i, Ti in enumerate(T_base_tool0):
+        for Tj in T_base_tool0[i + 1:]:
+            w = log_so3(Ti[:3, :3].T @ Tj[:3, :3])
+            angle = float(np.degrees(np.linalg.norm(w)))
+            largest = max(largest, angle)
+            if angle >= MIN_TURN_DEG:
+                axes.append(w / np.linalg.norm(w))
+    spread = 0.0
+    for i, a in enumerate(axes):
+        for b in axes[i + 1:]:
+            spread = max(spread, float(np.degrees(np.arcsin(min(1.0, np.linalg.norm(
+                np.cross(a, b)))))))
+    return largest, spread
+
+
+def calibrate(rig, observations, side, robot=None, min_poses=MIN_POSES,
+              outlier_factor=OUTLIER_FACTOR, outlier_floor_px=OUTLIER_FLOOR_PX):
+    """
+    Return the :class:`HandEyeResult` of still-pose observations; HandEyeError if refused.
+
+    ``rig`` the :class:`StereoRig`, ``side`` the marker's side (m), ``robot`` a model whose
+    ``marker_pose(q)`` is tool0 in base_link (default: the UR5 with no offset). Poses with
+    the marker in one camera only or none, or whose corners do not triangulate, are dropped
+    and listed; too few remaining poses, or too little rotation between them, are refused.
+    """
+    if robot is None:
+        from vcs_ibvs.robot.ur5 import UR5Model
+        robot = UR5Model()
+    if not side > 0:
+        raise HandEyeError(f'marker side must be positive, got {side!r}')
+    results, usable = [], []
+    for k, obs in enumerate(observations):
+        label = obs.label or f'pose {k}'
+        seen = [name for name, c in (('left', obs.left), ('right', obs.right)) if c is not None]
+        if obs.reason:
+            results.append(PoseResult(label, False, obs.reason))
+            continue
+        if len(seen) < 2:
+            why = f'marker seen by the {seen[0]} camera only' if seen else \
+                'marker seen by neither camera'
+            results.append(PoseResult(label, False, why))
+            continue
+        try:
+            T_lm, _ = marker_pose(rig, obs.left, obs.right, side)
+        except (SingularConfigurationError, ValueError) as exc:
+            results.append(PoseResult(label, False, f'corners do not triangulate: {exc}'))
+            continue
+        R, p = robot.marker_pose(obs.q)
+        results.append(PoseResult(label, True))
+        usable.append((len(results) - 1, T_lm, transform(R, p), obs))
+    dropped = [f'{r.label}: {r.reason}' for r in results if not r.used]
+    if len(usable) < min_poses:
+        raise HandEyeError(f'{len(usable)} usable poses, at least {min_poses} needed'
+                           + (f' (dropped: {"; ".join(dropped)})' if dropped else ''))
+    largest, spread = rotation_spread([u[2] for u in usable])
+    if spread < MIN_AXIS_SPREAD_DEG:
+        raise HandEyeError(
+            f'the tool turned by at most {largest:.1f} deg between poses, about axes at most '
+            f'{spread:.1f} deg apart: hand-eye needs turns of >= {MIN_TURN_DEG:g} deg about '
+            f'two axes >= {MIN_AXIS_SPREAD_DEG:g} deg apart (vary the orientation more)')
+    T_lb, T_tm = closed_form([u[1] for u in usable], [u[2] for u in usable])
+    initial, outliers = None, []
+    while True:
+        problem = _Problem(rig, side, [u[2] for u in usable],
+                           np.array([u[3].left for u in usable], float),
+                           np.array([u[3].right for u in usable], float))
+        if initial is None:
+            r0 = problem.residuals(T_lb, T_tm)
+            initial = {'rms_px': float(np.sqrt(np.mean(np.sum(r0 ** 2, axis=-1))))}
+        T_lb, T_tm, J = refine(problem, T_lb, T_tm)
+        res = problem.residuals(T_lb, T_tm)
+        per_pose = np.sqrt(np.mean(np.sum(res ** 2, axis=-1), axis=1))
+        threshold = max(outlier_factor * float(np.median(per_pose)), outlier_floor_px)
+        worst = int(np.argmax(per_pose))
+        if per_pose[worst] <= threshold:
+            break
+        index = usable[worst][0]
+        results[index].used = False
+        results[index].rms_px = float(per_pose[worst])
+        results[index].reason = (f'outlier: {per_pose[worst]:.3f} px RMS > {threshold:.3f} px '
+                                 f'({outlier_factor:g} x the median)')
+        if len(usable) - 1 < min_poses:
+            raise HandEyeError(f'{results[index].label} is an outlier ({results[index].reason})'
+                               f' but dropping it leaves {len(usable) - 1} poses, at least '
+                               f'{min_poses} needed')
+        outliers.append(usable.pop(worst))
+    dof = res.size - 12
+    s2 = float(np.sum(res ** 2)) / max(dof, 1)
+    cov = s2 * np.linalg.inv(J.T @ J)
+    sigma = {'base_mm': float(np.sqrt(np.trace(cov[:3, :3]))) * 1e3,
+             'base_deg': float(np.degrees(np.sqrt(np.trace(cov[3:6, 3:6])))),
+             'marker_mm': float(np.sqrt(np.trace(cov[6:9, 6:9]))) * 1e3,
+             'marker_deg': float(np.degrees(np.sqrt(np.trace(cov[9:, 9:]))))}
+    if outliers:   # their residuals against the final solution
+        rest = _Problem(rig, side, [u[2] for u in outliers],
+                        np.array([u[3].left for u in outliers], float),
+                        np.array([u[3].right for u in outliers], float))
+        away = np.sqrt(np.mean(np.sum(rest.residuals(T_lb, T_tm) ** 2, axis=-1), axis=1))
+    for (index, T_lm, T_bt, _), rms in zip(usable + outliers,
+                                           list(per_pose) + (list(away) if outliers else [])):
+        mm, rad = pose_error(T_lb @ T_bt @ T_tm, T_lm)
+        results[index].rms_px, results[index].position_mm = float(rms), mm * 1e3
+        results[index].rotation_deg = float(np.degrees(rad))
+    used = [r for r in results if r.used]
+    return HandEyeResult(
+        base_in_left=T_lb, marker_in_tool0=T_tm, poses=results,
+        rms_px=float(np.sqrt(np.mean(np.sum(res ** 2, axis=-1)))),
+        position_mm_rms=float(np.sqrt(np.mean([r.position_mm ** 2 for r in used]))),
+        rotation_deg_rms=float(np.sqrt(np.mean([r.rotation_deg ** 2 for r in used]))),
+        sigma=sigma, initial=initial)
+
+
+def still_intervals(times, positions, tolerance=2e-4, min_duration=0.5, velocities=None,
+                    velocity_tolerance=5e-3):
+    """
+    Return [(start s, end s, mean q (6,))] of the spans where the arm stood still.
+
+    A span is still while every joint stays within ``tolerance`` (rad) of its range over the
+    span (and, given ``velocities``, each |dq| <= ``velocity_tolerance``) for at least
+    ``min_duration``; spans are grown greedily over the time-sorted samples. Two still spans
+    in a row at the same joint positions (split by a short jitter) are one.
+    """
+    times = np.asarray(times, float)
+    q = np.asarray(positions, float)
+    if times.ndim != 1 or q.shape != (len(times), 6):
+        raise ValueError(f'need N times and (N, 6) positions, got {times.shape}, {q.shape}')
+    order = np.argsort(times, kind='stable')
+    times, q = times[order], q[order]
+    fast = np.zeros(len(times), bool) if velocities is None else \
+        np.abs(np.asarray(velocities, float)[order]).max(axis=1) > velocity_tolerance
+    spans, start = [], 0
+    low = high = None
+    for k in range(len(times) + 1):
+        if k < len(times) and not fast[k]:
+            lo = q[k] if low is None else np.minimum(low, q[k])
+            hi = q[k] if high is None else np.maximum(high, q[k])
+            if np.all(hi - lo <= tolerance):
+                low, high = lo, hi
+                continue
+        if low is not None and times[k - 1] - times[start] >= min_duration:
+            spans.append([times[start], times[k - 1], q[start:k].mean(axis=0)])
+        if k < len(times):
+            start, low, high = (k, q[k], q[k]) if not fast[k] else (k + 1, None, None)
+    merged = []
+    for span in spans:
+        if merged and np.abs(merged[-1][2] - span[2]).max() <= tolerance:
+            merged[-1][1] = span[1]
+        else:
+            merged.append(span)
+    return [(float(a), float(b), m) for a, b, m in merged]
+
+
+def marker_view(rig, T_left_marker, side, margin_px=20.0, max_view_deg=60.0):
+    """
+    Return '' if the marker is well inside both images and faces both cameras, else why not.
+
+    Faces: the angle between the marker's normal (+z, out of its face) and the ray to each
+    camera centre is at most ``max_view_deg``.
+    """
+    corners = square_marker_model(side) @ T_left_marker[:3, :3].T + T_left_marker[:3, 3]
+    normal, center = T_left_marker[:3, 2], T_left_marker[:3, 3]
+    for name, cam, pts, eye in (('left', rig.left, corners, np.zeros(3)),
+                                ('right', rig.right, rig.to_right(corners), rig.t_lr)):
+        ray = eye - center
+        if normal @ ray < np.cos(np.radians(max_view_deg)) * np.linalg.norm(ray):
+            return f'marker turned away from the {name} camera'
+        if np.any(pts[:, 2] <= 0.05):
+            return f'marker behind the {name} camera'
+        if not cam.in_image(cam.project(pts), margin_px).all():
+            return f'marker not inside the {name} image'
+    return ''
+
+
+def inverse_kinematics(robot, q0, T_target, iterations=100, damping=1e-3):
+    """Return joint positions putting ``robot``'s marker frame at T_target (base), or None."""
+    q = np.array(q0, float)
+    for _ in range(iterations):
+        R, p = robot.marker_pose(q)
+        e = np.concatenate([T_target[:3, 3] - p, log_so3(T_target[:3, :3] @ R.T)])
+        if np.linalg.norm(e[:3]) < 1e-6 and np.linalg.norm(e[3:]) < 1e-6:
+            return q
+        J = robot.jacobian(q)
+        q = q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), e)
+    return None
+
+
+def plan_poses(rig, robot, q0, T_left_marker0, side, count=10, max_angle_deg=25.0,
+               min_angle_deg=8.0, max_shift=0.08, max_joint_travel=1.2, limit_margin=0.1,
+               max_view_deg=55.0, seed=0, attempts=400):
+    """
+    Return up to ``count`` joint positions around q0 that show the marker turned and moved.
+
+    ``robot`` carries the best guess of the marker's mounting (its marker frame), q0 the
+    current joints, T_left_marker0 the marker's measured pose there: together they give a
+    guess of the base, through which each candidate marker pose (turned by up to
+    ``max_angle_deg`` about its centre, moved by up to ``max_shift`` m) is turned into joint
+    positions. Kept are candidates with the marker in both images, at most ``max_view_deg``
+    from facing either camera (as predicted: a wrong guess turns the marker a few degrees
+    otherwise; corners seen at a grazing angle are measured worse), within ``limit_margin``
+    of no joint limit, no joint further than ``max_joint_travel`` from q0, and turned >=
+    ``min_angle_deg`` from every pose kept before; they are ordered by nearest joint
+    distance from q0.
+    """
+    rng = np.random.default_rng(seed)
+    R0, p0 = robot.marker_pose(q0)
+    T_base_guess = T_left_marker0 @ invert(transform(R0, p0))   # left <- base
+    base_inv = invert(T_base_guess)
+    lower, upper = robot.lower + limit_margin, robot.upper - limit_margin
+    kept, rotations = [], [T_left_marker0[:3, :3]]
+    for _ in range(attempts):
+        if len(kept) >= count:
+            break
+        w = rng.uniform(-1.0, 1.0, 3)
+        w *= np.radians(rng.uniform(min_angle_deg, max_angle_deg)) / np.linalg.norm(w)
+        T = transform(T_left_marker0[:3, :3] @ exp_so3(w),
+                      T_left_marker0[:3, 3] + rng.uniform(-max_shift, max_shift, 3))
+        if marker_view(rig, T, side, 0.08 * rig.left.width, max_view_deg):
+            continue
+        if min(np.degrees(rotation_angle(T[:3, :3] @ R.T)) for R in rotations) < min_angle_deg:
+            continue
+        q = inverse_kinematics(robot, q0, base_inv @ T)
+        if q is None or np.any(q < lower) or np.any(q > upper) or \
+                np.abs(q - q0).max() > max_joint_travel or \
+                np.linalg.cond(robot.jacobian(q)) > 200.0:
+            continue
+        kept.append(q)
+        rotations.append(T[:3, :3])
+    ordered, current = [], np.asarray(q0, float)
+    while kept:
+        k = int(np.argmin([np.abs(q - current).max() for q in kept]))
+        current = kept.pop(k)
+        ordered.append(current)
+    return ordered

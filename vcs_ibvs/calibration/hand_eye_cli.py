@@ -1,0 +1,264 @@
+"""
+``vcs_ibvs_calibrate hand-eye``: the robot base in the left camera and the marker on tool0.
+
+Reads a bag of ``/joint_states`` and the stereo images (``<ns>/{left,right}/image_raw`` or
+``.../image_raw/compressed``; without images, ``/vcs/features/end_effector``) recorded while
+the arm stood still at each of N poses (``vcs_ibvs_calibrate poses`` records one). The still
+spans come from the joint states; the images stamped inside a span (less ``--still-margin``
+at both ends) are tracked and their corners averaged per camera. The math is
+:mod:`vcs_ibvs.calibration.hand_eye`. Writes a cell calibration file (``rig``,
+``robot_base_in_left`` with its ``frame``, ``end_effector``), read by ``load_scene(path,
+require_simulation=False)`` and by ``visual_servo_controller``'s ``scene_config``, and with
+``--report`` the figures as JSON. A refusal writes nothing.
+"""
+
+import json
+import os
+import sys
+import tempfile
+import time
+
+import numpy as np
+from vcs_ibvs.calibration import hand_eye as he
+from vcs_ibvs.core.rig import StereoRig
+from vcs_ibvs.robot.scene import BASE_FRAMES
+from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
+from vcs_ibvs.vision.render import DICTIONARIES
+
+ROLE = 'end_effector'
+
+
+def configure(parser):
+    """Add the subcommand's arguments."""
+    parser.add_argument('--bag', required=True, help='bag of joint states and stereo images')
+    parser.add_argument('--rig', required=True, help='rig file (both cameras, R_lr, t_lr)')
+    parser.add_argument('--marker-id', type=int, required=True, help="the tool marker's id")
+    parser.add_argument('--marker-size', type=float, required=True, metavar='S',
+                        help="the tool marker's side (outer black border, m)")
+    parser.add_argument('--out', required=True, help='cell calibration file to write (YAML)')
+    parser.add_argument('--report', help='figures as JSON to this file')
+    parser.add_argument('--frame', choices=BASE_FRAMES, default='base_link',
+                        help="robot base frame of the written pose: the URDF's base_link "
+                             "(default) or the UR controller's base (Rz(pi) from base_link)")
+    parser.add_argument('--dictionary', default='DICT_4X4_50', choices=sorted(DICTIONARIES),
+                        metavar='DICT', help='ArUco dictionary (default %(default)s)')
+    parser.add_argument('--stereo-namespace', default='/stereo', metavar='NS',
+                        help='prefix of the left/ and right/ image topics')
+    parser.add_argument('--features-topic', default=f'/vcs/features/{ROLE}',
+                        help='stereo_tracker features, used when the bag has no images')
+    parser.add_argument('--tf-prefix', default='', help='prefix of the joint names')
+    parser.add_argument('--still-tolerance', type=float, default=2e-4, metavar='RAD',
+                        help='a still span keeps every joint within this range')
+    parser.add_argument('--min-still', type=float, default=0.5, metavar='S',
+                        help='shortest still span that is a pose (s)')
+    parser.add_argument('--still-margin', type=float, default=0.05, metavar='S',
+                        help='images this close to a still span end are not used (s)')
+    parser.add_argument('--min-poses', type=int, default=he.MIN_POSES,
+                        help='fewest usable poses (default %(default)s)')
+    parser.add_argument('--outlier-factor', type=float, default=he.OUTLIER_FACTOR,
+                        help='a pose whose RMS reprojection exceeds this times the median '
+                             '(and %g px) is dropped' % he.OUTLIER_FLOOR_PX)
+
+
+def run(opts):
+    """Calibrate and write the files; return 0, or 1 with a message on stderr."""
+    try:
+        for name in ('marker_size', 'still_tolerance', 'min_still', 'outlier_factor'):
+            if not getattr(opts, name) > 0:
+                raise ValueError(f'--{name.replace("_", "-")} must be positive, got '
+                                 f'{getattr(opts, name)}')
+        if not os.path.isdir(os.path.dirname(os.path.abspath(opts.out))):
+            raise ValueError(f'--out {opts.out}: its folder does not exist')
+        rig = StereoRig.from_yaml(opts.rig)
+        observations = read_bag(opts.bag, rig, opts)
+        result = he.calibrate(rig, observations, opts.marker_size, min_poses=opts.min_poses,
+                              outlier_factor=opts.outlier_factor)
+    except (ValueError, OSError) as exc:   # OSError: a bag that is not there
+        print(f'vcs_ibvs_calibrate hand-eye: {exc}; nothing written', file=sys.stderr)
+        return 1
+    print(summary(result))
+    report = result.report()
+    report.update(bag=os.path.abspath(opts.bag), rig=os.path.abspath(opts.rig),
+                  marker_id=opts.marker_id, marker_size=opts.marker_size)
+    _write(opts.out, scene_text(result, opts))
+    if opts.report:
+        _write(opts.report, json.dumps(report, indent=1) + '\n')
+    print(f'wrote {opts.out}' + (f' and {opts.report}' if opts.report else ''))
+    return 0
+
+
+def read_bag(path, rig, opts):
+    """Return the :class:`PoseObservation` of every still span of a bag; ValueError if none."""
+    from vcs_ibvs.io import ros
+    from vcs_ibvs.io.bag import BagReader
+    reader = BagReader(path)
+    topics = reader.topics()
+    names = [opts.tf_prefix + n for n in JOINT_NAMES]
+    times, q, dq = [], [], []
+    for _, _, msg in reader.read_messages('/joint_states'):
+        positions, velocities = ros.joint_state_arrays(msg, names, velocities=False)
+        times.append(ros.to_ns(msg.header.stamp) * 1e-9)
+        q.append(positions)
+        if dq is not None and len(msg.velocity) == len(msg.name):
+            dq.append(ros.joint_state_arrays(msg, names)[1])
+        else:
+            dq = None
+    if not times:
+        raise ValueError(f'bag {path} has no /joint_states messages (it has '
+                         f'{sorted(topics) or "no topics"}): record the joint states with the '
+                         'images, as vcs_ibvs_calibrate poses does')
+    spans = he.still_intervals(times, q, opts.still_tolerance, opts.min_still, velocities=dq)
+    if not spans:
+        raise ValueError(f'bag {path}: the arm never stood still for {opts.min_still:g} s '
+                         f'(joints within {opts.still_tolerance:g} rad)')
+    origin = min(times)
+    views = _image_views(reader, topics, rig, spans, opts)
+    if views is None:
+        views = _feature_views(reader, topics, spans, opts)
+    if views is None:
+        ns = opts.stereo_namespace.rstrip('/')
+        raise ValueError(f'bag {path} has neither stereo images ({ns}/left/image_raw[/compressed]'
+                         f', {ns}/right/...) nor {opts.features_topic}')
+    times, q = np.array(times), np.array(q)
+    observations = []
+    for k, ((start, end, q_mean), (left, right, reason, seen)) in enumerate(zip(spans, views)):
+        # the joints while the images were taken: a span may begin in the move's slow tail
+        near = (times >= seen[0] - 0.05) & (times <= seen[1] + 0.05) if seen else []
+        if np.any(near):
+            q_mean = q[near].mean(axis=0)
+        label = f'pose {k} (t {start - origin:.1f}-{end - origin:.1f} s)'
+        observations.append(he.PoseObservation(q_mean, left, right, label, reason))
+    return observations
+
+
+def _span_of(stamp, spans, margin):
+    for k, (start, end, _) in enumerate(spans):
+        if start + margin <= stamp <= end - margin:
+            return k
+    return None
+
+
+def _image_views(reader, topics, rig, spans, opts):
+    """
+    Return [(left corners, right corners, reason, (first, last) stamp s)] per span, or None.
+
+    None: the bag has no stereo image topics.
+    """
+    from vcs_ibvs.io import ros
+    from vcs_ibvs.vision.markers import MarkerDetector
+    ns = opts.stereo_namespace.rstrip('/')
+    for suffix, decode in (('image_raw', ros.image_to_array),
+                           ('image_raw/compressed', ros.compressed_to_array)):
+        sides = {s: f'{ns}/{s}/{suffix}' for s in ('left', 'right')}
+        if all(t in topics for t in sides.values()):
+            break
+    else:
+        return None
+    images = [{'left': [], 'right': []} for _ in spans]
+    for topic, _, msg in reader.read_messages(list(sides.values())):
+        k = _span_of(ros.to_ns(msg.header.stamp) * 1e-9, spans, opts.still_margin)
+        if k is not None:
+            images[k]['left' if topic == sides['left'] else 'right'].append(msg)
+    detector = MarkerDetector({ROLE: opts.marker_id}, opts.dictionary)
+    views = []
+    for pair_lists in images:
+        pairs = list(zip(*(sorted(pair_lists[s], key=lambda m: ros.to_ns(m.header.stamp))
+                           for s in ('left', 'right'))))
+        if not pairs:
+            views.append((None, None, 'no stereo image pair while still', None))
+            continue
+        seen = {'left': [], 'right': []}
+        for msg_l, msg_r in pairs:
+            found = he.stereo_corners(detector, decode(msg_l), decode(msg_r), rig, ROLE)
+            for side, detection in zip(('left', 'right'), found):
+                if detection is not None:
+                    seen[side].append(detection.corners)
+        stamps = [ros.to_ns(m.header.stamp) * 1e-9 for pair in pairs for m in pair]
+        views.append(tuple(np.mean(seen[s], axis=0) if seen[s] else None
+                           for s in ('left', 'right')) + ('', (min(stamps), max(stamps))))
+    return views
+
+
+def _feature_views(reader, topics, spans, opts):
+    """Return [(left, right, reason, (first, last) stamp s)] per span from features, or None."""
+    from vcs_ibvs.io import ros
+    if opts.features_topic not in topics:
+        return None
+    found = [[] for _ in spans]
+    for _, _, msg in reader.read_messages(opts.features_topic):
+        stamp = ros.to_ns(msg.header.stamp) * 1e-9
+        k = _span_of(stamp, spans, opts.still_margin)
+        if k is not None:
+            found[k].append((stamp, *ros.features_from_msg(msg)))
+    return [(np.mean([f[1] for f in fs], axis=0), np.mean([f[2] for f in fs], axis=0), '',
+             (fs[0][0], fs[-1][0]))
+            if fs else (None, None, f'no {opts.features_topic} while still (the tracker saw '
+                        'the marker in both cameras in no frame)', None)
+            for fs in found]
+
+
+def summary(result):
+    """Return the per-pose table and the totals as text."""
+    lines = [f'{"pose":28s} {"used":5s} {"px":>7s} {"mm":>7s} {"deg":>7s}  note']
+    for p in result.poses:
+        lines.append(f'{p.label:28s} {"yes" if p.used else "no":5s} {p.rms_px:7.3f} '
+                     f'{p.position_mm:7.3f} {p.rotation_deg:7.3f}  {p.reason}')
+    s = result.sigma
+    lines.append(f'{result.used} of {len(result.poses)} poses used; reprojection RMS '
+                 f'{result.rms_px:.3f} px (closed form {result.initial["rms_px"]:.3f} px); '
+                 f'marker pose residual RMS {result.position_mm_rms:.3f} mm, '
+                 f'{result.rotation_deg_rms:.3f} deg')
+    lines.append(f'expected error (1 sigma): robot base {s["base_mm"]:.3f} mm, '
+                 f'{s["base_deg"]:.4f} deg; marker on tool0 {s["marker_mm"]:.3f} mm, '
+                 f'{s["marker_deg"]:.4f} deg')
+    return '\n'.join(lines)
+
+
+def _numbers(values):
+    return '[' + ', '.join(f'{float(v):.12g}' for v in values) + ']'
+
+
+def _matrix(R):
+    return '[' + ', '.join(_numbers(row) for row in R) + ']'
+
+
+def scene_text(result, opts):
+    """Return the cell calibration file's text (YAML with the figures as comments)."""
+    T_lb, T_tm = result.base_in_left, result.marker_in_tool0
+    R_base = T_lb[:3, :3] @ BASE_IN_BASE_LINK if opts.frame == 'base' else T_lb[:3, :3]
+    rig = os.path.relpath(os.path.abspath(opts.rig), os.path.dirname(os.path.abspath(opts.out)))
+    s = result.sigma
+    return f"""# Cell calibration: vcs_ibvs_calibrate hand-eye, {time.strftime('%Y-%m-%d %H:%M')}
+# bag {os.path.abspath(opts.bag)}
+# {result.used} of {len(result.poses)} poses used; reprojection RMS {result.rms_px:.3f} px
+# marker pose residual RMS {result.position_mm_rms:.3f} mm, {result.rotation_deg_rms:.3f} deg
+# expected error (1 sigma): robot base {s['base_mm']:.3f} mm, {s['base_deg']:.4f} deg;
+# marker on tool0 {s['marker_mm']:.3f} mm, {s['marker_deg']:.4f} deg
+# For visual_servo_controller's scene_config; a simulation also needs target,
+# initial_positions and desired_offset_px (see config/sim_scene.yaml).
+rig: {rig}
+robot_base_in_left:               # p_left = R p_base + t (m)
+  frame: {opts.frame}
+  R: {_matrix(R_base)}
+  t: {_numbers(T_lb[:3, 3])}
+end_effector:
+  marker_id: {opts.marker_id}
+  side: {opts.marker_size:.12g}
+  in_tool0:
+    R: {_matrix(T_tm[:3, :3])}
+    t: {_numbers(T_tm[:3, 3])}
+"""
+
+
+def _write(path, text):
+    """Write ``text`` to ``path`` atomically (a temporary file in its folder, then renamed)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix='.' + os.path.basename(path))
+    try:
+        with os.fdopen(fd, 'w', encoding='utf-8') as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,178 @@
+"""
+Hand-eye calibration of random simulated cells: ``poses`` on sim_arm, then ``hand-eye``.
+
+Each cell is the shipped one with the robot base moved (up to ``--base-shift`` m per axis,
+turned up to ``--base-turn`` deg about the vertical and tilted about 2 deg) and another marker
+mounting on tool0 (up to 3 cm across the flange, 0-6 cm out, turned up to 15 deg per axis),
+the target moved out of view; the marker must be well inside both images at the start. For
+each cell, ``sim_arm``, ``stereo_camera_sim`` and the ``poses`` collector run in one process
+in real time and record a bag; ``hand-eye`` calibrates from it, with the shipped scene's
+mounting as the collector's guess (not the cell's). Prints per cell the errors of the
+calibrated base and marker against the cell's truth and the stated 1-sigma.
+
+Usage: ``python -m vcs_ibvs.experiments.hand_eye_cells [--cells 5] [--seed 1] [--count 10]
+[--out DIR]``.
+"""
+
+import argparse
+import os
+import tempfile
+import time
+
+import numpy as np
+from vcs_ibvs.calibration import hand_eye as he
+from vcs_ibvs.calibration.poses import PoseCollector, PosesConfig
+from vcs_ibvs.core.rig import StereoRig
+from vcs_ibvs.core.rotations import exp_so3
+from vcs_ibvs.robot.scene import load_scene
+from vcs_ibvs.robot.ur5 import UR5Model
+import yaml
+
+FAST = {'max_velocity': 0.6, 'max_acceleration': 1.5}   # faster than on a real cell
+
+
+def random_cell(rng, base_shift=0.05, base_turn=15.0, scene=None):
+    """Return the YAML mapping of a random cell derived from the shipped scene."""
+    scene = scene or load_scene()
+    rig = StereoRig.from_yaml(scene.rig_file)
+    up = scene.base_R[:, 2]   # base_link z in the left frame
+    for _ in range(1000):
+        turn = exp_so3(up * np.radians(rng.uniform(-base_turn, base_turn))
+                       + rng.normal(0.0, np.radians(2.0), 3))
+        R_b = turn @ scene.base_R
+        t_b = scene.base_t + rng.uniform(-base_shift, base_shift, 3)
+        R_m = exp_so3(np.radians(rng.uniform(-15.0, 15.0, 3)))
+        t_m = np.array([*rng.uniform(-0.03, 0.03, 2), rng.uniform(0.0, 0.06)])
+        T_m = he.transform(R_m, t_m)
+        R, p = UR5Model(T_m).marker_pose(scene.initial_positions)
+        T = he.transform(R_b, t_b) @ he.transform(R, p)
+        if not he.marker_view(rig, T, scene.end_effector_side, margin_px=40.0,
+                              max_view_deg=58.0):
+            break
+    else:
+        raise ValueError('no random cell with the marker in view at the start in 1000 draws')
+    return {
+        'rig': scene.rig_file,
+        'robot_base_in_left': {'frame': 'base_link', 'R': R_b.tolist(), 't': t_b.tolist()},
+        'end_effector': {'marker_id': scene.end_effector_id, 'side': scene.end_effector_side,
+                         'in_tool0': {'R': R_m.tolist(), 't': t_m.tolist()}},
+        # out of both views: calibration needs only the tool marker
+        'target': {'marker_id': scene.target_id, 'side': scene.target_side,
+                   'R': np.eye(3).tolist(), 't': [5.0, 0.0, 1.0]},
+        'initial_positions': scene.initial_positions.tolist(),
+        'desired_offset_px': scene.desired_offset_px.tolist()}
+
+
+def write_yaml(path, data):
+    """Write a mapping as YAML."""
+    with open(path, 'w', encoding='utf-8') as f:
+        yaml.safe_dump(data, f, default_flow_style=None)
+
+
+def collect(scene_file, bag, count=10, seed=0, timeout=120.0, **overrides):
+    """
+    Run sim_arm, stereo_camera_sim and the collector until done; return the collector.
+
+    On simulated time, in lockstep (``sim_bringup.Lockstep``): right however slow the machine.
+    ``timeout`` is in simulated seconds.
+    """
+    import rclpy
+    from rclpy.parameter import Parameter
+    from vcs_ibvs.nodes.sim_arm import SimArmNode
+    from vcs_ibvs.nodes.sim_bringup import Lockstep
+    from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
+    scene = load_scene(scene_file)
+    config = PosesConfig(bag=bag, rig=scene.rig_file, marker_id=scene.end_effector_id,
+                         marker_size=scene.end_effector_side, count=count, seed=seed,
+                         **{**FAST, **overrides})
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    quiet = {'context': context, 'start_parameter_services': False}
+    nodes = [SimArmNode(**quiet, parameter_overrides=[
+                 Parameter('initial_positions', value=scene.initial_positions.tolist()),
+                 Parameter('publish_rate', value=100.0)]),
+             StereoCameraSimNode(**quiet, parameter_overrides=[
+                 Parameter('scene_config', value=scene_file), Parameter('rate', value=10.0),
+                 Parameter('supersample', value=2)]),
+             PoseCollector(config, **quiet)]
+    collector = nodes[-1]
+    loop = Lockstep(nodes, context)
+    try:
+        while not collector.finished and loop.elapsed < timeout:
+            loop.step()
+        collector.elapsed = loop.elapsed
+    finally:
+        collector.close()
+        for node in nodes:
+            loop.executor.remove_node(node)
+            node.destroy_node()
+        loop.executor.shutdown()
+        rclpy.shutdown(context=context)
+    return collector
+
+
+def calibrate_bag(bag, scene):
+    """Return the :class:`HandEyeResult` of a bag, as ``hand-eye`` computes it."""
+    from vcs_ibvs.calibration import hand_eye_cli
+    parser = argparse.ArgumentParser()
+    hand_eye_cli.configure(parser)
+    opts = parser.parse_args(['--bag', bag, '--rig', scene.rig_file, '--marker-id',
+                              str(scene.end_effector_id), '--marker-size',
+                              str(scene.end_effector_side), '--out', 'unused.yaml'])
+    rig = StereoRig.from_yaml(scene.rig_file)
+    return he.calibrate(rig, hand_eye_cli.read_bag(bag, rig, opts), scene.end_effector_side)
+
+
+def errors(result, scene):
+    """Return {base_mm, base_deg, marker_mm, marker_deg}: the calibration against the truth."""
+    out = {}
+    for name, T, truth in (('base', result.base_in_left, he.transform(scene.base_R,
+                                                                      scene.base_t)),
+                           ('marker', result.marker_in_tool0, scene.marker_in_tool0)):
+        mm, rad = he.pose_error(T, truth)
+        out[f'{name}_mm'], out[f'{name}_deg'] = mm * 1e3, float(np.degrees(rad))
+    return out
+
+
+def run_cell(rng, folder, k, count=10, seed=0):
+    """Make, collect and calibrate cell ``k``; return (scene, collector, result, errors)."""
+    scene_file = os.path.join(folder, f'cell{k}.yaml')
+    write_yaml(scene_file, random_cell(rng))
+    scene = load_scene(scene_file)
+    bag = os.path.join(folder, f'cell{k}_bag')
+    collector = collect(scene_file, bag, count=count, seed=seed)
+    if collector.fault:
+        raise RuntimeError(f'cell {k}: collection stopped: {collector.fault}')
+    result = calibrate_bag(bag, scene)
+    return scene, collector, result, errors(result, scene)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--cells', type=int, default=5)
+    parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--count', type=int, default=10, help='poses besides the start')
+    parser.add_argument('--out', help='keep the scenes and bags here (default: a temp dir)')
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = args.out or tmp
+        os.makedirs(folder, exist_ok=True)
+        print(f'{"cell":>4s} {"poses":>5s} {"px":>6s} {"base mm":>8s} {"deg":>7s} '
+              f'{"(1 sigma)":>17s} {"marker mm":>9s} {"deg":>7s} {"(1 sigma)":>17s} '
+              f'{"wall s":>6s}')
+        worst = dict.fromkeys(('base_mm', 'base_deg', 'marker_mm', 'marker_deg'), 0.0)
+        for k in range(args.cells):
+            wall = time.monotonic()
+            _, _, result, err = run_cell(rng, folder, k, args.count, seed=k)
+            s = result.sigma
+            print(f'{k:4d} {result.used:5d} {result.rms_px:6.3f} {err["base_mm"]:8.3f} '
+                  f'{err["base_deg"]:7.4f} ({s["base_mm"]:6.3f}, {s["base_deg"]:6.4f}) '
+                  f'{err["marker_mm"]:9.3f} {err["marker_deg"]:7.4f} ({s["marker_mm"]:6.3f}, '
+                  f'{s["marker_deg"]:6.4f}) {time.monotonic() - wall:6.1f}', flush=True)
+            worst = {key: max(v, err[key]) for key, v in worst.items()}
+        print('worst: ' + ', '.join(f'{k} {v:.4f}' for k, v in worst.items()))
+
+
+if __name__ == '__main__':
+    main()
