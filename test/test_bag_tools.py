@@ -298,3 +298,49 @@ def test_wait_options_are_checked(camera_bag, capsys):
         assert one_line_error(capsys) == f'bag_play: error: {problem}\n'
     with pytest.raises(SystemExit):
         parse([camera_bag, '--no-wait', '--wait-for', '/a'])
+
+
+class Recorded:
+    """A publisher stand-in that records when each message was published."""
+
+    def __init__(self, pub, times):
+        self.pub, self.times = pub, times
+
+    def publish(self, data):
+        self.times.append(time.monotonic())
+        self.pub.publish(data)
+
+    def __getattr__(self, name):
+        return getattr(self.pub, name)
+
+
+@pytest.mark.parametrize('catch_up', [False, True], ids=['paced', 'catch_up'])
+def test_a_player_behind_plays_later_instead_of_in_a_burst(bag, catch_up):
+    h = Harness(lambda ctx, _: BagPlayer(bag, context=ctx, catch_up=catch_up))
+    h.listen(PoseStamped, '/poses')
+    player, times = h.nodes[0], []
+    player.pubs['/poses'] = Recorded(player.pubs['/poses'], times)
+
+    def stall():  # a stalled process: nothing runs for 0.2 s after the second message
+        if len(times) >= 2:
+            timer.cancel()
+            time.sleep(0.2)
+    timer = h.probe.create_timer(0.01, stall)
+    try:
+        assert h.spin_until(lambda: player.done, 10.0)
+    finally:
+        h.close()
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert len(times) == 10
+    if catch_up:  # rosbag2's way: the messages due meanwhile go at once
+        assert min(gaps) < 0.005 and player.shifted_s == 0.0
+    else:  # every gap at least the recorded 50 ms less the 20 ms a message may be late
+        assert min(gaps) >= 0.05 - 0.02 - 1e-3, gaps
+        assert player.shifted_s >= 0.1
+
+
+def test_play_stays_a_second_after_its_last_message(bag, capfd):
+    started = time.monotonic()
+    assert main([bag, '--no-wait']) == 0
+    assert time.monotonic() - started >= 0.45 + 1.0  # the bag, then LINGER_S
+    assert 'played 10 messages' in capfd.readouterr().err

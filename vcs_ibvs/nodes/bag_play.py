@@ -2,17 +2,19 @@
 Console script ``bag_play``: replay a rosbag2 MCAP bag with its recorded timing.
 
 ``bag_play BAG [--rate R] [--loop] [--start-offset S] [--remap FROM:=TO ...] [--topics T ...]
-[--wait-for T ... | --no-wait] [--wait-timeout S] [--ros-args ...]``. Messages are published as
-recorded (serialized CDR, no decoding), each at its log time divided by the rate, relative to
-the first one played; ``--loop`` starts over (stamps then go backwards, which the tracker's
-pairing treats as a restart). A topic whose message type is not installed is skipped with a
-warning, as rosbag2 does; a bag that was not closed plays what is intact, with a warning of
-what was recovered.
+[--wait-for T ... | --no-wait] [--wait-timeout S] [--catch-up] [--ros-args ...]``. Messages are
+published as recorded (serialized CDR, no decoding), each at its log time divided by the rate,
+relative to the first one played; ``--loop`` starts over (stamps then go backwards, which the
+tracker's pairing treats as a restart). A topic whose message type is not installed is skipped
+with a warning, as rosbag2 does; a bag that was not closed plays what is intact, with a warning
+of what was recovered.
 
-Before the first message it waits until each of its camera topics (Image, CompressedImage,
-CameraInfo; ``--wait-for`` names others) has a matching subscription, then SETTLE_S more;
-after ``--wait-timeout`` seconds without one it plays nothing and exits 1, naming the topics
-nobody subscribes to. ``--no-wait`` plays at once.
+Every frame reaches the nodes: before the first message it waits until each of its camera
+topics (Image, CompressedImage, CameraInfo; ``--wait-for`` names others) has a matching
+subscription, then SETTLE_S more; after ``--wait-timeout`` seconds without one it plays
+nothing and exits 1, naming the topics nobody subscribes to (``--no-wait`` plays at once). A
+player that falls behind (a loaded machine) plays the rest later instead of in a burst
+(``--catch-up``: at once, as rosbag2), and it exits LINGER_S after the last message.
 """
 
 import math
@@ -36,6 +38,12 @@ WAIT_TIMEOUT = 30.0
 #: before that subscriber has matched the publisher, and best-effort messages sent in between
 #: are lost (30-80 ms measured with Fast DDS on this machine)
 SETTLE_S = 0.5
+#: a message this late (s) moves the rest of the bag later instead (unless --catch-up)
+MAX_LATE_S = 0.02
+#: seconds the publishers stay after the last message: a subscriber that has not read the
+#: last messages yet when their publisher's process ends loses them (seen with a loaded
+#: tracker: the last pair of a bag missing)
+LINGER_S = 1.0
 
 
 def timing_problem(rate, start_offset):
@@ -51,7 +59,7 @@ class BagPlayer(Node):
     """Publish a bag's messages at their recorded pace from a timer."""
 
     def __init__(self, path, rate=1.0, loop=False, start_offset=0.0, remap=None, topics=None,
-                 wait_for=None, wait_timeout=WAIT_TIMEOUT, **kwargs):
+                 wait_for=None, wait_timeout=WAIT_TIMEOUT, catch_up=False, **kwargs):
         problem = timing_problem(rate, start_offset)
         if problem:
             raise ValueError(problem)
@@ -89,6 +97,8 @@ class BagPlayer(Node):
                              f'({", ".join(self.reader.topics())})')
         self.played = 0
         self.done = False
+        self.catch_up = bool(catch_up)
+        self.shifted_s = 0.0  # how much later than recorded the bag played, in all
         self.error = ''  # why nothing was played (no subscriber in time), else ''
         self.waiting = self._wait_topics(wait_for)
         self.wait_timeout = float(wait_timeout)
@@ -161,6 +171,7 @@ class BagPlayer(Node):
                           if m[2] >= self.start_ns)
         self._next = next(self._messages, None)
         self._wall0 = time.monotonic()
+        self._last_ns = None
 
     def _tick(self):
         if self.waiting and not self._wait():
@@ -168,9 +179,17 @@ class BagPlayer(Node):
         now = time.monotonic() - self._wall0
         while self._next is not None:
             topic, _, log_ns, data = self._next
-            if (log_ns - self.start_ns) / 1e9 / self.rate > now:
+            due = (log_ns - self.start_ns) / 1e9 / self.rate
+            if due > now:
                 return
+            if now - due > MAX_LATE_S and log_ns != self._last_ns and not self.catch_up:
+                # behind (a loaded machine): the rest of the bag moves later rather than
+                # coming in a burst, which a tracker that takes the newest pair would skip
+                self._wall0 += now - due
+                self.shifted_s += now - due
+                now = due
             self.pubs[topic].publish(bytes(data))
+            self._last_ns = log_ns
             self.played += 1
             self._next = next(self._messages, None)
         if self.loop:
@@ -198,6 +217,9 @@ def parse(argv):
                            'the Image, CompressedImage and CameraInfo topics)')
     wait.add_argument('--no-wait', action='store_true',
                       help='play at once, without waiting for subscribers')
+    parser.add_argument('--catch-up', action='store_true',
+                        help='when behind, publish the late messages at once, as rosbag2 does '
+                             '(default: the rest of the bag plays later, without a burst)')
     parser.add_argument('--wait-timeout', type=float, default=WAIT_TIMEOUT, metavar='S',
                         help='give up (exit 1, nothing played) when a topic waited for has '
                              'no subscriber after S seconds (default %(default)g; inf: wait '
@@ -227,13 +249,18 @@ def main(argv=None):
     node = None
     try:
         node = BagPlayer(opts.bag, opts.rate, opts.loop, opts.start_offset, opts.remap,
-                         opts.topics, opts.wait_for, opts.wait_timeout)
+                         opts.topics, opts.wait_for, opts.wait_timeout, opts.catch_up)
         while rclpy.ok() and not node.done:
             rclpy.spin_once(node, timeout_sec=0.05)
         if node.error:
             print(f'bag_play: {node.error}', file=sys.stderr)
             return 1
-        node.get_logger().info(f'played {node.played} messages')
+        linger = time.monotonic() + LINGER_S
+        while rclpy.ok() and time.monotonic() < linger:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        late = f', {node.shifted_s:.3f} s later than recorded (a loaded machine)' \
+            if node.shifted_s else ''
+        node.get_logger().info(f'played {node.played} messages{late}')
         return 0
     except (ValueError, FileNotFoundError) as exc:
         print(f'bag_play: {exc}', file=sys.stderr)
