@@ -194,3 +194,14 @@ def test_the_real_nodes_statuses_carry_the_figures_the_screen_shows():
         missing = [w for w in SHOWN[status.name] if w not in CONDITIONAL and
                    not any(fnmatch(k, w) for k in keys)]
         assert not missing, (status.name, missing, keys)
+
+
+def test_echo_receives_a_latched_message_published_before_it_started(harness):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    harness.publisher(String, '/latched/text', latched).publish(String(data='rig: verged'))
+    code, out, err = run_script(harness, ['--echo', '/latched/text', '--once'], lambda: None)
+    assert code == 0, err
+    assert yaml.safe_load(out.split('---')[0]) == {'data': 'rig: verged'}

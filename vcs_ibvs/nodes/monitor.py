@@ -146,7 +146,7 @@ class Monitor(Node):
                 lines += _wrap(self._figures(history, i, status), width)
         if silent:
             lines += _wrap(['not heard: ' + ', '.join(silent)], width, '')
-        lines += ['', f"{'TOPIC':<44}{'RATE (Hz)':>10}{'LAST':>10}"]
+        lines += ['', f"{'TOPIC':<44}{'WALL Hz':>10}{'LAST':>10}"]
         counts = self.rates.recent(now)
         for topic in sorted(self.since):
             span = min(RATE_WINDOW_S, now - self.since[topic])
