@@ -39,6 +39,61 @@ def origin_choice(text):
     return xyz
 
 
+def composite_model(rig_file, origin='config', virtual_rotation_deg=math.nan):
+    """
+    Return the :class:`VirtualCompositeCamera` of the node's parameters.
+
+    ``origin`` as the parameter ``origin`` (see :func:`origin_choice`), ``virtual_rotation_deg``
+    NaN for the rig file's. ValueError names a bad value.
+    """
+    return VirtualCompositeCamera.from_yaml(
+        rig_file, origin=origin_choice(origin),
+        virtual_rotation_deg=None if math.isnan(virtual_rotation_deg) else virtual_rotation_deg)
+
+
+class Composite:
+    """
+    What ``virtual_composite`` computes, without the transport: ``bag_process`` runs it too.
+
+    Feature messages in, (PoseStamped, Float64MultiArray) out, stamped as the features; with
+    ``use_info`` a camera_info replaces the rig file's K and distortion of its camera.
+    """
+
+    def __init__(self, model, mode='exact', frame_id='vcs_visual_space', use_info=False):
+        self.model, self.mode, self.frame_id = model, mode, frame_id
+        self.use_info = bool(use_info)
+        self.infos = {}  # side -> key of the camera_info in use
+
+    def camera_info(self, side, msg):
+        """Use a camera_info's K and distortion for ``side``; ValueError if it is refused."""
+        key = ros.camera_info_key(msg)  # all of it: any change is rebuilt, or refused
+        if self.infos.get(side) == key:
+            return
+        cam = PinholeCamera.from_camera_info(msg)
+        rig = self.model.rig
+        left, right = (cam, rig.right) if side == 'left' else (rig.left, cam)
+        self.model = VirtualCompositeCamera(
+            StereoRig(left, right, rig.R_lr, rig.t_lr, rig.workspace_center, rig.name),
+            self.model.origin_in_left, self.model.virtual_rotation_deg)
+        self.infos[side] = key
+
+    def intrinsics_differ(self, side, msg):
+        """Return whether a camera_info's K differs from the model's (None if malformed)."""
+        if len(msg.k) != 9:
+            return None
+        cam = self.model.rig.left if side == 'left' else self.model.rig.right
+        K = np.asarray(msg.k, float).reshape(3, 3)
+        return bool(np.abs(K - cam.K).max() > 1e-6 * max(1.0, np.abs(cam.K).max()))
+
+    def messages(self, features):
+        """Return (visual pose, Jacobian) messages of a feature message; ValueError if refused."""
+        left, right = ros.features_from_msg(features)
+        pose = self.model.visual_pose(left, right)
+        J = self.model.jacobian(pose, self.mode)
+        return (ros.pose_msg(ros.to_ns(features.header.stamp), self.frame_id, pose.position,
+                             pose.rotation), ros.matrix_msg(J))
+
+
 class VirtualCompositeNode(Node):
     """Turn stereo corner features into visual poses and Jacobians."""
 
@@ -65,10 +120,8 @@ class VirtualCompositeNode(Node):
                      check=topic_prefix)
         period = declare(self, 'diagnostics_period', 1.0, 'status period in s', True, low=0.05,
                          high=60.0)
-        self.model = VirtualCompositeCamera.from_yaml(
-            rig_file, origin=origin_choice(origin),
-            virtual_rotation_deg=None if math.isnan(angle) else angle)
-        self.infos = {}
+        self.composite = Composite(composite_model(rig_file, origin, angle), self.mode,
+                                   self.frame_id, self.use_info)
         self.poses = 0
         # refused features and refused camera_infos apart; the level follows the last 10
         # status periods, so it returns to OK after a fault
@@ -92,51 +145,45 @@ class VirtualCompositeNode(Node):
                                      qos_profile_sensor_data)
         self.create_timer(period, self._publish_status)
 
+    @property
+    def model(self):
+        """Return the current :class:`VirtualCompositeCamera`."""
+        return self.composite.model
+
+    @property
+    def infos(self):
+        """Return {side: key of the camera_info in use} (with intrinsics_from_camera_info)."""
+        return self.composite.infos
+
     def _on_info(self, side, msg):
         if not self.use_info:
             self._check_intrinsics(side, msg)
             return
-        key = ros.camera_info_key(msg)  # all of it: any change is rebuilt, or refused
-        if self.infos.get(side) == key:
-            return
         try:
-            cam = PinholeCamera.from_camera_info(msg)
-            rig = self.model.rig
-            left, right = (cam, rig.right) if side == 'left' else (rig.left, cam)
-            model = VirtualCompositeCamera(
-                StereoRig(left, right, rig.R_lr, rig.t_lr, rig.workspace_center, rig.name),
-                self.model.origin_in_left, self.model.virtual_rotation_deg)
+            self.composite.camera_info(side, msg)
         except ValueError as exc:
             self._refuse('refused/camera_info', f'{side} camera_info: {exc}')
-            return
-        self.infos[side] = key
-        self.model = model
 
     def _check_intrinsics(self, side, msg):
-        if len(msg.k) != 9:
+        differs = self.composite.intrinsics_differ(side, msg)
+        if differs is None:
             return  # malformed: nothing to compare (the tracker refuses such infos itself)
-        cam = self.model.rig.left if side == 'left' else self.model.rig.right
-        K = np.asarray(msg.k, float).reshape(3, 3)
-        differs = bool(np.abs(K - cam.K).max() > 1e-6 * max(1.0, np.abs(cam.K).max()))
         if differs and not self.mismatch.get(side):
+            cam = self.model.rig.left if side == 'left' else self.model.rig.right
             self.get_logger().warn(
-                f'{side} camera_info K differs from the rig file: {K.ravel().tolist()} vs '
+                f'{side} camera_info K differs from the rig file: {list(msg.k)} vs '
                 f'{cam.K.ravel().tolist()}; the visual poses use the rig file '
                 '(set intrinsics_from_camera_info to use camera_info)')
         self.mismatch[side] = differs
 
     def _on_features(self, role, msg):
         try:
-            left, right = ros.features_from_msg(msg)
-            pose = self.model.visual_pose(left, right)
-            J = self.model.jacobian(pose, self.mode)
+            pose, jacobian = self.composite.messages(msg)
         except ValueError as exc:
             self._refuse('refused/features', f'{role}: {exc}')
             return
-        stamp = ros.to_ns(msg.header.stamp)
-        self.pose_pubs[role].publish(ros.pose_msg(stamp, self.frame_id, pose.position,
-                                                  pose.rotation))
-        self.jac_pubs[role].publish(ros.matrix_msg(J))
+        self.pose_pubs[role].publish(pose)
+        self.jac_pubs[role].publish(jacobian)
         self.poses += 1
 
     def _now(self):
