@@ -14,7 +14,8 @@ import os
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Image, JointState
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.calibration.cli import main
@@ -356,7 +357,7 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, **overr
     from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
     scene = load_scene(scene_file)
     config = PosesConfig(bag=str(tmp_path / 'bag'), rig=scene.rig_file, marker_id=1,
-                         marker_size=SIDE, count=6, **{**cells.FAST, **overrides})
+                         marker_size=SIDE, **{'count': 6, **cells.FAST, **overrides})
     context = rclpy.Context()
     rclpy.init(context=context)
     kw = {'context': context, 'start_parameter_services': False}
@@ -373,6 +374,8 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, **overr
     status = listener.create_publisher(DiagnosticArray, '/sim_arm/status', 10)
     nodes = [arm, camera, collector, listener]
     loop = Lockstep(nodes, context)
+    loop.command = listener.create_publisher(Float64MultiArray,   # a hand on the arm
+                                             '/forward_velocity_controller/commands', 10)
     try:
         while not until(collector, loop) and loop.elapsed < seconds:
             loop.step()
@@ -464,3 +467,48 @@ def test_turned_marker_guess_does_not_stop_the_plan(tmp_path):
     assert len(plan) == 10
     seen = [he.marker_view(rig, marker_in_left(scene, q), SIDE, margin_px=0.0) for q in plan]
     assert seen.count('') >= 9, seen
+
+
+def test_freedrive_records_where_the_user_holds_still_and_commands_nothing(collected, tmp_path):
+    _, path, _, _, _ = collected
+    moves = iter([0.5, 1.0])   # s after a pose: the user turns wrist 3 by 0.15 rad, holds
+
+    def user(collector, loop):
+        start = getattr(user, 'start', None)
+        if start is not None and start <= loop.elapsed < start + 0.5:
+            loop.command.publish(Float64MultiArray(data=[0.0] * 5 + [0.3]))
+        elif len(collector.poses) > len(getattr(user, 'done', [])):   # a pose was recorded
+            user.done = list(collector.poses)
+            user.start = loop.elapsed + next(moves, 1e9)
+        return collector.finished
+    collector, references, _ = collector_run(tmp_path, path, user, freedrive=True, count=2,
+                                             seconds=15.0)
+    assert collector.fault is None and len(collector.poses) == 3
+    assert all(p['seen'] == 'both cameras' and p['pairs'] == 3 for p in collector.poses)
+    turns = np.diff([p['q'][5] for p in collector.poses])
+    assert np.allclose(turns, 0.15, atol=0.02)
+    assert not references   # nothing commanded in freedrive
+    assert BagReader(str(tmp_path / 'bag')).topic_counts()['/stereo/left/image_raw'] == 9
+
+
+def test_stereo_pairs_match_within_the_slop(tmp_path):
+    import rclpy
+    _, scene = random_scene(tmp_path, 14)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = PoseCollector(PosesConfig(bag=str(tmp_path / 'bag'), rig=scene.rig_file,
+                                         marker_id=1, marker_size=SIDE, sync_slop=0.004),
+                             context=context)
+        for side, stamps in (('left', [100, 200, 300]), ('right', [103, 195, 310])):
+            for ms in stamps:
+                msg = Image()
+                msg.header.stamp = ros.from_ns(ms * 1_000_000)
+                node.images[side].append(msg)
+        found = [ros.to_ns(node._match(ms * 1_000_000, 'right').header.stamp) // 1_000_000
+                 if node._match(ms * 1_000_000, 'right') else None for ms in (100, 200, 300)]
+        assert found == [103, None, None]   # 5 ms and 10 ms apart: beyond the slop
+        assert ros.to_ns(node._latest_pair()['left'].header.stamp) == 100_000_000
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)

@@ -81,6 +81,7 @@ class PosesConfig:
     tracking_limit: float = 0.05     # rad
     start_timeout: float = 10.0      # s for joint states, images and the marker at the start
     image_timeout: float = 3.0       # s for the images at a pose
+    sync_slop: float = 0.02          # s between the stamps of a stereo pair
     min_still: float = 1.0           # s, freedrive
     freedrive: bool = False
     dry_run: bool = False
@@ -114,6 +115,7 @@ def configure(parser):
             ('joint_state_timeout', float, 'stop the arm when joint states are older (s)'),
             ('tracking_limit', float, 'stop the arm when it lags its profile by more (rad)'),
             ('min_still', float, 'freedrive: still this long (s) makes a pose'),
+            ('sync_slop', float, 'largest stamp difference of a stereo pair (s)'),
             ('stereo_namespace', str, 'prefix of the left/ and right/ image topics'),
             ('image_transport', str, 'raw or compressed'),
             ('dictionary', str, 'ArUco dictionary'),
@@ -135,6 +137,8 @@ def check(config):
         if not getattr(config, name) > 0:
             raise ValueError(f'--{name.replace("_", "-")} must be positive, got '
                              f'{getattr(config, name)}')
+    if not config.sync_slop >= 0:
+        raise ValueError(f'--sync-slop must be >= 0, got {config.sync_slop}')
     if config.count < 1 or config.frames < 1 or config.marker_id < 0:
         raise ValueError('--count and --frames must be >= 1 and --marker-id >= 0')
     if config.max_velocity > 1.0 or config.max_acceleration > 4.0:
@@ -232,11 +236,12 @@ class PoseCollector(Node):
         if self.state != 'dwell' or ros.to_ns(msg.header.stamp) * 1e-9 < self.state_time:
             return
         other = 'right' if side == 'left' else 'left'
-        stamp = ros.to_ns(msg.header.stamp)
-        match = next((m for m in self.images[other] if ros.to_ns(m.header.stamp) == stamp),
-                     None)
-        if match is None or len(self.pairs) >= self.config.frames:
+        match = self._match(ros.to_ns(msg.header.stamp), other)
+        if match is None or len(self.pairs) >= self.config.frames or \
+                ros.to_ns(match.header.stamp) * 1e-9 < self.state_time:
             return
+        self.images[side].remove(msg)   # each image in one pair only
+        self.images[other].remove(match)
         now = self.get_clock().now().nanoseconds
         pair = {side: msg, other: match}
         for s in ('left', 'right'):
@@ -353,10 +358,18 @@ class PoseCollector(Node):
         return he.stereo_corners(self.detector, self.decode(pair['left']),
                                  self.decode(pair['right']), self.rig, ROLE)
 
+    def _match(self, stamp, side):
+        """Return the image of ``side`` nearest ``stamp`` (ns) within the sync slop, or None."""
+        best = min(self.images[side], key=lambda m: abs(ros.to_ns(m.header.stamp) - stamp),
+                   default=None)
+        if best is None or abs(ros.to_ns(best.header.stamp) - stamp) > \
+                self.config.sync_slop * 1e9:
+            return None
+        return best
+
     def _latest_pair(self):
-        stamps = {ros.to_ns(m.header.stamp): m for m in self.images['right']}
         for msg in reversed(self.images['left']):
-            match = stamps.get(ros.to_ns(msg.header.stamp))
+            match = self._match(ros.to_ns(msg.header.stamp), 'right')
             if match is not None:
                 return {'left': msg, 'right': match}
         return None

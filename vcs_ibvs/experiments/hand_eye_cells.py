@@ -8,13 +8,17 @@ the target moved out of view; the marker must be well inside both images at the 
 each cell, ``sim_arm``, ``stereo_camera_sim`` and the ``poses`` collector run in one process
 in real time and record a bag; ``hand-eye`` calibrates from it, with the shipped scene's
 mounting as the collector's guess (not the cell's). Prints per cell the errors of the
-calibrated base and marker against the cell's truth and the stated 1-sigma.
+calibrated base and marker against the cell's truth and the stated 1-sigma, and how the
+closed loop (lockstep, exact corners; ``--render``: rendered and tracked) does in the true
+cell with the shipped target when the controller has the calibrated cell: seconds to
+converge, final visual error.
 
 Usage: ``python -m vcs_ibvs.experiments.hand_eye_cells [--cells 5] [--seed 1] [--count 10]
-[--out DIR]``.
+[--render] [--out DIR]``.
 """
 
 import argparse
+import dataclasses
 import os
 import tempfile
 import time
@@ -147,11 +151,23 @@ def run_cell(rng, folder, k, count=10, seed=0):
     return scene, collector, result, errors(result, scene)
 
 
+def closed_loop(scene, result, render=False, seconds=8.0):
+    """Return the closed loop's summary in the true cell (shipped target) with the result."""
+    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, summary
+    ship = load_scene()
+    true = dataclasses.replace(scene, target_R=ship.target_R, target_t=ship.target_t)
+    known = dataclasses.replace(scene, base_R=result.base_in_left[:3, :3],
+                                base_t=result.base_in_left[:3, 3],
+                                marker_in_tool0=result.marker_in_tool0)
+    return summary(ClosedLoop(LoopConfig(render=render, seconds=seconds), true, known).run())
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--cells', type=int, default=5)
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--count', type=int, default=10, help='poses besides the start')
+    parser.add_argument('--render', action='store_true', help='closed loop on rendered images')
     parser.add_argument('--out', help='keep the scenes and bags here (default: a temp dir)')
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
@@ -160,16 +176,19 @@ def main(argv=None):
         os.makedirs(folder, exist_ok=True)
         print(f'{"cell":>4s} {"poses":>5s} {"px":>6s} {"base mm":>8s} {"deg":>7s} '
               f'{"(1 sigma)":>17s} {"marker mm":>9s} {"deg":>7s} {"(1 sigma)":>17s} '
-              f'{"wall s":>6s}')
+              f'{"loop s":>6s} {"px":>5s} {"deg":>5s} {"wall s":>6s}')
         worst = dict.fromkeys(('base_mm', 'base_deg', 'marker_mm', 'marker_deg'), 0.0)
         for k in range(args.cells):
             wall = time.monotonic()
-            _, _, result, err = run_cell(rng, folder, k, args.count, seed=k)
+            scene, _, result, err = run_cell(rng, folder, k, args.count, seed=k)
+            loop = closed_loop(scene, result, args.render)
             s = result.sigma
             print(f'{k:4d} {result.used:5d} {result.rms_px:6.3f} {err["base_mm"]:8.3f} '
                   f'{err["base_deg"]:7.4f} ({s["base_mm"]:6.3f}, {s["base_deg"]:6.4f}) '
                   f'{err["marker_mm"]:9.3f} {err["marker_deg"]:7.4f} ({s["marker_mm"]:6.3f}, '
-                  f'{s["marker_deg"]:6.4f}) {time.monotonic() - wall:6.1f}', flush=True)
+                  f'{s["marker_deg"]:6.4f}) {loop["converged_s"]:6.2f} '
+                  f'{loop["final_position_px"]:5.2f} {loop["final_orientation_deg"]:5.2f} '
+                  f'{time.monotonic() - wall:6.1f}', flush=True)
             worst = {key: max(v, err[key]) for key, v in worst.items()}
         print('worst: ' + ', '.join(f'{k} {v:.4f}' for k, v in worst.items()))
 
