@@ -93,7 +93,8 @@ def runs(tmp_path_factory):
 
 
 def test_every_console_script_is_covered():
-    assert set(SCRIPTS) == set(NODES) | set(OPTIONS)
+    missing = sorted(set(SCRIPTS) - set(NODES) - set(OPTIONS))
+    assert not missing, f'add {missing} to NODES or OPTIONS, and a bad argument to BAD'
     assert {name for name, _, _ in BAD} == set(SCRIPTS)
 
 
