@@ -512,3 +512,18 @@ def test_stereo_pairs_match_within_the_slop(tmp_path):
         node.destroy_node()
     finally:
         rclpy.shutdown(context=context)
+
+
+def test_the_poses_command_refuses_bad_settings_and_writes_nothing(tmp_path, capsys):
+    (tmp_path / 'old').mkdir()
+    base = ['poses', '--rig', os.path.join(os.path.dirname(load_scene().rig_file),
+                                           'stereo_paper.yaml'),
+            '--marker-id', '1', '--marker-size', str(SIDE)]
+    assert main(base + ['--bag', str(tmp_path / 'old')]) == 1
+    assert 'old already exists; nothing written' in capsys.readouterr().err
+    assert main(base + ['--bag', str(tmp_path / 'new'), '--max-velocity', '2']) == 1
+    assert 'calibration moves slowly' in capsys.readouterr().err
+    bad_rig = ['--rig', str(tmp_path / 'none.yaml')]
+    assert main(base + ['--bag', str(tmp_path / 'new')] + bad_rig) == 1
+    assert 'none.yaml' in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / 'new')

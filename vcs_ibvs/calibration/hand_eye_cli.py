@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 from vcs_ibvs.calibration import hand_eye as he
+from vcs_ibvs.cli import number
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.robot.scene import BASE_FRAMES
 from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
@@ -32,8 +33,9 @@ def configure(parser):
     """Add the subcommand's arguments."""
     parser.add_argument('--bag', required=True, help='bag of joint states and stereo images')
     parser.add_argument('--rig', required=True, help='rig file (both cameras, R_lr, t_lr)')
-    parser.add_argument('--marker-id', type=int, required=True, help="the tool marker's id")
-    parser.add_argument('--marker-size', type=float, required=True, metavar='S',
+    parser.add_argument('--marker-id', type=number(low=0, integer=True), required=True,
+                        help="the tool marker's id")
+    parser.add_argument('--marker-size', type=number(above=0.0), required=True, metavar='S',
                         help="the tool marker's side (outer black border, m)")
     parser.add_argument('--out', required=True, help='cell calibration file to write (YAML)')
     parser.add_argument('--report', help='figures as JSON to this file')
@@ -47,15 +49,15 @@ def configure(parser):
     parser.add_argument('--features-topic', default=f'/vcs/features/{ROLE}',
                         help='stereo_tracker features, used when the bag has no images')
     parser.add_argument('--tf-prefix', default='', help='prefix of the joint names')
-    parser.add_argument('--still-tolerance', type=float, default=2e-4, metavar='RAD',
-                        help='a still span keeps every joint within this range')
-    parser.add_argument('--min-still', type=float, default=0.5, metavar='S',
+    parser.add_argument('--still-tolerance', type=number(above=0.0), default=2e-4,
+                        metavar='RAD', help='a still span keeps every joint within this range')
+    parser.add_argument('--min-still', type=number(above=0.0), default=0.5, metavar='S',
                         help='shortest still span that is a pose (s)')
-    parser.add_argument('--still-margin', type=float, default=0.05, metavar='S',
+    parser.add_argument('--still-margin', type=number(low=0.0), default=0.05, metavar='S',
                         help='images this close to a still span end are not used (s)')
-    parser.add_argument('--min-poses', type=int, default=he.MIN_POSES,
+    parser.add_argument('--min-poses', type=number(low=3, integer=True), default=he.MIN_POSES,
                         help='fewest usable poses (default %(default)s)')
-    parser.add_argument('--outlier-factor', type=float, default=he.OUTLIER_FACTOR,
+    parser.add_argument('--outlier-factor', type=number(above=1.0), default=he.OUTLIER_FACTOR,
                         help='a pose whose RMS reprojection exceeds this times the median '
                              '(and %g px) is dropped' % he.OUTLIER_FLOOR_PX)
 
@@ -63,10 +65,6 @@ def configure(parser):
 def run(opts):
     """Calibrate and write the files; return 0, or 1 with a message on stderr."""
     try:
-        for name in ('marker_size', 'still_tolerance', 'min_still', 'outlier_factor'):
-            if not getattr(opts, name) > 0:
-                raise ValueError(f'--{name.replace("_", "-")} must be positive, got '
-                                 f'{getattr(opts, name)}')
         if not os.path.isdir(os.path.dirname(os.path.abspath(opts.out))):
             raise ValueError(f'--out {opts.out}: its folder does not exist')
         rig = StereoRig.from_yaml(opts.rig)

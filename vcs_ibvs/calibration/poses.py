@@ -43,6 +43,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.calibration import hand_eye as he
+from vcs_ibvs.cli import number
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagWriter
@@ -96,31 +97,34 @@ class PosesConfig:
 def configure(parser):
     """Add the subcommand's arguments."""
     d = PosesConfig('', '', 0, 0.0)
+    positive, count = number(above=0.0), number(low=1, integer=True)
     parser.add_argument('--bag', required=True, help='bag folder to record (must not exist)')
     parser.add_argument('--rig', required=True, help='rig file (both cameras, R_lr, t_lr)')
-    parser.add_argument('--marker-id', type=int, required=True, help="the tool marker's id")
-    parser.add_argument('--marker-size', type=float, required=True, metavar='S',
+    parser.add_argument('--marker-id', type=number(low=0, integer=True), required=True,
+                        help="the tool marker's id")
+    parser.add_argument('--marker-size', type=positive, required=True, metavar='S',
                         help="the tool marker's side (outer black border, m)")
     for name, kind, help_text in (
-            ('count', int, 'poses besides the start'),
+            ('count', count, 'poses besides the start'),
             ('guess', str, "scene file with a guess of the marker's mounting on tool0 "
                            '(end_effector.in_tool0; default: the shipped scene)'),
-            ('max_angle', float, 'largest turn of the marker about its centre (deg)'),
-            ('max_shift', float, 'largest move of the marker per axis (m)'),
-            ('max_joint_travel', float, 'no joint further than this from the start (rad)'),
-            ('max_velocity', float, 'joint speed limit of the moves (rad/s)'),
-            ('max_acceleration', float, 'joint acceleration limit of the moves (rad/s^2)'),
-            ('frames', int, 'stereo pairs recorded at each pose'),
-            ('settle', float, 'still this long (s) before the images are taken'),
-            ('joint_state_timeout', float, 'stop the arm when joint states are older (s)'),
-            ('tracking_limit', float, 'stop the arm when it lags its profile by more (rad)'),
-            ('min_still', float, 'freedrive: still this long (s) makes a pose'),
-            ('sync_slop', float, 'largest stamp difference of a stereo pair (s)'),
+            ('max_angle', positive, 'largest turn of the marker about its centre (deg)'),
+            ('max_shift', positive, 'largest move of the marker per axis (m)'),
+            ('max_joint_travel', positive, 'no joint further than this from the start (rad)'),
+            ('max_velocity', positive, 'joint speed limit of the moves (rad/s, at most 1)'),
+            ('max_acceleration', positive, 'joint acceleration limit of the moves (rad/s^2, '
+                                           'at most 4)'),
+            ('frames', count, 'stereo pairs recorded at each pose'),
+            ('settle', number(low=0.0), 'still this long (s) before the images are taken'),
+            ('joint_state_timeout', positive, 'stop the arm when joint states are older (s)'),
+            ('tracking_limit', positive, 'stop the arm when it lags its profile by more (rad)'),
+            ('min_still', positive, 'freedrive: still this long (s) makes a pose'),
+            ('sync_slop', number(low=0.0), 'largest stamp difference of a stereo pair (s)'),
             ('stereo_namespace', str, 'prefix of the left/ and right/ image topics'),
             ('image_transport', str, 'raw or compressed'),
             ('dictionary', str, 'ArUco dictionary'),
             ('tf_prefix', str, 'prefix of the joint names'),
-            ('seed', int, 'seed of the pose plan')):
+            ('seed', number(low=0, integer=True), 'seed of the pose plan')):
         parser.add_argument('--' + name.replace('_', '-'), type=kind, default=getattr(d, name),
                             help=f'{help_text} (default: %(default)s)')
     parser.add_argument('--freedrive', action='store_true',
