@@ -320,3 +320,14 @@ def test_from_dict_errors_name_source():
         PinholeCamera.from_dict(data)
     with pytest.raises(ValueError, match='must be a mapping'):
         PinholeCamera.from_dict([1, 2, 3])
+
+
+@pytest.mark.parametrize('K_mat,dist,model', CASES)
+def test_undistortion_from_a_start_gives_the_same_pixels(K_mat, dist, model):
+    from vcs_ibvs.vision.markers import undistort
+    cam = PinholeCamera(K_mat, 640, 480, dist, model)
+    uv = np.vstack([image_grid(), [[-400.0, -300.0], [1500.0, 1200.0]]])  # and far outside
+    plain = cam.undistort_pixels(uv)
+    assert np.abs(undistort(cam, uv) - plain).max() < 1e-9  # OpenCV's fixed point, then Newton
+    bad_start = np.full_like(uv, 1e9)  # a start Newton cannot settle: solved from scratch
+    assert np.abs(cam.undistort_pixels(uv, bad_start) - plain).max() < 1e-9

@@ -1,6 +1,5 @@
 """Tracking in windows and the vectorised edge refinement give the whole image's results."""
 
-import glob
 import os
 
 import numpy as np
@@ -20,9 +19,8 @@ ROLES = {'end_effector': 1, 'target': 2}
 @pytest.fixture(scope='module')
 def bag_pairs():
     """Return {bag name: [(left, right, camera_left, camera_right)]} of the shipped bags."""
-    out = {os.path.basename(os.path.dirname(folder)): [p[1:] for p in stereo_pairs(folder)]
-           for folder in sorted(glob.glob(os.path.join(ROOT, 'bags', '*', '')))}
-    assert sorted(out) == ['blur_noise_occlusion', 'moving_target', 'static']
+    out = {name: [p[1:] for p in stereo_pairs(os.path.join(ROOT, 'bags', name))]
+           for name in ('blur_noise_occlusion', 'moving_target', 'static')}
     assert all(len(pairs) == 30 for pairs in out.values())
     return out
 

@@ -2,7 +2,6 @@
 
 import numbers
 
-import cv2
 import numpy as np
 from vcs_ibvs.core.validation import as_array, as_points, SingularConfigurationError
 import yaml
@@ -144,25 +143,15 @@ class PinholeCamera:
         jac[:, 1, 1] = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
         return out, jac
 
-    def _undistort(self, xy_d):
+    def _undistort(self, xy_d, start=None):
         """
         Return undistorted normalized coordinates whose distortion is ``xy_d``.
 
-        Fixed-point iteration (OpenCV's, in C: fast) gives the start, Newton's method with
-        the analytic Jacobian the root to machine precision. Where OpenCV's iteration gives
-        up (beyond the radius where the lens model folds back) a guarded fixed point in
-        numpy, which keeps its last good estimate, takes its place.
+        A guarded fixed-point iteration gives the start (or ``start``, e.g. OpenCV's), Newton's
+        method with the analytic Jacobian the root to machine precision. Points that Newton
+        does not settle from a given ``start`` are solved again from the fixed point.
         """
-        xy = cv2.undistortPoints(xy_d.reshape(-1, 1, 2), np.eye(3), self.dist, None, None, None,
-                                 (cv2.TERM_CRITERIA_COUNT, _FIXED_POINT_ITERS, 0.0))
-        xy = xy.reshape(-1, 2)
-        k1, k2, p1, p2, k3, k4, k5, k6 = self._coeffs
-        r2 = (xy * xy).sum(axis=1)
-        num = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        den = 1.0 + r2 * (k4 + r2 * (k5 + r2 * k6))
-        bad = ~(np.isfinite(xy).all(axis=1) & (num > 0) & (den > 0))
-        if bad.any():
-            xy[bad] = self._fixed_point(xy_d[bad])
+        xy = self._fixed_point(xy_d) if start is None else np.array(start, float)
         for _ in range(_NEWTON_ITERS):
             dist, jac = self._distort(xy, jacobian=True)
             res = dist - xy_d
@@ -176,6 +165,11 @@ class PinholeCamera:
             step = np.stack([(d * res[:, 0] - b * res[:, 1]) / det,
                              (a * res[:, 1] - c * res[:, 0]) / det], axis=1)
             xy = xy - np.where(safe[:, None], step, 0.0)
+        if start is not None:
+            res = np.abs(self._distort(xy) - xy_d).max(axis=1)
+            unsettled = ~(res < 1e-12)  # also NaN
+            if unsettled.any():
+                xy[unsettled] = self._undistort(xy_d[unsettled])
         return xy
 
     def _fixed_point(self, xy_d):
@@ -239,17 +233,21 @@ class PinholeCamera:
             pix = pix.copy()
         return pix[0] if single else pix
 
-    def undistort_pixels(self, uv):
+    def undistort_pixels(self, uv, start=None):
         """
         Return the undistorted pixels K (x_u, y_u, 1) of distorted pixels.
 
         Same result as cv2.undistortPoints(uv, K, dist, P=K), solved by fixed-point
         iteration and Newton refinement with the analytic Jacobian. Pixels outside the
-        region where the distortion is invertible get the best estimate found.
+        region where the distortion is invertible get the best estimate found. ``start``:
+        estimates of the undistorted pixels (same shape) to begin Newton's method from
+        instead of the fixed point, e.g. OpenCV's (in C, faster); same result.
         """
         pix, single = as_points(uv, 2, 'uv')
         if self._distorted:
-            pix = self._to_pixels(self._undistort(self._to_normalized(pix)))
+            if start is not None:
+                start = self._to_normalized(as_points(start, 2, 'start')[0])
+            pix = self._to_pixels(self._undistort(self._to_normalized(pix), start))
         else:
             pix = pix.copy()
         return pix[0] if single else pix

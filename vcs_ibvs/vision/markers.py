@@ -97,7 +97,7 @@ class MarkerDetector:
         if not accepted:
             return {}
         raw = np.array([quad for _, _, quad in accepted])
-        undistorted = camera.undistort_pixels(raw.reshape(-1, 2)).reshape(raw.shape)
+        undistorted = undistort(camera, raw.reshape(-1, 2)).reshape(raw.shape)
         if self.refine_edges:
             refined = refine_corners(gray, camera, raw, undistorted)
             kept = [q for q, r in enumerate(refined) if r is not None]
@@ -200,6 +200,19 @@ def merge_boxes(boxes, shape):
     return [tuple(b) for b in merged]
 
 
+def undistort(camera, uv):
+    """
+    Return ``camera.undistort_pixels(uv)`` for (N, 2) pixels, started from OpenCV's fixed point.
+
+    OpenCV's iteration runs in C; the camera's Newton steps then give the same pixels as its
+    own fixed point would (the core stays free of OpenCV), in a fraction of the time.
+    """
+    start = cv2.undistortPoints(np.ascontiguousarray(uv, float).reshape(-1, 1, 2), camera.K,
+                                camera.dist, None, camera.K, None,
+                                (cv2.TERM_CRITERIA_COUNT, 10, 0.0))
+    return camera.undistort_pixels(uv, start.reshape(-1, 2))
+
+
 def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25):
     """
     Return undistorted corners from lines fitted to the outer edges of every quad, or None each.
@@ -229,7 +242,7 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
         points[members], good[members] = _edge_points(gray, quads_raw[members],
                                                       np.arange(-h, h + 1e-9, step), samples)
     edge_ok = good.sum(axis=2) >= samples // 2
-    undistorted = camera.undistort_pixels(points.reshape(-1, 2)).reshape(points.shape)
+    undistorted = undistort(camera, points.reshape(-1, 2)).reshape(points.shape)
     lines, residual = _fit_lines(undistorted, good)
     corners = _intersect(lines[:, PREVIOUS], lines)
     with np.errstate(invalid='ignore'):
