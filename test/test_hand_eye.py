@@ -347,7 +347,7 @@ def test_the_closed_loop_converges_with_the_calibrated_cell(collected):
     assert s['converged_s'] < 5.0
 
 
-def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, **overrides):
+def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(), **overrides):
     """Run the collector on the simulated cell until ``until(collector, loop)``."""
     import rclpy
     from rclpy.node import Node
@@ -363,7 +363,7 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, **overr
     kw = {'context': context, 'start_parameter_services': False}
     arm = SimArmNode(**kw, parameter_overrides=[
         Parameter('initial_positions', value=scene.initial_positions.tolist()),
-        Parameter('publish_rate', value=100.0)])
+        Parameter('publish_rate', value=100.0), *arm])
     camera = StereoCameraSimNode(**kw, parameter_overrides=[
         Parameter('scene_config', value=scene_file), Parameter('rate', value=10.0),
         Parameter('supersample', value=2)])
@@ -424,6 +424,17 @@ def test_a_driver_error_stops_the_collection(collected, tmp_path):
         status.publish(msg)
     collector, references, arm = collector_run(tmp_path, path, moving, probe=report_error)
     assert collector.fault == 'the driver reports an error: sim_arm: overspeed'
+    assert ros.reference_is_hold(references[-1])
+
+
+def test_an_arm_that_does_not_follow_stops_the_collection(collected, tmp_path):
+    """A UR's speed slider at 0: the profile waits for the arm, then gives up."""
+    from rclpy.parameter import Parameter
+    _, path, _, _, _ = collected
+    collector, references, _ = collector_run(
+        tmp_path, path, lambda c, _: c.finished,
+        arm=[Parameter('max_joint_velocity', value=1e-4)])   # the references scaled to ~0
+    assert collector.fault.startswith('the arm has not followed its reference for 3 s')
     assert ros.reference_is_hold(references[-1])
 
 

@@ -14,7 +14,8 @@ with a position feedback, holds still (zero references marked hold) and ``--fram
 pairs are recorded, then it goes on; it ends where the last pose is.
 
 Safety: nothing moves without joint states younger than ``--joint-state-timeout``; a stale
-joint state, the arm lagging its profile by more than ``--tracking-limit``, an error on the
+joint state, the arm lagging its profile by more than ``--tracking-limit`` or not following
+it for 3 s (the profile waits for a slow arm, e.g. a UR's speed slider), an error on the
 driver's status (``/ur_driver/status``, ``/sim_arm/status``) or Ctrl-C stop the arm (a zero
 hold reference; the driver's own reference timeout ramps it to zero too) and end the
 collection, the bag kept as far as it got. ``--dry-run`` prints the plan and moves nothing.
@@ -57,6 +58,7 @@ STATUS_TOPICS = ('/ur_driver/status', '/sim_arm/status')
 ROLE = 'end_effector'
 FREEDRIVE_MOVE = 0.05     # rad: a freedrive pose counts once a joint moved this far
 POSITION_GAIN = 2.0       # 1/s, feedback on the profile's position
+STALL_S = 3.0             # s without progress along the profile: the arm does not follow
 PEAK_VELOCITY = 1.875     # of the minimum-jerk profile, times distance / duration
 PEAK_ACCELERATION = 5.7735  # times distance / duration^2
 
@@ -193,7 +195,7 @@ class PoseCollector(Node):
         self.q = self.dq = self.joint_time = None
         self.still_since = None
         self.goals, self.goal_index, self.profile = [], 0, None
-        self.profile_time = self.last_tick = 0.0
+        self.profile_time = self.last_tick = self.progress_time = 0.0
         self.state_time = self._now()
         self.poses = []        # per recorded pose: {'q', 'pairs', 'seen'}
         self.pairs, self.last_pair_time = [], 0.0
@@ -394,6 +396,12 @@ class PoseCollector(Node):
             self._stop(f'the arm lags its profile by {lag:.3f} rad (> {c.tracking_limit:g})')
             return
         pace = float(np.clip((0.5 * c.tracking_limit - lag) / (0.25 * c.tracking_limit), 0, 1))
+        if pace > 0.1:
+            self.progress_time = now
+        elif now - self.progress_time > STALL_S:
+            self._stop(f'the arm has not followed its reference for {STALL_S:g} s (lagging '
+                       f'{lag:.3f} rad; speed slider at 0? the driver holding?)')
+            return
         self.profile_time += pace * dt
         q_d, dq_d, ddq_d = self.profile.at(self.profile_time)
         dq_r = pace * dq_d + POSITION_GAIN * (q_d - self.q)
@@ -419,6 +427,7 @@ class PoseCollector(Node):
                                c.max_acceleration)
         self._enter('move')
         self.profile_time, self.last_tick = 0.0, self._now()
+        self.progress_time = self.last_tick
 
     def _record_pose(self):
         """Log what the pose's last pair shows; keep it for the summary."""
