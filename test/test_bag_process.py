@@ -200,6 +200,22 @@ def test_out_is_never_overwritten_without_force(tmp_path, capsys):
     assert not [p for p in os.listdir(tmp_path) if p.startswith('.bag_process-')]
 
 
+def test_ctrl_c_leaves_no_output(tmp_path, capsys, monkeypatch):
+    calls = []
+    image = bag_process.Processor.image
+
+    def interrupted(self, side, msg):
+        calls.append(side)
+        if len(calls) == 20:
+            raise KeyboardInterrupt
+        return image(self, side, msg)
+    monkeypatch.setattr(bag_process.Processor, 'image', interrupted)
+    out = str(tmp_path / 'out')
+    code, err = run_cli([bag_path('static'), out], capsys)
+    assert code == 130 and err.endswith(f'bag_process: interrupted; {out} not written\n')
+    assert os.listdir(tmp_path) == []  # neither OUT nor the temporary folder
+
+
 @pytest.mark.parametrize('args, problem', [
     (['--role-ids', '1'], 'argument --role-ids: one id per role (2 roles), got 1'),
     (['--role-ids', '1', '1'], 'argument --role-ids: must be distinct values, got 1 1'),
