@@ -167,8 +167,8 @@ class StereoCalibration:
     def summary(self):
         """Return the lines printed after a calibration."""
         rig, u, v = self.rig, self.uncertainty, self.views
-        lines = [f'{v["stereo"]} stereo views ({v["left"]} left, {v["right"]} right) of a '
-                 f'{self.board} board',
+        lines = [f'{v["stereo"]} stereo views of a {self.board} board (each camera alone: '
+                 f'{v["left"]} left, {v["right"]} right views)',
                  f'RMS reprojection: {self.rms["stereo"]:.3f} px stereo; alone: left '
                  f'{self.rms["left"]:.3f} px, right {self.rms["right"]:.3f} px']
         for d in self.dropped:
@@ -332,31 +332,25 @@ def rig_from_opencv(R, T):
     return R.T, -R.T @ np.ravel(T)
 
 
-def workspace_center(R_lr, t_lr, board_centers=()):
+def axes_meeting(R_lr, t_lr):
     """
-    Return (a point in front of both cameras, the rule that chose it), left frame.
+    Return (the point where the optical axes pass closest, its rule), or (None, why not).
 
-    Where the optical axes pass closest, when they converge by at least 5 deg and meet in
-    front of both cameras (a verged rig); otherwise the centroid of the board positions.
+    The point (left frame) is the midpoint of the two closest points, when the axes converge
+    by at least 5 deg and meet in front of both cameras (a verged rig).
     """
     d1, d2 = np.array([0.0, 0.0, 1.0]), np.asarray(R_lr, float)[:, 2]
     t = np.asarray(t_lr, float)
     angle = float(np.degrees(np.arccos(np.clip(d1 @ d2, -1.0, 1.0))))
-    if angle >= VERGED_DEG:
-        # closest points o1 + s d1 and t + u d2: [d1 -d2] [s u]^T ~ t
-        s, u = np.linalg.lstsq(np.stack([d1, -d2], axis=1), t, rcond=None)[0]
-        if s > 0.1 and u > 0.1:
-            return (0.5 * (s * d1 + t + u * d2),
-                    f'where the optical axes pass closest ({s:.3f} m along the left axis, '
-                    f'{u:.3f} m along the right one, {angle:.1f} deg apart)')
-    centers = np.asarray(board_centers, float).reshape(-1, 3)
-    if not len(centers):
-        raise CalibrationError('no workspace center: the optical axes do not meet in front of '
-                               'both cameras; pass --workspace-center X Y Z')
-    why = ('nearly parallel' if angle < VERGED_DEG else 'meeting behind a camera')
-    return (centers.mean(axis=0),
-            f'the centroid of the {len(centers)} board positions (optical axes {why}, '
-            f'{angle:.1f} deg apart)')
+    if angle < VERGED_DEG:
+        return None, f'optical axes nearly parallel, {angle:.1f} deg apart'
+    # closest points s d1 and t + u d2: [d1 -d2] [s u]^T ~ t
+    s, u = np.linalg.lstsq(np.stack([d1, -d2], axis=1), t, rcond=None)[0]
+    if s <= 0.1 or u <= 0.1:
+        return None, f'optical axes meeting behind a camera, {angle:.1f} deg apart'
+    return (0.5 * (s * d1 + t + u * d2),
+            f'where the optical axes pass closest ({s:.3f} m along the left axis, {u:.3f} m '
+            f'along the right one, {angle:.1f} deg apart)')
 
 
 def virtual_camera_for(R_lr):
@@ -406,7 +400,8 @@ def calibrate(views, board, sizes, settings=Settings(), name='calibrated', notes
     Calibrate the rig from detected views; return a :class:`StereoCalibration`.
 
     ``sizes``: the image size (w, h) of each side; ``center``: a workspace center to use
-    instead of the rule of :func:`workspace_center`. Raises CalibrationError when refused.
+    instead of :func:`axes_meeting` or the board positions' centroid. Raises CalibrationError
+    when refused.
     """
     need = _Require(settings)
     notes = list(notes)
@@ -469,8 +464,11 @@ def calibrate(views, board, sizes, settings=Settings(), name='calibrated', notes
     R_lr, t_lr = rig_from_opencv(R, T)
     cameras = {s: camera_of(*fitted[s], sizes[s]) for s in SIDES}
     if center is None:
-        middle = np.r_[0.5 * np.array(board.size), 0.0]
-        center, rule = workspace_center(R_lr, t_lr, [Rv @ middle + tv for Rv, tv in poses])
+        center, rule = axes_meeting(R_lr, t_lr)
+        if center is None:  # parallel-ish rig: where the board was held
+            middle = np.r_[0.5 * np.array(board.size), 0.0]
+            center = np.mean([Rv @ middle + tv for Rv, tv in poses], axis=0)
+            rule = f'the centroid of the {len(poses)} board positions ({rule})'
     else:
         center, rule = np.asarray(center, float), 'given (--workspace-center)'
     rig = StereoRig(cameras['left'], cameras['right'], R_lr, t_lr, workspace_center=center,

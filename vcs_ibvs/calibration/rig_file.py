@@ -1,0 +1,71 @@
+"""Writing rig files (the format config/stereo_*.yaml and StereoRig.from_yaml share)."""
+
+import json
+import os
+import tempfile
+
+from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.rig import StereoRig
+import yaml
+
+CONVENTION = ('Extrinsics: p_left = R_lr p_right + t_lr (t_lr = right camera center in the left '
+              'frame, m).')
+
+
+class _Flow(dict):
+    """A mapping written on one line, as the shipped rig files write matrix blocks."""
+
+
+class _Dumper(yaml.SafeDumper):
+    """SafeDumper that writes :class:`_Flow` mappings in flow style."""
+
+
+_Dumper.add_representer(_Flow, lambda dumper, value: dumper.represent_mapping(
+    'tag:yaml.org,2002:map', value, flow_style=True))
+
+
+def rig_text(rig, virtual_camera, comments=()):
+    """Return the YAML text of a rig file: ``comments`` as header lines, then the rig."""
+    data = rig.to_dict()
+    for side in ('left', 'right'):
+        data[side] = {k: _Flow(v) if isinstance(v, dict) else v for k, v in data[side].items()}
+    data['virtual_camera'] = dict(virtual_camera)
+    header = ''.join(f'# {line}\n' for line in list(comments) + [CONVENTION])
+    return header + yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=None,
+                              width=99)
+
+
+def report_text(report):
+    """Return a report dict as indented JSON text."""
+    return json.dumps(report, indent=2) + '\n'
+
+
+def write_files(files):
+    """
+    Write ``{path: text}`` all or nothing; a rig file must load as a rig and composite camera.
+
+    Each text goes to a temporary file beside its path; only when all are written (and every
+    ``.yaml`` among them loads with StereoRig.from_yaml and VirtualCompositeCamera.from_yaml)
+    are they renamed into place. Raises OSError or ValueError otherwise, leaving no file.
+    """
+    temps = {}
+    try:
+        for path, text in files.items():
+            folder = os.path.dirname(os.path.abspath(path))
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix='.' + os.path.basename(path) + '-',
+                                       suffix=os.path.splitext(path)[1])
+            temps[path] = tmp
+            with os.fdopen(fd, 'w', encoding='utf-8') as stream:
+                stream.write(text)
+            if path.endswith(('.yaml', '.yml')):
+                StereoRig.from_yaml(tmp)
+                VirtualCompositeCamera.from_yaml(tmp)
+        for path, tmp in temps.items():
+            os.replace(tmp, path)
+        temps.clear()
+    finally:
+        for tmp in temps.values():
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
