@@ -378,3 +378,34 @@ def test_no_images_are_reported_naming_the_other_transport(model):
         del pub
     finally:
         h.close()
+
+
+@pytest.mark.parametrize('queue,tracked', [(2, 3), (1, 2)])
+def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
+        model, renderer, queue, tracked):
+    import threading
+    h = Harness(node(StereoTrackerNode, pair_queue=queue))
+    try:
+        h.listen(PolygonStamped, '/vcs/features/end_effector')
+        add_stereo_publishers(h)
+        tracker = h.nodes[0]
+        busy, real = threading.Event(), tracker.tracker.process
+
+        def slow(*args):  # the first pair holds the tracker until the others have come
+            busy.wait(10.0)
+            return real(*args)
+        tracker.tracker.process = slow
+        left, right, _ = renderer.render(scene(model))
+        for k in range(3):
+            send(h, model, left, right, 5_000_000_000 + k * 33_000_000)
+        assert h.spin_until(lambda: tracker.sync.pairs == 3, 10.0)
+        busy.set()
+        assert h.spin_until(
+            lambda: len(h.received['/vcs/features/end_effector']) == tracked, 10.0)
+        h.spin_for(0.3)
+        stamps = [ros.to_ns(m.header.stamp) for m in h.received['/vcs/features/end_effector']]
+        assert len(stamps) == tracked and stamps == sorted(stamps)  # in order
+        assert tracker.skipped == 3 - tracked
+        assert stamps[-1] == 5_066_000_000  # the newest is never the one skipped
+    finally:
+        h.close()

@@ -47,9 +47,13 @@ class StereoTrackerNode(Node):
                        low=0.0, high=1.0)
         queue = declare(self, 'queue_size', 10, 'images kept per camera while pairing', True,
                         low=1, high=100)
-        depth = declare(self, 'image_qos_depth', 5, 'images the subscriptions keep while the '
-                        'tracker is busy (1: always the newest, lowest latency; more: no frame '
-                        'skipped on bursts, e.g. bag replay)', True, low=1, high=100)
+        depth = declare(self, 'image_qos_depth', 5, 'images each subscription keeps until the '
+                        'node takes them (the tracker works in its own thread)', True, low=1,
+                        high=100)
+        self.pair_queue = declare(self, 'pair_queue', 2, 'complete pairs kept for the tracker, '
+                                  'tracked in order; beyond it the oldest is skipped (1: always '
+                                  'the newest, lowest latency; 2 rides out a stall of one pair)',
+                                  True, low=1, high=100)
         self.debug = declare(self, 'publish_debug_image', False, 'annotated /vcs/debug/image',
                              True)
         every = declare(self, 'full_frame_every', 10, 'search the whole image at least every N '
@@ -74,10 +78,10 @@ class StereoTrackerNode(Node):
         self.errors = RecentCounts(10 * period)
         self.last_error = ''
         self.published = 0
-        # the executor's thread pairs the images; a worker tracks the newest complete pair,
-        # so a pair that waited is never tracked after a newer one (skipped and counted)
+        # the executor's thread pairs the images; a worker tracks the pairs in order, at most
+        # pair_queue of them: when more wait, the oldest are skipped (and counted)
         self._lock = threading.Condition()
-        self._newest = None
+        self._queue = []
         self._waiting = []  # pairs that arrived before both camera_infos, in order
         self.skipped = 0
         self.waited_for_camera_info = 0
@@ -142,25 +146,25 @@ class StereoTrackerNode(Node):
                     self.skipped += overflow
                     del self._waiting[:overflow]
             else:
-                self.skipped += len(pairs) - 1 + (self._newest is not None)
-                self._newest = pairs[-1]
+                self._queue.extend(pairs)
+                overflow = len(self._queue) - self.pair_queue
+                if overflow > 0:
+                    self.skipped += overflow
+                    del self._queue[:overflow]
             self._lock.notify_all()
 
     def _has_cameras(self):
         return all(self.infos.get(side) is not None for side in ('left', 'right'))
 
     def _work(self):
-        """Track pairs until the node stops: the waiting ones in order, then the newest."""
+        """Track pairs in order until the node stops: those that waited for camera_info first."""
         while True:
             with self._lock:
                 self._lock.wait_for(lambda: self._stopping or (
-                    self._has_cameras() and (self._waiting or self._newest is not None)))
+                    self._has_cameras() and (self._waiting or self._queue)))
                 if self._stopping:
                     return
-                if self._waiting:
-                    pair = self._waiting.pop(0)
-                else:
-                    pair, self._newest = self._newest, None
+                pair = (self._waiting or self._queue).pop(0)
             try:
                 self._on_pair(*pair)
             except (ValueError, cv2.error) as exc:  # an unusable pair is dropped, never half-used
