@@ -3,10 +3,13 @@ The demo of ``make demo``: the simulated UR5 servoed to the target through the r
 
 Runs ``vcs_ibvs_sim`` (sim_arm, stereo_camera_sim, stereo_tracker, virtual_composite and
 visual_servo_controller over their topics, on simulated time) for ``--seconds``, printing
-progress, records the run into ``<out>/bag`` (MCAP) and then prints the summary table and
-writes ``summary.json`` and the PNG plots (visual errors, commands, Cartesian errors) to
-``<out>`` (default ``runs/demo``, replaced). The paper's simulation has its own target:
-``make paper``.
+a progress line a second (the controller's measured errors beside the true ones), records
+the run into ``<out>/bag`` (MCAP) and then prints the summary table and writes
+``summary.json`` (figures with units, the arguments, versions) and the PNG plots (linear and
+log-scale errors, commands, Cartesian errors) to ``<out>``: by default a new
+``runs/demo/<YYYYmmdd-HHMMSS>``, linked as ``runs/demo/latest``; an existing non-empty
+``--out`` is refused unless ``--force``. See docs/demo.md. The paper's simulation has its
+own target: ``make paper``.
 """
 
 import os
@@ -17,11 +20,13 @@ from vcs_ibvs.experiments import run_report
 from vcs_ibvs.nodes import sim_bringup
 from vcs_ibvs.nodes.stereo_camera_sim import target_motion
 
+RUNS = os.path.join('runs', 'demo')
+
 
 def main(argv=None):
     """Run the demo; return the exit code (2: an argument refused, before anything ran)."""
     parser = ArgumentParser(prog='vcs_ibvs_demo', description=__doc__.splitlines()[1])
-    parser.add_argument('--out', default=os.path.join('runs', 'demo'), help='output folder')
+    run_report.add_output_arguments(parser, RUNS)
     parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity')
     parser.add_argument('--seconds', type=number(above=0.0), default=10.0,
                         help='simulated seconds')
@@ -29,12 +34,17 @@ def main(argv=None):
                         help='stereo_camera_sim '
                         "target_motion: 'scene', 'static', 'lissajous' or 'bag:<path>'")
     args = parser.parse_args(argv)
-    bag = run_report.prepare(args.out)
+    try:
+        out = run_report.output_folder(args.out, args.force, RUNS)
+    except ValueError as exc:
+        parser.error(str(exc))
+    run_report.announce(out)
+    bag = run_report.prepare(out)
     code = sim_bringup.main(['--mode', args.mode, '--seconds', str(args.seconds), '--record',
                              bag, '--target-motion', args.target_motion])
     if code:
         return code
-    run_report.finish(bag, args.out)
+    run_report.finish(bag, out, run_report.run_arguments(parser.prog, argv, args, out=out))
     return 0
 
 

@@ -4,21 +4,29 @@ Summarise a recorded closed-loop run (a ``vcs_ibvs_sim --record`` bag): table, J
 The true errors come from the camera simulator's ground truth (``/vcs/ground_truth/*``):
 the visual error dW of exact corners through the scene's composite camera, and the Cartesian
 error of the tool marker against the pose whose visual pose is the goal (Fig. 4 and 6 of the
-paper plot these). The measured errors are those the controller saw
-(``/vcs/visual_pose/*``). Usage: ``python -m vcs_ibvs.experiments.run_report BAG [--out DIR]
-[--scene FILE]``.
+paper plot these). The measured errors are the controller's own, from the tracked images
+(``position_error_px`` and ``orientation_error_deg`` of ``/vcs/controller/status``). Writes
+summary.json (figures, units, the run's arguments, versions) and the plots of
+:data:`PLOTS`, linear and log scale. Usage:
+``python -m vcs_ibvs.experiments.run_report BAG [--out DIR] [--scene FILE]``.
 """
 
 import argparse
+import importlib.metadata
 import json
 import math
 import os
+import platform
 import shutil
+import subprocess
+import sys
+import time
 
 import numpy as np
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import log_so3
-from vcs_ibvs.experiments.closed_loop import GoalPoses, LoopLog, summary
+from vcs_ibvs.experiments.closed_loop import (GoalPoses, LoopLog, ORIENTATION_TOLERANCE_DEG,
+                                              POSITION_TOLERANCE_PX, summary)
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.robot.scene import load_scene
@@ -34,11 +42,58 @@ def _read(reader, topic):
             for _, msg_type, t, data in reader.messages(topic)]
 
 
+class TrueErrors:
+    """
+    The true errors of one exposure from the camera simulator's ground-truth marker poses.
+
+    ``poses`` is {role: (t, R)} as ``/vcs/ground_truth/<role>`` carries them (t from the
+    composite camera's origin, in the left camera's axes). ``offset_px`` is the controller's
+    desired offset (default: the scene's).
+    """
+
+    def __init__(self, scene, offset_px=None):
+        self.camera = VirtualCompositeCamera.from_yaml(scene.rig_file)
+        self.offset_px = np.asarray(scene.desired_offset_px if offset_px is None
+                                    else offset_px, float)
+        self.sides = {'end_effector': scene.end_effector_side, 'target': scene.target_side}
+        self.goals = GoalPoses(self.camera, self.offset_px)
+
+    def markers(self, poses):
+        """Return {role: Marker} in the left camera frame."""
+        origin = self.camera.origin_in_left
+        return {r: Marker(0, side, poses[r][1], poses[r][0] + origin)
+                for r, side in self.sides.items()}
+
+    def visual(self, poses):
+        """Return dW = [X_s - X_sd (px), log(R_s R_sd^T) (rad)] of the exact corners."""
+        origin = self.camera.origin_in_left
+        v = {r: self.camera.visual_pose_of_corners(m.corners() - origin)
+             for r, m in self.markers(poses).items()}
+        return np.concatenate([
+            v['end_effector'].position - v['target'].position - self.offset_px,
+            log_so3(v['end_effector'].rotation @ v['target'].rotation.T)])
+
+    def cartesian(self, poses):
+        """Return the tool marker's [position (m), log rotation (rad)] from its goal pose."""
+        markers = self.markers(poses)
+        R_g, t_g = self.goals(markers['target'])
+        ee = markers['end_effector']
+        return np.concatenate([ee.t - t_g, log_so3(ee.R @ R_g.T)])
+
+
+def norms(error):
+    """Return (|position| px, rotation angle deg) of a visual error dW."""
+    return float(np.linalg.norm(error[:3])), float(np.degrees(np.linalg.norm(error[3:])))
+
+
 def log_from_bag(path, scene=None):
-    """Return (LoopLog, extras) rebuilt from a recorded run."""
-    scene = scene or load_scene()
-    camera = VirtualCompositeCamera.from_yaml(scene.rig_file)
-    origin = camera.origin_in_left
+    """
+    Return (LoopLog, extras, measured) rebuilt from a recorded run.
+
+    ``measured`` holds the controller's own error (its status, 10 Hz): arrays ``t`` (s from
+    servoing start), ``position_px`` and ``orientation_deg``.
+    """
+    truths = TrueErrors(scene or load_scene())
     log = LoopLog()
     with BagReader(path) as reader:
         topics = reader.topics()
@@ -69,30 +124,29 @@ def log_from_bag(path, scene=None):
         log.dq.append(list(joints[k][1].velocity))
     log.state = [s.get('state', '?') for s in status] or ['?']
     log.condition = [float(s.get('condition', 'nan')) for s in status]
-    sides = {'end_effector': scene.end_effector_side, 'target': scene.target_side}
-    goals = GoalPoses(camera, scene.desired_offset_px)
     for stamp in sorted(set(truth['end_effector']) & set(truth['target'])):
         if stamp * 1e-9 < t0:  # before servoing: the nodes were still coming up
             continue
-        markers = {r: Marker(0, sides[r], truth[r][stamp][1], truth[r][stamp][0] + origin)
-                   for r in sides}
-        poses = {r: camera.visual_pose_of_corners(m.corners() - origin)
-                 for r, m in markers.items()}
-        R_g, t_g = goals(markers['target'])
-        ee = markers['end_effector']
+        poses = {r: truth[r][stamp] for r in truth}
         log.frame_t.append(stamp * 1e-9 - t0)
-        log.visual_error.append(np.concatenate([
-            poses['end_effector'].position - poses['target'].position - scene.desired_offset_px,
-            log_so3(poses['end_effector'].rotation @ poses['target'].rotation.T)]))
-        log.cartesian_error.append(np.concatenate([ee.t - t_g, log_so3(ee.R @ R_g.T)]))
-        log.detected.append([stamp in measured[r] for r in sides])
+        log.visual_error.append(truths.visual(poses))
+        log.cartesian_error.append(truths.cartesian(poses))
+        log.detected.append([stamp in measured[r] for r in truths.sides])
     if not log.frame_t:
         raise ValueError(f'{path}: no ground truth recorded')
+    errors = [(t - t0, v) for (t, _), v in zip(status_msgs, status)
+              if t >= t0 and 'position_error_px' in v]
+    own = {'t': np.array([t for t, _ in errors], float),
+           'position_px': np.array([float(v['position_error_px']) for _, v in errors], float),
+           'orientation_deg': np.array([float(v['orientation_error_deg']) for _, v in errors],
+                                       float)}
 
     def last(records, key, kind=float):
         values = [r[key] for r in records if key in r]
         return kind(values[-1]) if values else (math.nan if kind is float else '?')
     extras = {'mode': last(arm, 'joint_loop_mode', str),
+              'final_measured_position_px': last(status, 'position_error_px'),
+              'final_measured_orientation_deg': last(status, 'orientation_error_deg'),
               'tick_ms_median': last(status, 'tick_ms_median'),
               'tick_ms_p99': last(status, 'tick_ms_p99'),
               'visual_age_ms_median': last(status, 'visual_age_ms_median'),
@@ -102,23 +156,55 @@ def log_from_bag(path, scene=None):
               'joint_loop_rate_hz': last(arm, 'joint_loop_rate'),
               'joint_loop_period_ms_median': last(arm, 'joint_loop_period_ms_median'),
               'joint_loop_period_ms_p99': last(arm, 'joint_loop_period_ms_p99')}
-    return log.finish(), extras
+    return log.finish(), extras, own
+
+
+UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - dq_r|)',
+         'servoing_fraction': '1 (fraction of the controller status messages)',
+         'detection_rate': '1 (fraction of frames with both markers measured)',
+         'mode': 'none (the joint loop mode)'}
+SUFFIXES = (('_px', 'px'), ('_deg', 'deg'), ('_mm', 'mm'), ('_hz', 'Hz'), ('_s', 's'),
+            ('_ms_median', 'ms'), ('_ms_p99', 'ms'))
+LEGEND = ("true: the camera simulator's ground truth (exact marker corners through the "
+          'composite camera);\n'
+          "measured: the controller's own error from the tracked images (its last status). "
+          'The loop drives\nthe measured error to 0; the true error left at the end is what '
+          'the measurement misses.')
+
+
+def units(figures):
+    """Return {figure: unit} for every figure (KeyError names a figure without one)."""
+    out = {}
+    for key in figures:
+        unit = UNITS.get(key) or next((u for end, u in SUFFIXES if key.endswith(end)), None)
+        if unit is None:
+            raise KeyError(f'no unit for the figure {key!r}: add it to UNITS or name it '
+                           f'with a unit suffix')
+        out[key] = unit
+    return out
 
 
 def table(figures):
-    """Return the summary as aligned text rows."""
+    """Return the summary as aligned text rows, then the legend of true and measured."""
+    def px(key, digits=3):
+        return f'{figures[key]:.{digits}f} px'
+
+    def deg(key, digits=3):
+        return f'{figures[key]:.{digits}f} deg'
     rows = [('mode', figures['mode']),
-            ('visual position error, start', f"{figures['initial_position_px']:.1f} px"),
-            ('visual rotation error, start', f"{figures['initial_orientation_deg']:.1f} deg"),
-            ('visual position error, end', f"{figures['final_position_px']:.3f} px"),
-            ('visual rotation error, end', f"{figures['final_orientation_deg']:.3f} deg"),
-            ('converged (< 1 px and < 0.5 deg from then on)',
+            ('visual position error |dX_s|, start (true)', px('initial_position_px', 1)),
+            ('visual rotation error, start (true)', deg('initial_orientation_deg', 1)),
+            ('visual position error, end (true)', px('final_position_px')),
+            ('visual position error, end (measured)', px('final_measured_position_px')),
+            ('visual rotation error, end (true)', deg('final_orientation_deg')),
+            ('visual rotation error, end (measured)', deg('final_measured_orientation_deg')),
+            ('converged (true < 1 px and < 0.5 deg from then on)',
              f"{figures['converged_s']:.2f} s" if math.isfinite(figures['converged_s'])
              else 'no'),
-            ('RMS visual error, last 2 s', f"{figures['rms_position_px']:.3f} px, "
-                                           f"{figures['rms_orientation_deg']:.3f} deg"),
-            ('Cartesian error, end', f"{figures['final_cartesian_mm']:.2f} mm, "
-                                     f"{figures['final_cartesian_deg']:.3f} deg"),
+            ('RMS visual error, last 2 s (true)', f"{figures['rms_position_px']:.3f} px, "
+                                                  f"{figures['rms_orientation_deg']:.3f} deg"),
+            ('Cartesian error of the tool marker, end (true)',
+             f"{figures['final_cartesian_mm']:.2f} mm, {figures['final_cartesian_deg']:.3f} deg"),
             ('max joint speed', f"{figures['max_joint_speed']:.3f} rad/s"),
             ('frames with both markers measured', f"{figures['detection_rate'] * 100:.1f} %"),
             ('visual loop tick median / p99', f"{figures['tick_ms_median']:.3f} / "
@@ -133,11 +219,21 @@ def table(figures):
              f"{figures['joint_loop_period_ms_median']:.3f} / "
              f"{figures['joint_loop_period_ms_p99']:.3f} ms")]
     width = max(len(k) for k, _ in rows)
-    return '\n'.join(f'{k:<{width}}  {v}' for k, v in rows)
+    return '\n'.join(f'{k:<{width}}  {v}' for k, v in rows) + '\n\n' + LEGEND
 
 
-def plot(log, directory, title):
-    """Write visual_errors.png, commands.png and cartesian_errors.png into ``directory``."""
+PLOTS = (('visual_errors.png', 'the true visual error dW per component (linear)'),
+         ('errors_log.png', 'the error norms on log axes (the sub-pixel end), true and '
+                            'measured'),
+         ('commands.png', 'the joint reference of the visual loop'),
+         ('cartesian_errors.png', 'the true Cartesian error of the tool marker per axis'))
+OUTPUTS = (('bag/', 'the recorded topics (MCAP)'),
+           ('summary.json', 'the figures of the table with units, the arguments and versions'),
+           *PLOTS)
+
+
+def plot(log, directory, title, measured=None):
+    """Write the PNG files of :data:`PLOTS` into ``directory``; return their paths."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -167,8 +263,42 @@ def plot(log, directory, title):
         axes[0, 0].set_title(f'{title}: {what}')
         axes[-1, 0].set_xlabel('t (s)')
         paths.append(_save(fig, directory, name))
+    paths.insert(1, _plot_log(plt, log, directory, title, measured))
     plt.close('all')
     return paths
+
+
+def _plot_log(plt, log, directory, title, measured):
+    """Write errors_log.png: the error norms on log axes, true beside measured."""
+    e, c = log.visual_error, log.cartesian_error
+    none = np.empty(0)
+    m = measured or {'t': none, 'position_px': none, 'orientation_deg': none}
+    panels = [
+        ('|dX_s| (px)', POSITION_TOLERANCE_PX, [
+            ('true (ground truth)', log.frame_t, np.linalg.norm(e[:, :3], axis=1)),
+            ('measured (controller)', m['t'], m['position_px'])]),
+        ('visual rotation error (deg)', ORIENTATION_TOLERANCE_DEG, [
+            ('true (ground truth)', log.frame_t, np.degrees(np.linalg.norm(e[:, 3:], axis=1))),
+            ('measured (controller)', m['t'], m['orientation_deg'])]),
+        ('Cartesian error, true', None, [
+            ('position (mm)', log.frame_t, np.linalg.norm(c[:, :3], axis=1) * 1e3),
+            ('rotation (deg)', log.frame_t, np.degrees(np.linalg.norm(c[:, 3:], axis=1)))])]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 3 * len(panels) + 0.5), sharex=True)
+    for ax, (ylabel, tolerance, series) in zip(axes, panels):
+        for label, t, values in series:
+            # the status has 3 decimals: a measured 0.000 has no place on a log axis
+            values = np.where(values > 0, values, np.nan)
+            if np.isfinite(values).any():
+                ax.semilogy(t, values, label=label)
+        if tolerance:
+            ax.axhline(tolerance, color='gray', linestyle='--', linewidth=1,
+                       label=f'convergence tolerance {tolerance:g}')
+        ax.set_ylabel(ylabel)
+        ax.grid(True, which='both', alpha=0.4)
+        ax.legend(loc='upper right', fontsize=8)
+    axes[0].set_title(f'{title}: error norms (log scale)')
+    axes[-1].set_xlabel('t (s)')
+    return _save(fig, directory, 'errors_log.png')
 
 
 def _save(fig, directory, name):
@@ -178,35 +308,146 @@ def _save(fig, directory, name):
     return path
 
 
-def report(bag, out=None, scene=None):
-    """Return (figures dict, table text); with ``out`` also write JSON and plots there."""
-    log, extras = log_from_bag(bag, scene)
+def versions():
+    """Return the versions a run depends on: the package (and its git commit), Python, OpenCV."""
+    import cv2
+    out = {'vcs_ibvs': _package_version(), 'python': platform.python_version(),
+           'opencv': cv2.__version__, 'numpy': np.__version__}
+    try:  # a source checkout: the commit and whether files differ from it
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        git = subprocess.run(['git', '-C', root, 'describe', '--always', '--dirty'],
+                             capture_output=True, text=True, timeout=5.0)
+        if git.returncode == 0:
+            out['git'] = git.stdout.strip()
+    except (OSError, subprocess.TimeoutExpired):
+        pass
+    return out
+
+
+def _package_version():
+    try:
+        return importlib.metadata.version('vcs_ibvs')
+    except importlib.metadata.PackageNotFoundError:
+        return 'unknown (not installed)'
+
+
+def run_arguments(prog, argv, args, **resolved):
+    """
+    Return the ``args`` record of summary.json: the command, its argv and parsed values.
+
+    ``resolved``: what the arguments became (e.g. ``out``, the folder a default chose).
+    """
+    return {'command': prog, 'argv': list(sys.argv[1:] if argv is None else argv),
+            'parsed': dict(vars(args)), 'resolved': resolved}
+
+
+def report(bag, out=None, scene=None, arguments=None):
+    """
+    Return (figures dict, table text); with ``out`` also write summary.json and plots there.
+
+    summary.json holds the figures, ``units`` ({figure: unit}), ``versions``, ``outputs``
+    and ``args`` (``arguments``, e.g. :func:`run_arguments`; null if not given).
+    """
+    log, extras, measured = log_from_bag(bag, scene)
     figures = {**summary(log), **extras}
     figures.pop('real_time_factor', None)  # not recorded in the bag
     text = table(figures)
     if out:
         os.makedirs(out, exist_ok=True)
+        record = {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                  for k, v in figures.items()}
+        record.update(units=units(figures), args=arguments, versions=versions(),
+                      outputs=dict(OUTPUTS))
         with open(os.path.join(out, 'summary.json'), 'w', encoding='utf-8') as f:
-            json.dump({k: (v if not isinstance(v, float) or math.isfinite(v) else None)
-                       for k, v in figures.items()}, f, indent=2)
-        plot(log, out, f"closed loop ({figures['mode']} mode)")
+            json.dump(record, f, indent=2)
+        plot(log, out, f"closed loop ({figures['mode']} mode)", measured)
     return figures, text
 
 
-def prepare(out):
-    """Empty (or create) the output folder of a run; return the bag path inside it."""
-    if os.path.isdir(out):
+def add_output_arguments(parser, parent):
+    """Add ``--out`` and ``--force`` of a demo whose runs go to ``parent/<stamp>``."""
+    parser.add_argument('--out', help=f'output folder (default: a new {parent}/'
+                        f'<YYYYmmdd-HHMMSS>, linked as {parent}/latest); an existing '
+                        'non-empty folder is refused unless --force')
+    parser.add_argument('--force', action='store_true',
+                        help='replace the contents of an existing --out folder')
+
+
+def output_folder(out, force, parent, now=None):
+    """
+    Create and return the output folder of a run; ValueError if ``out`` may not be used.
+
+    ``out`` None: a new ``parent/<YYYYmmdd-HHMMSS>`` (``-2``, ``-3``... if that exists) and
+    ``parent/latest`` pointing at it. An existing non-empty ``out`` is refused unless
+    ``force`` (then emptied, with a line saying so).
+    """
+    if out is None:
+        os.makedirs(parent, exist_ok=True)
+        stamp = time.strftime('%Y%m%d-%H%M%S', time.localtime(now))
+        for n in range(1, 1000):
+            path = os.path.join(parent, stamp if n == 1 else f'{stamp}-{n}')
+            try:
+                os.mkdir(path)  # atomic: two runs started in the same second get two folders
+            except FileExistsError:
+                continue
+            _link_latest(parent, os.path.basename(path))
+            return path
+        raise ValueError(f'{parent}: 999 folders named {stamp}*')
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise ValueError(f'argument --out: {out} is a file, not a folder')
+    if os.path.isdir(out) and os.listdir(out):
+        if not force:
+            raise ValueError(f'argument --out: {out} exists and is not empty (give a new '
+                             'folder, omit --out for a new one per run, or add --force '
+                             'to replace its contents)')
+        print(f'--force: replacing the contents of {out}', flush=True)
         shutil.rmtree(out)
-    os.makedirs(out)
+    os.makedirs(out, exist_ok=True)
+    return out
+
+
+def _link_latest(parent, name):
+    """Point ``parent/latest`` at ``name`` (replaced atomically; a real folder is left)."""
+    link = os.path.join(parent, 'latest')
+    if os.path.exists(link) and not os.path.islink(link):
+        return
+    tmp = f'{link}.{os.getpid()}'
+    try:
+        os.symlink(name, tmp)
+        os.replace(tmp, link)
+    except OSError:  # no symlinks here (the printed path still names the folder)
+        if os.path.lexists(tmp):
+            os.remove(tmp)
+
+
+def prepare(out):
+    """Create the output folder of a run (if missing); return the bag path inside it."""
+    os.makedirs(out, exist_ok=True)
     return os.path.join(out, 'bag')
 
 
-def finish(bag, out):
-    """Report a recorded run into ``out``, print the table; return the figures."""
-    figures, text = report(bag, out)
+def where(out):
+    """Return ``out`` and, if ``latest`` beside it points at it, that link too."""
+    latest = os.path.join(os.path.dirname(out), 'latest')
+    if os.path.islink(latest) and os.path.realpath(latest) == os.path.realpath(out):
+        return f'{out} (also {latest})'
+    return out
+
+
+def announce(out):
+    """Print where a run's outputs go (at its start)."""
+    print(f'outputs go to {where(out)}', flush=True)
+
+
+def finish(bag, out, arguments=None):
+    """Report a recorded run into ``out``, print the table and the outputs; return the figures."""
+    figures, text = report(bag, out, arguments=arguments)
     print()
     print(text)
-    print(f'\nbag, summary.json and plots in {out}/')
+    print(f'\noutputs in {where(out)}:')
+    width = max(len(name) for name, _ in OUTPUTS)
+    for name, what in OUTPUTS:
+        print(f'  {name:<{width}}  {what}')
     return figures
 
 
@@ -216,7 +457,8 @@ def main(argv=None):
     parser.add_argument('--out', help='write summary.json and the PNG plots here')
     parser.add_argument('--scene', help='scene file of the run (default: the shipped one)')
     args = parser.parse_args(argv)
-    _, text = report(args.bag, args.out, load_scene(args.scene) if args.scene else None)
+    _, text = report(args.bag, args.out, load_scene(args.scene) if args.scene else None,
+                     run_arguments('run_report', argv, args))
     print(text)
 
 

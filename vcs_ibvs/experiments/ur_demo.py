@@ -8,10 +8,11 @@ and ``visual_servo_controller`` as separate processes in real time, each with it
 ``config/sim_bringup.yaml``, as ``launch/ur.launch.py`` does on a real install. This process
 prints progress once a second, records the run into ``<out>/bag``, stops everything after
 ``--seconds`` (the controller first: its zero reference reaches the robot) and prints the
-summary table and plots like ``make demo``. The cascade as on a real cell: the visual loop in
-``visual_servo_controller``, the joint loop of eq. (17) in ``ur_driver``'s RTDE loop
-(``--mode``: velocity, speedJ of the reference; torque, directTorque, which needs
-``--version 5.26.0``).
+summary table and plots like ``make demo`` (default ``<out>``: a new
+``runs/demo_ur/<YYYYmmdd-HHMMSS>``, linked as ``runs/demo_ur/latest``). The cascade as on a
+real cell: the visual loop in ``visual_servo_controller``, the joint loop of eq. (17) in
+``ur_driver``'s RTDE loop (``--mode``: velocity, speedJ of the reference; torque,
+directTorque, which needs ``--version 5.26.0``).
 """
 
 import json
@@ -38,6 +39,7 @@ from vcs_ibvs.robot.ur_controller_sim import build_parser as standin_parser, spa
 NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
           '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',
           '/vcs/controller/status')
+RUNS = os.path.join('runs', 'demo_ur')
 NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
          'visual_servo_controller')
 
@@ -93,7 +95,7 @@ def build_parser():
     """Return the command-line parser."""
     parser = ArgumentParser(prog='ur_demo', description=__doc__.splitlines()[1])
     item = checked(parameter_override)
-    parser.add_argument('--out', default=os.path.join('runs', 'demo_ur'), help='output folder')
+    run_report.add_output_arguments(parser, RUNS)
     parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity',
                         help="ur_driver's joint_loop_mode")
     parser.add_argument('--version', default='3.15.7', help='PolyScope version of the '
@@ -132,17 +134,24 @@ def main(argv=None):
     standin = standin_parser()
     standin.prog = parser.prog
     standin.parse_args(['--host', args.host, '--version', args.version])
+    try:
+        folder = run_report.output_folder(args.out, args.force, RUNS)
+    except ValueError as exc:
+        parser.error(str(exc))
+    run_report.announce(folder)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    if args.runs == 1:
-        run(args, args.out)
-        return [run_report.finish(os.path.join(args.out, 'bag'), args.out)]
+    outs = [folder] if args.runs == 1 else [os.path.join(folder, f'run_{i + 1}')
+                                            for i in range(args.runs)]
     results = []
-    for i in range(args.runs):
-        out = os.path.join(args.out, f'run_{i + 1}')
+    for out in outs:
         run(args, out)
-        results.append(run_report.finish(os.path.join(out, 'bag'), out))
+        arguments = run_report.run_arguments(parser.prog, argv, args, out=out)
+        results.append(run_report.finish(os.path.join(out, 'bag'), out, arguments))
+    if args.runs == 1:
+        return results
     print(runs_table(results, args))
-    with open(os.path.join(args.out, 'runs.json'), 'w', encoding='utf-8') as f:
+    print(f'runs.json and run_1 ... run_{args.runs} in {run_report.where(folder)}')
+    with open(os.path.join(folder, 'runs.json'), 'w', encoding='utf-8') as f:
         json.dump(results, f, indent=2, default=lambda v: None)
     return results
 

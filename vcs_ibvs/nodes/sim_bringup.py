@@ -6,9 +6,10 @@ Composes ``sim_arm``, ``stereo_camera_sim``, ``stereo_tracker``, ``virtual_compo
 topics; OpenCV releases the GIL, so rendering and tracking use both cores). The file is a
 ROS 2 parameter file (``<node name>: ros__parameters: {...}``, default
 ``config/sim_bringup.yaml``), the same one the launch files pass, so both bring up the same
-system. Prints progress once a second (state, visual errors, condition number, the true
-Cartesian error from the camera simulator's ground truth) and optionally records topics
-into an MCAP bag.
+system. Prints progress once a second (state; the visual position and rotation errors the
+controller measured beside the true ones from the camera simulator's ground truth; the
+condition number; the reason when it says more than the state) and optionally records
+topics into an MCAP bag.
 
 ``vcs_ibvs_sim [--config FILE] [--mode velocity|torque] [--target-motion M] [--seconds S]
 [--record BAG] [--record-images] [--quiet]``; Ctrl-C stops it cleanly (zero command sent,
@@ -33,6 +34,7 @@ from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.rig import load_yaml
+from vcs_ibvs.experiments.run_report import norms, TrueErrors
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.common import EXIT_REFUSED, refusal_line, warn_undeclared
@@ -42,6 +44,7 @@ from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
 from vcs_ibvs.resources import config_path
+from vcs_ibvs.robot.scene import load_scene
 
 NODES = {'sim_arm': SimArmNode, 'stereo_camera_sim': StereoCameraSimNode,
          'stereo_tracker': StereoTrackerNode, 'virtual_composite': VirtualCompositeNode,
@@ -89,12 +92,20 @@ def _override(params, name, value):
 
 
 class Progress(Node):
-    """Listen to the controller's status and the ground truth; print a line a second."""
+    """
+    Listen to the controller's status and the ground truth; print a line a second.
 
-    def __init__(self, **kwargs):
+    The line puts the controller's measured error (``position_error_px``,
+    ``orientation_error_deg`` of its status) beside the true one (the camera simulator's
+    ``/vcs/ground_truth/*`` through ``scene``'s composite camera with ``offset_px``; ``-``
+    while there is none).
+    """
+
+    def __init__(self, scene=None, offset_px=None, **kwargs):
         super().__init__('vcs_ibvs_sim_progress', **kwargs)
         self.status = None
         self.truth = {}
+        self.true_errors = TrueErrors(scene or load_scene(), offset_px)
         self.create_subscription(DiagnosticArray, '/vcs/controller/status',
                                  lambda m: setattr(self, 'status', m), 10)
         for role in ('end_effector', 'target'):
@@ -105,15 +116,26 @@ class Progress(Node):
         """Return the key-value pairs of the controller's last status ({} before one)."""
         return {} if self.status is None else ros.diagnostic_values(self.status)
 
+    def true_error(self):
+        """Return (|dX_s| px, rotation deg) of the last ground truth (None before both)."""
+        if len(self.truth) < 2:
+            return None
+        return norms(self.true_errors.visual({r: ros.pose_from_msg(m)
+                                              for r, m in self.truth.items()}))
+
     def line(self, elapsed):
-        """Return one progress line."""
+        """Return one progress line: state, measured and true errors, condition number."""
         v = self.values()
         if not v:
             return f'{elapsed:5.1f} s  waiting for the controller'
-        return (f"{elapsed:5.1f} s  {v.get('state', '?'):9s} |dX_s| "
-                f"{v.get('position_error_px', '-'):>8s} px  angle "
-                f"{v.get('orientation_error_deg', '-'):>7s} deg  cond "
-                f"{v.get('condition', '-'):>6s}  {v.get('reason', '')}")
+        true = self.true_error()
+        px, deg = ('-', '-') if true is None else (f'{true[0]:.3f}', f'{true[1]:.3f}')
+        state, reason = v.get('state', '?'), v.get('reason', '')
+        text = (f'{elapsed:5.1f} s  {state:9s} |dX_s| measured '
+                f"{v.get('position_error_px', '-'):>7s} px  true {px:>7s} px  angle measured "
+                f"{v.get('orientation_error_deg', '-'):>6s} deg  true {deg:>6s} deg  cond "
+                f"{v.get('condition', '-'):>5s}")
+        return text + (f'  {reason}' if reason and reason != state else '')
 
 
 class DrainingExecutor(SingleThreadedExecutor):
@@ -189,7 +211,11 @@ def build(parameters, context, record=None, record_images=False):
     if record:
         recorder = BagRecorder(record, RECORDED + (IMAGES if record_images else []),
                                context=context, start_parameter_services=False)
-    return nodes, recorder, Progress(context=context, start_parameter_services=False)
+    named = dict(zip(NODES, nodes))  # the true error of the camera's scene, controller's offset
+    progress = Progress(named['stereo_camera_sim'].scene,
+                        named['visual_servo_controller'].servo.settings.offset_px,
+                        context=context, start_parameter_services=False)
+    return nodes, recorder, progress
 
 
 def main(argv=None):

@@ -1,0 +1,87 @@
+"""The demo's output: progress and summary in measured and true terms, one folder per run."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+from vcs_ibvs.experiments import demo, run_report
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_demo(cwd, *args):
+    """Run ``python -m vcs_ibvs.experiments.demo`` in ``cwd``; return the finished process."""
+    out = subprocess.run([sys.executable, '-m', 'vcs_ibvs.experiments.demo', *args], cwd=cwd,
+                         capture_output=True, text=True, timeout=180,
+                         env=dict(os.environ, PYTHONPATH=ROOT))
+    assert out.returncode == 0, out.stderr
+    return out
+
+
+def test_two_runs_keep_two_folders_with_measured_and_true_errors(tmp_path):
+    first = run_demo(tmp_path, '--seconds', '1.2')
+    second = run_demo(tmp_path, '--seconds', '0.4')
+    runs = tmp_path / 'runs' / 'demo'
+    folders = sorted(p.name for p in runs.iterdir() if not p.is_symlink())
+    assert len(folders) == 2, folders  # the second run did not replace the first
+    assert os.readlink(runs / 'latest') == folders[1]
+    for out, folder in ((first, folders[0]), (second, folders[1])):
+        where = os.path.join('runs', 'demo', folder)
+        assert f'outputs go to {where}' in out.stdout.splitlines()[0]
+        assert f'outputs in {where} (also runs/demo/latest):' in out.stdout
+    lines = [line for line in first.stdout.splitlines() if re.match(r' *[0-9.]+ s  \w', line)]
+    assert lines, first.stdout
+    for line in lines:  # the controller's error beside the ground truth, state once
+        assert ' measured ' in line and ' true ' in line and line.count('servoing') == 1, line
+        assert ' true       - px' not in line  # the ground truth was there
+    assert 'visual position error, end (true)' in first.stdout
+    assert 'visual position error, end (measured)' in first.stdout
+    # a clean run warns of nothing (the first pairs came before their camera_info)
+    assert '[WARN]' not in first.stdout + first.stderr, first.stderr
+    assert 'errors_log.png' in first.stdout
+    summary = json.loads((runs / folders[0] / 'summary.json').read_text())
+    assert summary['args']['argv'] == ['--seconds', '1.2']
+    assert summary['args']['parsed']['seconds'] == 1.2
+    assert summary['args']['resolved']['out'] == os.path.join('runs', 'demo', folders[0])
+    assert set(summary['versions']) >= {'vcs_ibvs', 'python', 'opencv'}
+    meta = {'args', 'versions', 'units', 'outputs'}
+    assert set(summary['units']) == set(summary) - meta
+    assert summary['units']['max_joint_speed'] == 'rad/s'
+    assert summary['final_measured_position_px'] >= 0.0
+    assert 'errors_log.png' in summary['outputs']
+    for name in ('errors_log.png', 'visual_errors.png', 'commands.png', 'cartesian_errors.png'):
+        assert (runs / folders[0] / name).stat().st_size > 10000, name
+
+
+def test_an_existing_out_folder_is_refused_in_one_line_unless_force(tmp_path, capsys):
+    out = tmp_path / 'mine'
+    out.mkdir()
+    (out / 'notes.txt').write_text('keep me')
+    with pytest.raises(SystemExit) as exc:
+        demo.main(['--out', str(out), '--seconds', '1'])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(out) in err[0] and '--force' in err[0], err
+    assert (out / 'notes.txt').read_text() == 'keep me'
+    assert run_report.output_folder(str(out), True, str(tmp_path)) == str(out)
+    assert os.listdir(out) == [] and 'replacing' in capsys.readouterr().out
+    assert run_report.output_folder(str(tmp_path / 'new'), False, str(tmp_path)) == \
+        str(tmp_path / 'new')
+
+
+def test_default_folders_of_the_same_second_differ_and_latest_names_the_last(tmp_path):
+    parent = str(tmp_path / 'runs')
+    a = run_report.output_folder(None, False, parent, now=0.0)
+    b = run_report.output_folder(None, False, parent, now=0.0)
+    assert a != b and b == a + '-2'
+    assert os.path.realpath(os.path.join(parent, 'latest')) == os.path.realpath(b)
+
+
+def test_every_figure_has_a_unit():
+    with pytest.raises(KeyError, match='speed_of_light'):
+        run_report.units({'speed_of_light': 1.0})
+    assert run_report.units({'a_px': 1, 'b_ms_p99': 2, 'detection_rate': 0.5}) == {
+        'a_px': 'px', 'b_ms_p99': 'ms', 'detection_rate': run_report.UNITS['detection_rate']}
