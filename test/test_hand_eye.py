@@ -347,7 +347,8 @@ def test_the_closed_loop_converges_with_the_calibrated_cell(collected):
     assert s['converged_s'] < 5.0
 
 
-def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(), **overrides):
+def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(),
+                  controller=False, **overrides):
     """Run the collector on the simulated cell until ``until(collector, loop)``."""
     import rclpy
     from rclpy.node import Node
@@ -372,6 +373,8 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(),
     references = []
     listener.create_subscription(JointTrajectory, '/vcs/joint_reference', references.append, 50)
     status = listener.create_publisher(DiagnosticArray, '/sim_arm/status', 10)
+    if controller:
+        listener.create_publisher(JointTrajectory, '/vcs/joint_reference', 10)
     nodes = [arm, camera, collector, listener]
     loop = Lockstep(nodes, context)
     loop.command = listener.create_publisher(Float64MultiArray,   # a hand on the arm
@@ -436,6 +439,16 @@ def test_an_arm_that_does_not_follow_stops_the_collection(collected, tmp_path):
         arm=[Parameter('max_joint_velocity', value=1e-4)])   # the references scaled to ~0
     assert collector.fault.startswith('the arm has not followed its reference for 3 s')
     assert ros.reference_is_hold(references[-1])
+
+
+def test_another_reference_publisher_is_refused_before_anything_moves(collected, tmp_path):
+    """The visual servo controller left running (even disabled, it publishes holds)."""
+    _, path, _, _, _ = collected
+    collector, references, _ = collector_run(tmp_path, path, lambda c, _: c.finished,
+                                             controller=True)
+    assert collector.fault == '1 other node(s) publish /vcs/joint_reference ' \
+        '(visual_servo_controller?): the arm would get both; stop them first'
+    assert not any(any(r.points[0].velocities) for r in references)
 
 
 def test_no_marker_at_the_start_is_refused_and_nothing_recorded(tmp_path):

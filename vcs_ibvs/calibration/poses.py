@@ -14,7 +14,8 @@ with a position feedback, holds still (zero references marked hold) and ``--fram
 pairs are recorded, then it goes on; it ends where the last pose is.
 
 Safety: nothing moves without joint states younger than ``--joint-state-timeout``; a stale
-joint state, the arm lagging its profile by more than ``--tracking-limit`` or not following
+joint state, another node publishing joint references (checked at the start and before each
+move: run the collector with the driver and the cameras only), the arm lagging its profile by more than ``--tracking-limit`` or not following
 it for 3 s (the profile waits for a slow arm, e.g. a UR's speed slider), an error on the
 driver's status (``/ur_driver/status``, ``/sim_arm/status``) or Ctrl-C stop the arm (a zero
 hold reference; the driver's own reference timeout ramps it to zero too) and end the
@@ -76,8 +77,8 @@ class PosesConfig:
     max_angle: float = 25.0          # deg
     max_shift: float = 0.08          # m
     max_joint_travel: float = 1.2    # rad
-    max_velocity: float = 0.3        # rad/s
-    max_acceleration: float = 0.6    # rad/s^2
+    max_velocity: float = 0.2        # rad/s (config/ur_cell.yaml's ur_driver clamp)
+    max_acceleration: float = 0.5    # rad/s^2
     frames: int = 3
     settle: float = 0.5              # s still before images are taken
     joint_state_timeout: float = 0.2
@@ -316,6 +317,14 @@ class PoseCollector(Node):
             self._hold()
             self._dwell(elapsed)
 
+    def _others_command(self):
+        """Return why not to move if another node publishes joint references, else ''."""
+        others = self.count_publishers(REFERENCE_TOPIC) - 1
+        if others > 0 and not self.config.freedrive:
+            return (f'{others} other node(s) publish {REFERENCE_TOPIC} (visual_servo_controller?'
+                    '): the arm would get both; stop them first')
+        return ''
+
     def _start(self, elapsed):
         c = self.config
         pair = self._latest_pair()
@@ -325,6 +334,9 @@ class PoseCollector(Node):
                     f'stereo image pairs on {self.image_topics["left"]} and ' \
                     f'{self.image_topics["right"]}' if pair is None else 'the arm at rest'
                 self._stop(f'no {missing} within {c.start_timeout:g} s')
+            return
+        if self._others_command():
+            self._stop(self._others_command())
             return
         found = self._detect(pair)
         if None in found:
@@ -422,6 +434,9 @@ class PoseCollector(Node):
             self._hold()
             self._enter('done')
             self.finished = True
+            return
+        if self._others_command():
+            self._stop(self._others_command())
             return
         self.profile = Profile(self.q, self.goals[self.goal_index], c.max_velocity,
                                c.max_acceleration)
