@@ -160,7 +160,7 @@ def log_from_bag(path, scene=None):
 
 
 UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - dq_r|)',
-         'servoing_fraction': '1 (fraction of the controller status messages)',
+         'servoing_fraction': '1 (fraction of the controller status messages saying servoing)',
          'detection_rate': '1 (fraction of frames with both markers measured)',
          'mode': 'none (the joint loop mode)'}
 SUFFIXES = (('_px', 'px'), ('_deg', 'deg'), ('_mm', 'mm'), ('_hz', 'Hz'), ('_s', 's'),
@@ -276,10 +276,10 @@ def _plot_log(plt, log, directory, title, measured):
     panels = [
         ('|dX_s| (px)', POSITION_TOLERANCE_PX, [
             ('true (ground truth)', log.frame_t, np.linalg.norm(e[:, :3], axis=1)),
-            ('measured (controller)', m['t'], m['position_px'])]),
+            ('measured (controller, to 0.001)', m['t'], m['position_px'])]),
         ('visual rotation error (deg)', ORIENTATION_TOLERANCE_DEG, [
             ('true (ground truth)', log.frame_t, np.degrees(np.linalg.norm(e[:, 3:], axis=1))),
-            ('measured (controller)', m['t'], m['orientation_deg'])]),
+            ('measured (controller, to 0.001)', m['t'], m['orientation_deg'])]),
         ('Cartesian error, true', None, [
             ('position (mm)', log.frame_t, np.linalg.norm(c[:, :3], axis=1) * 1e3),
             ('rotation (deg)', log.frame_t, np.degrees(np.linalg.norm(c[:, 3:], axis=1)))])]
@@ -457,9 +457,14 @@ def main(argv=None):
     parser.add_argument('--out', help='write summary.json and the PNG plots here')
     parser.add_argument('--scene', help='scene file of the run (default: the shipped one)')
     args = parser.parse_args(argv)
+    replaced = [n for n in ('summary.json', *dict(PLOTS)) if args.out and
+                os.path.exists(os.path.join(args.out, n))]
     _, text = report(args.bag, args.out, load_scene(args.scene) if args.scene else None,
                      run_arguments('run_report', argv, args))
     print(text)
+    if args.out:
+        again = f" (replaced: {', '.join(replaced)})" if replaced else ''
+        print(f'\nsummary.json and plots written to {args.out}/{again}')
 
 
 if __name__ == '__main__':
