@@ -17,9 +17,10 @@ Safety: nothing moves without joint states younger than ``--joint-state-timeout`
 joint state, another node publishing joint references (checked at the start and before each
 move: run the collector with the driver and the cameras only), the arm lagging its profile
 by more than ``--tracking-limit`` or not following it for 3 s (the profile waits for a slow
-arm, e.g. a UR's speed slider), an error on the driver's status (``/ur_driver/status``, ``/sim_arm/status``) or Ctrl-C stop the arm (a zero
-hold reference; the driver's own reference timeout ramps it to zero too) and end the
-collection, the bag kept as far as it got. ``--dry-run`` prints the plan and moves nothing.
+arm, e.g. a UR's speed slider), an error on the driver's status (``/ur_driver/status``,
+``/sim_arm/status``) or Ctrl-C stop the arm (a zero hold reference; the driver's own
+reference timeout ramps it to zero too) and end the collection, the bag kept as far as it
+got. ``--dry-run`` prints the plan and moves nothing.
 With ``--freedrive`` nothing is commanded: move the arm by hand (the pendant's freedrive) and
 hold it still for ``--min-still`` s at each pose; a pose is recorded once the joints moved
 by at least 0.05 rad since the last one.
