@@ -14,7 +14,8 @@ cell with the shipped target when the controller has the calibrated cell: second
 converge, final visual error.
 
 Usage: ``python -m vcs_ibvs.experiments.hand_eye_cells [--cells 5] [--seed 1] [--count 10]
-[--render] [--out DIR]``.
+[--render] [--out DIR]``; ``--compare CALIBRATION CELL`` prints the errors of a calibration
+file (hand-eye's) against a cell's scene file.
 """
 
 import argparse
@@ -169,7 +170,17 @@ def main(argv=None):
     parser.add_argument('--count', type=int, default=10, help='poses besides the start')
     parser.add_argument('--render', action='store_true', help='closed loop on rendered images')
     parser.add_argument('--out', help='keep the scenes and bags here (default: a temp dir)')
+    parser.add_argument('--compare', nargs=2, metavar=('CALIBRATION', 'CELL'),
+                        help='only print the errors of a calibration file against a cell')
     args = parser.parse_args(argv)
+    if args.compare:
+        known = load_scene(args.compare[0], require_simulation=False)
+        T = he.transform(known.base_R, known.base_t)
+        err = errors(he.HandEyeResult(T, known.marker_in_tool0, [], 0.0, 0.0, 0.0, {}),
+                     load_scene(args.compare[1]))
+        print(f'robot base {err["base_mm"]:.3f} mm, {err["base_deg"]:.4f} deg; marker on tool0 '
+              f'{err["marker_mm"]:.3f} mm, {err["marker_deg"]:.4f} deg')
+        return
     rng = np.random.default_rng(args.seed)
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.out or tmp
