@@ -11,10 +11,13 @@ mounting as the collector's guess (not the cell's). Prints per cell the errors o
 calibrated base and marker against the cell's truth and the stated 1-sigma, and how the
 closed loop (lockstep, exact corners; ``--render``: rendered and tracked) does in the true
 cell with the shipped target when the controller has the calibrated cell: seconds to
-converge, final visual error.
+converge, final visual error. The shipped start keeps the two markers apart in the images for
+the shipped cell only: in a random cell the tool marker may pass in front of the target,
+which the exact corners ignore and a rendered loop does not (``--shipped --render``: the
+shipped cell, calibrated the same way, on rendered images).
 
 Usage: ``python -m vcs_ibvs.experiments.hand_eye_cells [--cells 5] [--seed 1] [--count 10]
-[--render] [--out DIR]``; ``--compare CALIBRATION CELL`` prints the errors of a calibration
+[--render] [--shipped] [--out DIR]``; ``--compare CALIBRATION CELL`` prints the errors of a calibration
 file (hand-eye's) against a cell's scene file.
 """
 
@@ -56,6 +59,11 @@ def random_cell(rng, base_shift=0.05, base_turn=15.0, scene=None):
             break
     else:
         raise ValueError('no random cell with the marker in view at the start in 1000 draws')
+    return cell_data(scene, R_b, t_b, R_m, t_m)
+
+
+def cell_data(scene, R_b, t_b, R_m, t_m):
+    """Return the YAML mapping of ``scene`` with that base and mounting, the target away."""
     return {
         'rig': scene.rig_file,
         'robot_base_in_left': {'frame': 'base_link', 'R': R_b.tolist(), 't': t_b.tolist()},
@@ -139,10 +147,17 @@ def errors(result, scene):
     return out
 
 
-def run_cell(rng, folder, k, count=10, seed=0):
-    """Make, collect and calibrate cell ``k``; return (scene, collector, result, errors)."""
+def run_cell(rng, folder, k, count=10, seed=0, shipped=False):
+    """
+    Make, collect and calibrate cell ``k``; return (scene, collector, result, errors).
+
+    ``shipped``: the shipped cell (its base and mounting) instead of a random one.
+    """
     scene_file = os.path.join(folder, f'cell{k}.yaml')
-    write_yaml(scene_file, random_cell(rng))
+    ship = load_scene()
+    write_yaml(scene_file, cell_data(ship, ship.base_R, ship.base_t,
+                                     ship.marker_in_tool0[:3, :3], ship.marker_in_tool0[:3, 3])
+               if shipped else random_cell(rng))
     scene = load_scene(scene_file)
     bag = os.path.join(folder, f'cell{k}_bag')
     collector = collect(scene_file, bag, count=count, seed=seed)
@@ -169,6 +184,9 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--count', type=int, default=10, help='poses besides the start')
     parser.add_argument('--render', action='store_true', help='closed loop on rendered images')
+    parser.add_argument('--shipped', action='store_true', help="calibrate the shipped cell "
+                        "(its start keeps the markers apart in the images, which a random "
+                        "cell's may not: the rendered loop then loses the target)")
     parser.add_argument('--out', help='keep the scenes and bags here (default: a temp dir)')
     parser.add_argument('--compare', nargs=2, metavar=('CALIBRATION', 'CELL'),
                         help='only print the errors of a calibration file against a cell')
@@ -191,7 +209,8 @@ def main(argv=None):
         worst = dict.fromkeys(('base_mm', 'base_deg', 'marker_mm', 'marker_deg'), 0.0)
         for k in range(args.cells):
             wall = time.monotonic()
-            scene, _, result, err = run_cell(rng, folder, k, args.count, seed=k)
+            scene, _, result, err = run_cell(rng, folder, k, args.count, seed=k,
+                                             shipped=args.shipped)
             loop = closed_loop(scene, result, args.render)
             s = result.sigma
             print(f'{k:4d} {result.used:5d} {result.rms_px:6.3f} {err["base_mm"]:8.3f} '
