@@ -17,8 +17,8 @@ which the exact corners ignore and a rendered loop does not (``--shipped --rende
 shipped cell, calibrated the same way, on rendered images).
 
 Usage: ``python -m vcs_ibvs.experiments.hand_eye_cells [--cells 5] [--seed 1] [--count 10]
-[--render] [--shipped] [--out DIR]``; ``--compare CALIBRATION CELL`` prints the errors of a calibration
-file (hand-eye's) against a cell's scene file.
+[--render] [--shipped] [--out DIR]``; ``--compare CALIBRATION CELL`` prints the errors of a
+calibration file (hand-eye's) against a cell's scene file.
 """
 
 import argparse
@@ -184,9 +184,9 @@ def main(argv=None):
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--count', type=int, default=10, help='poses besides the start')
     parser.add_argument('--render', action='store_true', help='closed loop on rendered images')
-    parser.add_argument('--shipped', action='store_true', help="calibrate the shipped cell "
-                        "(its start keeps the markers apart in the images, which a random "
-                        "cell's may not: the rendered loop then loses the target)")
+    parser.add_argument('--shipped', action='store_true', help='calibrate the shipped cell '
+                        '(its start keeps the markers apart in the images, which that of a '
+                        'random cell may not: the rendered loop then loses the target)')
     parser.add_argument('--out', help='keep the scenes and bags here (default: a temp dir)')
     parser.add_argument('--compare', nargs=2, metavar=('CALIBRATION', 'CELL'),
                         help='only print the errors of a calibration file against a cell')
