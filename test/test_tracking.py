@@ -153,3 +153,27 @@ def test_merged_windows_are_clipped_and_do_not_overlap():
     boxes = merge_boxes([(-5.2, 10.0, 50.5, 60.0), (40.0, 55.0, 90.0, 99.0),
                          (200.0, 200.0, 700.0, 300.0), (10.0, 700.0, 20.0, 800.0)], (480, 640))
     assert sorted(boxes) == [(0, 10, 90, 99), (200, 200, 640, 300)]
+
+
+def test_a_marker_cut_by_its_old_window_is_not_taken_from_the_window():
+    """Jumps of 5-90 px between images of the simulated cell: the whole image's corners."""
+    from vcs_ibvs.robot.scene import load_scene
+    scene = load_scene()
+    cell = StereoRig.from_yaml(scene.rig_file)
+    robot = scene.robot()
+    renderer = StereoRenderer(cell, supersample=2, background_noise=0.0)
+    whole = MarkerDetector({'end_effector': 1})
+    rng = np.random.default_rng(0)
+    windowed = 0
+    for _ in range(30):
+        tracker = StereoTracker({'end_effector': 1}, full_frame_every=1000)
+        for q in scene.initial_positions + rng.uniform(-0.15, 0.15, (2, 6)):
+            left, right, _ = renderer.render([scene.end_effector_marker(robot, q)])
+            _, views = tracker.process(left, right, cell.left, cell.right)
+        windowed += tracker.stats.searches.get('window', 0)
+        for found, image, camera in ((views[0], left, cell.left), (views[1], right, cell.right)):
+            expected = whole.detect(image, camera)
+            assert sorted(found) == sorted(expected)
+            for role, detection in found.items():  # old: 5.7-11.6 px off in 3 of 40 jumps
+                assert np.abs(detection.corners - expected[role].corners).max() < 1e-9
+    assert windowed > 10  # most second images were searched in their window

@@ -17,6 +17,7 @@ from vcs_ibvs.vision.render import DICTIONARIES
 
 MAX_EDGE_RESIDUAL = 0.2  # px, RMS distance of the edge points from their fitted line
 MAX_SHIFT = 0.75         # px, largest move of a refined corner from the detector's corner
+WINDOW_BORDER_PX = 8      # a window's quad this near the window's edge may be cut by it
 NEXT = [1, 2, 3, 0]      # corner k's neighbours along the quad (cheaper than np.roll)
 PREVIOUS = [3, 0, 1, 2]
 
@@ -121,7 +122,13 @@ class MarkerDetector:
             if ids is None:
                 continue
             for quad, marker_id in zip(corners, ids.ravel()):
-                quad = quad.reshape(4, 2) + np.float32((x0, y0))
+                quad = quad.reshape(4, 2)
+                if windows is not None and (
+                        quad.min() < WINDOW_BORDER_PX
+                        or quad[:, 0].max() > x1 - x0 - 1 - WINDOW_BORDER_PX
+                        or quad[:, 1].max() > y1 - y0 - 1 - WINDOW_BORDER_PX):
+                    continue  # cut by the window's edge: a false quad; the whole image decides
+                quad = quad + np.float32((x0, y0))
                 if (quad.min() < b or quad[:, 0].max() > width - 1 - b
                         or quad[:, 1].max() > height - 1 - b):
                     continue  # the detector's own rule, on the image (not the window) border
