@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import rclpy
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3
@@ -239,7 +240,9 @@ def test_time_going_backwards_resets_and_holds(scene):
 def test_the_controller_node_survives_time_going_backwards(scene):
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
-    node = VisualServoControllerNode(context=ctx, start_parameter_services=False)
+    node = VisualServoControllerNode(  # the test ticks itself, after all the inputs
+        context=ctx, start_parameter_services=False,
+        parameter_overrides=[Parameter('tick_on_visual_pose', value=False)])
     clock = Lockstep([node], ctx, start_ns=100_000_000_000)
     try:
         def tick():

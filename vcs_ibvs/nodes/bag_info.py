@@ -3,6 +3,7 @@
 import sys
 
 from vcs_ibvs.cli import ArgumentParser
+from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagReader
 
 
@@ -18,7 +19,11 @@ def main(argv=None):
     opts = parser.parse_args(argv)
     try:
         reader = BagReader(opts.bag)
-        print(reader.info())
+        print(reader.info().rstrip('\n'))
+        rig = recorded_rig.from_custom_data((reader.metadata or {}).get('custom_data'))
+        print(f'Rig:               {rig[0]}' if rig else
+              'Rig:               not recorded (bag_record --rig FILE records it)')
+        print()
     except (ValueError, FileNotFoundError) as exc:
         print(f'bag_info: {exc}', file=sys.stderr)
         return 1

@@ -24,7 +24,10 @@ import time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 from vcs_ibvs.cli import ArgumentParser
+from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagReader, message_class
 from vcs_ibvs.nodes.common import split_ros_args
 
@@ -95,6 +98,13 @@ class BagPlayer(Node):
                 raise ValueError(f'{path}: the bag holds no topic')
             raise ValueError(f'{path}: none of the topics {topics} is in the bag '
                              f'({", ".join(self.reader.topics())})')
+        rig = recorded_rig.from_custom_data((self.reader.metadata or {}).get('custom_data'))
+        if rig is not None:  # latched: a composite node started later hears it too
+            self.rig_pub = self.create_publisher(String, recorded_rig.TOPIC, QoSProfile(
+                depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                reliability=ReliabilityPolicy.RELIABLE))
+            self.rig_pub.publish(String(data=rig[1]))
+            self.get_logger().info(f'recorded with rig {rig[0]!r}: on {recorded_rig.TOPIC}')
         self.played = 0
         self.done = False
         self.catch_up = bool(catch_up)

@@ -31,7 +31,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.core.composite import ANGULAR_MODES
-from vcs_ibvs.io import ros
+from vcs_ibvs.io import recorded_rig, ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.nodes.common import distinct, frame_name, topic_names, topic_prefix
 from vcs_ibvs.nodes.virtual_composite import Composite, composite_model, origin_choice
@@ -91,7 +91,7 @@ def _image_hint(topics):
 def default_rig(reader):
     """Return (rig file, why): the shipped rig the bag's metadata names, else the node's."""
     custom = (reader.metadata or {}).get('custom_data') or {}
-    name = custom.get('vcs_ibvs.rig', '')
+    name = custom.get(recorded_rig.NAME_KEY, '')
     if name:
         try:
             return config_path(os.path.basename(name)), 'named by the bag'
@@ -266,7 +266,7 @@ def process_bag(opts, stream=None):
     parent = os.path.dirname(out_dir)
     os.makedirs(parent, exist_ok=True)
     custom = {'vcs_ibvs.bag_process.input': os.path.abspath(opts.bag),
-              'vcs_ibvs.rig': os.path.basename(rig)}
+              **recorded_rig.custom_data(rig)}
     written = images_read = 0
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=parent, prefix='.bag_process-') as tmp:

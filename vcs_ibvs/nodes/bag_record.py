@@ -19,6 +19,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from vcs_ibvs.cli import ArgumentParser
+from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagWriter, DEFAULT_CHUNK_SIZE, message_class
 from vcs_ibvs.nodes.common import split_ros_args
 
@@ -30,9 +31,12 @@ class BagRecorder(Node):
     """Subscribe the given topics raw and write every message to a bag."""
 
     def __init__(self, path, topics, chunk_interval=MAX_CHUNK_INTERVAL,
-                 chunk_size=DEFAULT_CHUNK_SIZE, **kwargs):
+                 chunk_size=DEFAULT_CHUNK_SIZE, rig=None, **kwargs):
         super().__init__('bag_record', **kwargs)
-        self.writer = BagWriter(path, chunk_size=chunk_size, chunk_interval=chunk_interval)
+        # the rig the images are taken with, so that a replay can be checked against it
+        custom = recorded_rig.custom_data(rig) if rig else None
+        self.writer = BagWriter(path, chunk_size=chunk_size, chunk_interval=chunk_interval,
+                                custom_data=custom)
         self.wanted = [t if t.startswith('/') else '/' + t for t in topics]
         self.subs = {}
         self.recorded = 0
@@ -73,6 +77,8 @@ def main(argv=None):
                         default=MAX_CHUNK_INTERVAL, metavar='S',
                         help='write a chunk to the file at least every S seconds (what a '
                              'crash can lose; default %(default)s)')
+    parser.add_argument('--rig', metavar='FILE', help="the cameras' rig file, recorded in the "
+                        "bag's metadata: virtual_composite then refuses a replay with another")
     parser.add_argument('--max-chunk-size', type=int, default=DEFAULT_CHUNK_SIZE,
                         metavar='BYTES', help='write a chunk once it holds BYTES bytes '
                                               '(default %(default)s, as rosbag2)')
@@ -88,11 +94,12 @@ def main(argv=None):
         signal.signal(sig, lambda *_: stop.append(True))
     node = None
     try:
-        node = BagRecorder(opts.bag, opts.topics, opts.max_chunk_interval, opts.max_chunk_size)
+        node = BagRecorder(opts.bag, opts.topics, opts.max_chunk_interval, opts.max_chunk_size,
+                           opts.rig)
         while not stop and rclpy.ok():
             rclpy.spin_once(node, timeout_sec=0.05)
         return 0
-    except (ValueError, FileExistsError) as exc:
+    except (ValueError, FileExistsError, FileNotFoundError) as exc:
         print(f'bag_record: {exc}', file=sys.stderr)
         return 1
     finally:

@@ -142,6 +142,11 @@ class URDriverNode(Node):
                                          adapt=not ros.reference_is_hold(msg))
         except ValueError as refusal:  # CommandRefused is one
             reason = getattr(refusal, 'reason', 'malformed')
+            if reason != 'malformed' and ros.reference_is_hold(msg):
+                # a hold asks for nothing: while the driver is not running it is no error
+                self.get_logger().info(f'{refusal} (a hold: nothing to do)',
+                                       throttle_duration_sec=5.0)
+                return
             self.get_logger().error(f'{refusal} (refused: {reason}; nothing sent)',
                                     throttle_duration_sec=1.0)
 

@@ -14,13 +14,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseStamped
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
-from vcs_ibvs.io import ros
+from vcs_ibvs.io import recorded_rig, ros
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, frame_name, \
     RecentCounts, run, topic_names, topic_prefix
 from vcs_ibvs.resources import config_path
@@ -120,6 +120,12 @@ class VirtualCompositeNode(Node):
                      check=topic_prefix)
         period = declare(self, 'diagnostics_period', 1.0, 'status period in s', True, low=0.05,
                          high=60.0)
+        self.on_rig_mismatch = declare(
+            self, 'rig_mismatch', 'refuse', 'when the images were recorded with another rig '
+            f"(a bag's, on {recorded_rig.TOPIC}): 'refuse' the features (ERROR) or 'warn' and "
+            'go on', True, choices=('refuse', 'warn'))
+        self.rig_file = rig_file
+        self.rig_mismatch = ''
         self.composite = Composite(composite_model(rig_file, origin, angle), self.mode,
                                    self.frame_id, self.use_info)
         self.poses = 0
@@ -143,7 +149,34 @@ class VirtualCompositeNode(Node):
             self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
                                      lambda m, s=side: self._on_info(s, m),
                                      qos_profile_sensor_data)
+        self.create_subscription(String, recorded_rig.TOPIC, self._on_recorded_rig,
+                                 QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                            reliability=ReliabilityPolicy.RELIABLE))
         self.create_timer(period, self._publish_status)
+        rig = self.model.rig
+        self.get_logger().info(
+            f'rig {rig.name!r} ({rig_file}), 0_w {np.round(self.model.origin_in_left, 3).tolist()}'
+            f', virtual camera {self.model.virtual_rotation_deg:g} deg; /vcs/features/<role> '
+            f'in, /vcs/visual_pose/<role> and /vcs/jacobian/<role> out, status on '
+            '/vcs/composite/status')
+
+    def _on_recorded_rig(self, msg):
+        """Compare the rig the images were recorded with (bag_play's) with this node's."""
+        try:
+            recorded = recorded_rig.rig_of_text(msg.data)
+        except ValueError as exc:
+            self.rig_mismatch = f'the recorded rig on {recorded_rig.TOPIC} is unreadable: {exc}'
+        else:
+            differ = recorded_rig.differences(self.model.rig, recorded)
+            self.rig_mismatch = '' if not differ else (
+                f'the images were recorded with rig {recorded.name!r} but this node uses rig '
+                f'{self.model.rig.name!r} ({self.rig_file}): {", ".join(differ)}; set '
+                f"rig_config to the recording's rig"
+                + (' (features refused)' if self.on_rig_mismatch == 'refuse' else ''))
+        if self.rig_mismatch:
+            self.get_logger().error(self.rig_mismatch)
+        else:
+            self.get_logger().info(f'the images were recorded with this rig ({recorded.name!r})')
 
     @property
     def model(self):
@@ -177,6 +210,9 @@ class VirtualCompositeNode(Node):
         self.mismatch[side] = differs
 
     def _on_features(self, role, msg):
+        if self.rig_mismatch and self.on_rig_mismatch == 'refuse':
+            self._refuse('refused/features', f'{role}: {self.rig_mismatch}')
+            return
         try:
             pose, jacobian = self.composite.messages(msg)
         except ValueError as exc:
@@ -197,15 +233,16 @@ class VirtualCompositeNode(Node):
     def _publish_status(self):
         mismatch = sorted(s for s, bad in self.mismatch.items() if bad)
         recent = sum(self.refused.recent(self._now()).values())
-        level = 'warn' if recent or mismatch else 'ok'
+        level = 'error' if self.rig_mismatch else 'warn' if recent or mismatch else 'ok'
         values = {'poses': self.poses, **self.refused, 'refused_recent': recent,
                   'recent_window_s': f'{self.refused.window_s:g}', 'angular_jacobian': self.mode,
                   'intrinsics_mismatch': ','.join(mismatch),
                   'origin_in_left': np.round(self.model.origin_in_left, 4).tolist(),
                   'virtual_rotation_deg': self.model.virtual_rotation_deg,
+                  'rig': self.model.rig.name, 'rig_mismatch': self.rig_mismatch,
                   'last_error': self.last_error}
         # an old refusal stays in last_error, but is not the message of an OK status
-        message = (self.last_error if recent else
+        message = (self.rig_mismatch if self.rig_mismatch else self.last_error if recent else
                    f'camera_info K differs from the rig file ({mismatch})' if mismatch else 'ok')
         self.status_pub.publish(diagnostics(self, 'virtual_composite', level, message, values))
 
