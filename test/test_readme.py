@@ -1,11 +1,19 @@
-"""The README documents what the package offers: core API names, console scripts, commands."""
+"""
+README (the landing page) and docs/ document what the package offers.
 
+Core API names (docs/math.md), console scripts and the two commands (README), every node's
+topics, services and parameters (docs/nodes.md: each parameter table exactly the node's
+declared parameters), links that resolve, a README of at most 12 KB.
+"""
+
+import glob
 import os
 import re
 
 import vcs_ibvs.core
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+README_LIMIT = 12 * 1024
 
 
 def readme():
@@ -13,10 +21,56 @@ def readme():
         return f.read()
 
 
+def doc(name):
+    with open(os.path.join(ROOT, 'docs', name), encoding='utf-8') as f:
+        return f.read()
+
+
+def test_readme_is_a_landing_page_whose_links_resolve():
+    assert len(readme().encode('utf-8')) <= README_LIMIT
+    pages = [os.path.join(ROOT, 'README.md')]
+    pages += sorted(glob.glob(os.path.join(ROOT, 'docs', '*.md')))
+    for page in pages:
+        with open(page, encoding='utf-8') as f:
+            text = f.read()
+        for target in re.findall(r'\]\(([^)#\s]+)(?:#[^)]*)?\)', text):
+            if '://' in target:
+                continue
+            path = os.path.normpath(os.path.join(os.path.dirname(page), target))
+            assert os.path.exists(path), f'{os.path.relpath(page, ROOT)}: no {target}'
+    linked = set(re.findall(r'\(docs/([\w.]+\.md)\)', readme()))
+    assert linked == {os.path.basename(p) for p in pages[1:]}, 'every docs page in the index'
+
+
+def parameter_tables():
+    """
+    Return {node: [parameter names]} of docs/nodes.md's node sections (``## `node```).
+
+    A section's parameter tables are those with a ``| parameter |`` header; a row's first
+    cell may name several parameters (``| `a`, `b` | ...``).
+    """
+    tables = {}
+    for section in re.split(r'(?m)^## ', doc('nodes.md'))[1:]:
+        name = re.match(r'`(\w+)`', section)
+        if not name:
+            continue
+        names, in_table = [], False
+        for line in section.splitlines():
+            if line.startswith('| parameter |'):
+                in_table = True
+            elif not line.startswith('|'):
+                in_table = False
+            elif in_table and not line.startswith('|---'):
+                first = re.split(r'(?<!\\)\|', line)[1]
+                names += re.findall(r'`(\w+)`', first)
+        tables[name.group(1)] = names
+    return tables
+
+
 def test_core_api_is_documented():
-    text = readme()
+    text = doc('math.md')
     missing = [name for name in vcs_ibvs.core.__all__ if f'`{name}' not in text]
-    assert not missing, f'core names missing from README: {missing}'
+    assert not missing, f'core names missing from docs/math.md: {missing}'
 
 
 def test_console_scripts_are_documented():
@@ -53,7 +107,9 @@ def test_node_parameters_topics_and_services_are_documented():
             Parameter('mode', value='torque')]),
         lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=[  # nothing listens there
             Parameter('robot_ip', value='127.0.0.58')]))
-    text = readme()
+    text = doc('nodes.md')
+    tables = parameter_tables()
+    declared = {}
     try:
         for node in harness.nodes:
             params = [p for p in node._parameters
@@ -69,5 +125,12 @@ def test_node_parameters_topics_and_services_are_documented():
             missing += [t for t in topics
                         if f'`{t}`' not in text and f'`{t.rsplit("/", 1)[0]}/<role>`' not in text]
             assert not missing, f'{node.get_name()}: undocumented {missing}'
+            declared.setdefault(node.get_name(), set()).update(params)
     finally:
         harness.close()
+    for name, params in declared.items():  # each table: exactly the declared parameters
+        table = tables.get(name)
+        assert table is not None, f'docs/nodes.md: no parameter table of {name}'
+        assert len(table) == len(set(table)), f'{name}: a parameter listed twice'
+        assert set(table) == params, (f'{name}: table lists {sorted(set(table) - params)} '
+                                      f'not declared, misses {sorted(params - set(table))}')
