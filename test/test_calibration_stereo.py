@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 from vcs_ibvs.calibration import cli
-from vcs_ibvs.calibration.stereo import (calibrate, CalibrationError, detect_views,
-                                         Observation, Settings, View)
+from vcs_ibvs.calibration.stereo import (calibrate, CalibrationError, detect_views, Settings,
+                                         View)
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3, rotation_angle
@@ -124,20 +124,6 @@ def test_pairs_out_of_sync_are_dropped_and_named(rendered):
     assert 'dropped view03 (stereo)' in '\n'.join(result.summary())
 
 
-def projected_views(rig, poses, board=ca.BOARD):
-    """Return views of the exact distorted corners of the board at ``poses`` (no image)."""
-    views = []
-    for k, (R, t) in enumerate(poses):
-        pts = board.corners @ R.T + t
-        view = View(f'p{k}')
-        for side, cam, local in (('left', rig.left, pts), ('right', rig.right, rig.to_right(pts))):
-            uv = cam.project(local)
-            inside = cam.in_image(uv, 5)
-            setattr(view, side, Observation(np.flatnonzero(inside), uv[inside]))
-        views.append(view)
-    return views
-
-
 def test_refusals_of_too_few_views_and_too_little_coverage_or_tilt(rendered):
     truth, _, views, sizes, _ = rendered['verged']
     with pytest.raises(CalibrationError, match=r'too few views: 6 show the board in both '
@@ -149,7 +135,8 @@ def test_refusals_of_too_few_views_and_too_little_coverage_or_tilt(rendered):
     with pytest.raises(CalibrationError, match=r'too little coverage: the board corners reach '
                        r'\d+ % of the left image.s 8x6 cells \(at least 35 % needed\): move '
                        'the board towards the image edges and corners'):
-        calibrate(projected_views(truth, center, small), small, sizes, Settings(jackknife=False))
+        calibrate(ca.exact_views(truth, center, board=small), small, sizes,
+                  Settings(jackknife=False))
     # everywhere in the images, but always facing the same way (within 3 deg)
     R0 = ca.board_poses(truth, 1, 6, lateral=0.0, depth=0.0, pitch=0.0, yaw=0.0)[0][0]
     middle = np.r_[0.5 * np.array(ca.BOARD.size), 0.0]
@@ -157,7 +144,7 @@ def test_refusals_of_too_few_views_and_too_little_coverage_or_tilt(rendered):
              - exp_so3(np.radians([k % 3 - 1, k % 2, 0.0])) @ R0 @ middle)
             for k, (R, t) in enumerate(ca.board_poses(truth, 24, 6))]
     with pytest.raises(CalibrationError, match='too little tilt|cannot be calibrated'):
-        calibrate(projected_views(truth, flat), ca.BOARD, sizes, Settings(jackknife=False))
+        calibrate(ca.exact_views(truth, flat), ca.BOARD, sizes, Settings(jackknife=False))
 
 
 def test_refusals_of_image_problems(rendered):

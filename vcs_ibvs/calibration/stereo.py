@@ -284,17 +284,18 @@ def _drop_corners(board, pairs, fitted, R, T, poses, rms, sizes, settings):
     cams = {s: camera_of(*fitted[s], sizes[s]) for s in SIDES}
     kept, removed = [], 0
     for view, (Rv, tv) in zip(pairs, poses):
-        new = View(view.name)
+        new, far_count = View(view.name), 0
         for side in SIDES:
             obs = view.side(side)
             pts = board.corners[obs.ids] @ Rv.T + tv
             if side == 'right':
                 pts = pts @ np.asarray(R, float).T + np.ravel(T)
             far = np.linalg.norm(cams[side].project(pts) - obs.corners, axis=1) > limit
-            removed += int(far.sum())
+            far_count += int(far.sum())
             setattr(new, side, Observation(obs.ids[~far], obs.corners[~far]))
-        common = np.intersect1d(new.left.ids, new.right.ids)
-        kept.append(new if _usable(board, common, settings) else view)
+        usable = _usable(board, np.intersect1d(new.left.ids, new.right.ids), settings)
+        kept.append(new if usable else view)  # too few left: keep the view whole
+        removed += far_count if usable else 0
     return kept, removed
 
 
