@@ -1,4 +1,4 @@
-# The closed-loop simulation cell (vcs_ibvs.robot.scene): a UR5 in front of the paper's rig.
+# The closed-loop simulation cell (vcs_ibvs.arm.scene): a UR5 in front of the paper's rig.
 # Poses in the left camera frame (x right, y down, z forward; p_left = R p + t), metres.
 rig: stereo_paper.yaml            # relative to this file
 robot_base_in_left:               # base_link z up (= -y_left), x towards the left camera

@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
-from vcs_ibvs.robot.ur5 import UR5Model
+from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.arm.ur5 import UR5Model
 
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 

@@ -17,6 +17,8 @@ import pytest
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES, UR5Model
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.calibration.cli import main
 from vcs_ibvs.calibration.poses import PoseCollector, PosesConfig, Profile
@@ -25,8 +27,6 @@ from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.experiments import hand_eye_cells as cells
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES, UR5Model
 from vcs_ibvs.vision.render import Effects, StereoRenderer
 
 SIDE = 0.15

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings, LoopTiming
 from vcs_ibvs.experiments.supervisor_figures import theta_drift
-from vcs_ibvs.robot.ur5 import UR5Model
 
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 ZERO = np.zeros(6)

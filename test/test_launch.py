@@ -64,8 +64,8 @@ def test_the_real_robot_launch_takes_the_cell_files_and_starts_safe():
     from vcs_ibvs.nodes.ur_driver import BRIDGE_PARAMETERS
     from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
     from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
-    from vcs_ibvs.robot.scene import load_yaml
-    from vcs_ibvs.robot.ur5 import UR5Model
+    from vcs_ibvs.arm.scene import load_yaml
+    from vcs_ibvs.arm.ur5 import UR5Model
     args = launch_arguments(os.path.join(ROOT, 'launch', 'ur.launch.py'))
     assert {'robot_ip', 'rig', 'scene', 'mode', 'camera', 'params'} <= set(args)
     assert "'ur_cell.yaml'" in args['params'] and args['camera'] == "'none'"

@@ -81,7 +81,7 @@ def test_features_pose_matrix_round_trip():
 
 
 def test_joint_reference_round_trip_by_name_and_refusals():
-    from vcs_ibvs.robot.ur5 import JOINT_NAMES
+    from vcs_ibvs.arm.ur5 import JOINT_NAMES
     dq_r, ddq_r = [0.1, -0.2, 0.3, 0.0, 0.5, -0.6], [1.0, 0, 0, 0, 0, -1.0]
     msg = ros.joint_reference_msg(list(reversed(JOINT_NAMES)), 1234, dq_r[::-1], ddq_r[::-1])
     stamp, v, a = ros.joint_reference_from_msg(msg, JOINT_NAMES)
@@ -97,7 +97,7 @@ def test_joint_reference_round_trip_by_name_and_refusals():
 
 
 def test_a_hold_reference_is_marked():
-    from vcs_ibvs.robot.ur5 import JOINT_NAMES
+    from vcs_ibvs.arm.ur5 import JOINT_NAMES
     assert ros.reference_is_hold(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 6, [0.0] * 6,
                                                          hold=True))
     assert not ros.reference_is_hold(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 6,

@@ -10,9 +10,9 @@ import os
 import numpy as np
 import pinocchio as pin
 import pytest
+from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.robot.scene import load_scene
 import yaml
 
 RZ_PI = np.diag([-1.0, -1.0, 1.0])

@@ -5,6 +5,8 @@ import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.core.servo import braking_speed, ServoSettings, VisualServo
@@ -16,8 +18,6 @@ from vcs_ibvs.experiments.supervisor_figures import (braked, integral_size, join
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.sim_bringup import Lockstep
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur5 import JOINT_NAMES
 
 
 @pytest.fixture(scope='module')

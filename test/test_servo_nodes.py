@@ -15,6 +15,8 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import quaternion_from_matrix
 from vcs_ibvs.experiments import run_report
@@ -24,8 +26,6 @@ from vcs_ibvs.nodes.sim_bringup import build, load_parameters, Lockstep
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur5 import JOINT_NAMES
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENE = load_scene()

@@ -5,9 +5,9 @@ import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.sim_arm import SimArmNode
-from vcs_ibvs.robot.ur5 import JOINT_NAMES
 
 Q0 = [0.1, -1.4, 1.6, -1.7, -1.5, 0.2]
 TOPICS = {'velocity': '/forward_velocity_controller/commands',

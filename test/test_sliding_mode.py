@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.sliding_mode import damped_solve, SlidingModeGains, SlidingModeLaw
-from vcs_ibvs.robot.ur5 import UR5Model
 
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 

@@ -157,7 +157,7 @@ def test_merged_windows_are_clipped_and_do_not_overlap():
 
 def test_a_marker_cut_by_its_old_window_is_not_taken_from_the_window():
     """Jumps of 5-90 px between images of the simulated cell: the whole image's corners."""
-    from vcs_ibvs.robot.scene import load_scene
+    from vcs_ibvs.arm.scene import load_scene
     scene = load_scene()
     cell = StereoRig.from_yaml(scene.rig_file)
     robot = scene.robot()

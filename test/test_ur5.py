@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
+from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.rotations import log_so3
-from vcs_ibvs.robot.ur5 import JOINT_NAMES, UR5Model
 
 MARKER = np.eye(4)
 MARKER[:3, 3] = [0.0, 0.05, 0.08]

@@ -15,10 +15,10 @@ import time
 import numpy as np
 import pytest
 from standin import PRELUDE, ROOT, StandIn
+from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.robot import ur_controller_sim as ucs
 from vcs_ibvs.robot.control_script import Motion
-from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
-from vcs_ibvs.robot.ur5 import UR5Model
 
 Q0 = (0.3, -1.2, 1.4, -1.6, -1.4, 0.5)
 
@@ -403,8 +403,8 @@ def test_scheduled_faults_fire(standin):
 
 def test_tcp_poses_are_in_the_controllers_base_frame(standin):
     """A UR reports TCP poses in its Base frame: Rz(pi) from the URDF's base_link."""
+    from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, UR5Model
     from vcs_ibvs.core.rotations import exp_so3
-    from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, UR5Model
     q0 = [0.3, -1.2, 1.4, -1.6, -1.4, 0.5]
     s = standin('127.0.0.29', '--q0', ','.join(map(str, q0)))
     got = s.run("""

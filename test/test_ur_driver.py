@@ -23,10 +23,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
-from vcs_ibvs.robot.ur5 import JOINT_NAMES, UR5Model
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TEST_TIMEOUT = 60.0

@@ -274,7 +274,7 @@ def calibrate(rig, observations, side, robot=None, min_poses=MIN_POSES,
     and listed; too few remaining poses, or too little rotation between them, are refused.
     """
     if robot is None:
-        from vcs_ibvs.robot.ur5 import UR5Model
+        from vcs_ibvs.arm.ur5 import UR5Model
         robot = UR5Model()
     if not side > 0:
         raise HandEyeError(f'marker side must be positive, got {side!r}')

@@ -19,11 +19,11 @@ import tempfile
 import time
 
 import numpy as np
+from vcs_ibvs.arm.scene import BASE_FRAMES
+from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.cli import number
 from vcs_ibvs.core.rig import StereoRig
-from vcs_ibvs.robot.scene import BASE_FRAMES
-from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
 from vcs_ibvs.vision.render import DICTIONARIES
 
 ROLE = 'end_effector'

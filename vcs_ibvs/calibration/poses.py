@@ -45,14 +45,14 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.cli import number
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagWriter
 from vcs_ibvs.nodes.joint_loop_params import REFERENCE_TOPIC
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.vision.markers import MarkerDetector
 from vcs_ibvs.vision.render import DICTIONARIES
 

@@ -23,13 +23,13 @@ import math
 import time
 
 import numpy as np
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.validation import SingularConfigurationError
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.vision.render import StereoRenderer
 from vcs_ibvs.vision.tracker import StereoTracker
 

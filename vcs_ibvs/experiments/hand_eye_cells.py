@@ -28,12 +28,12 @@ import tempfile
 import time
 
 import numpy as np
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.calibration.poses import PoseCollector, PosesConfig
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur5 import UR5Model
 import yaml
 
 FAST = {'max_velocity': 0.6, 'max_acceleration': 1.5}   # faster than on a real cell

@@ -23,13 +23,13 @@ import sys
 import time
 
 import numpy as np
+from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import log_so3
 from vcs_ibvs.experiments.closed_loop import (GoalPoses, LoopLog, ORIENTATION_TOLERANCE_DEG,
                                               POSITION_TOLERANCE_PX, summary)
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
-from vcs_ibvs.robot.scene import load_scene
 from vcs_ibvs.vision.render import Marker
 
 REFERENCE_TOPIC = '/vcs/joint_reference'

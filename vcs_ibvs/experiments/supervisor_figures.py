@@ -14,13 +14,13 @@ from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualSample, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, moving_path, summary
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur5 import UR5Model
 
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 ELBOW_LIMIT = 1.3   # rad: where the elbow passes at ~0.95 rad/s on the way to the goal

@@ -27,19 +27,21 @@ from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
+from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.experiments import run_report
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.robot.scene import load_scene
 from vcs_ibvs.robot.ur_controller_sim import build_parser as standin_parser, spawn
 
 NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
           '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',
           '/vcs/controller/status')
 RUNS = os.path.join('runs', 'demo_ur')
+RECORDER_NICENESS = 10
+STANDIN_NICENESS = 5
 NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
          'visual_servo_controller')
 
@@ -106,9 +108,10 @@ def build_parser():
                         help='wall-clock seconds of servoing')
     parser.add_argument('--config', default=config_path('sim_bringup.yaml'),
                         help='parameter file')
-    parser.add_argument('--transport', choices=('raw', 'compressed'), default='raw',
-                        help='images between stereo_camera_sim and stereo_tracker '
-                        '(compressed: JPEG 90)')
+    parser.add_argument('--transport', choices=('raw', 'compressed'), default='compressed',
+                        help='images between stereo_camera_sim and stereo_tracker: JPEG 90 '
+                        '(raw 300 KB best-effort images lost 25-30 %% of the frames in UDP '
+                        'fragments on a loaded machine)')
     parser.add_argument('--camera', nargs='*', type=item, default=['supersample:=2'],
                         help='stereo_camera_sim overrides (name:=value); the camera runs at '
                         'the rate of the parameter file (30 Hz), rendered at 2x supersampling')
@@ -209,6 +212,9 @@ def run(args, out):
                  'the controller did not come up', procs)
         q0 = ','.join(str(v) for v in load_scene().initial_positions)
         standin = spawn(args.host, '--version', args.version, '--q0', q0)
+        # the stand-in is the robot's own controller (its own hardware on a real cell): here
+        # it shares two cores with the nodes, behind them
+        os.setpriority(os.PRIO_PROCESS, standin.pid, STANDIN_NICENESS)
         print(f'ur_controller_sim on {args.host} (PolyScope {args.version}) ready', flush=True)
         procs['ur_driver'] = node_process('ur_driver', args.config, *overrides['ur_driver'])
         wait_for(executor, lambda: driver.get('state') in ('running', 'program_stopped'), 60.0,
@@ -222,6 +228,9 @@ def run(args, out):
         call(executor, progress.create_client(SetBool, '/visual_servo_controller/enable'),
              SetBool.Request(data=True), procs)
         print('all nodes up, servoing enabled', flush=True)
+        # recording and progress are not in the loop: leave the CPU to the nodes first (the
+        # nodes, started before, keep their priority)
+        os.nice(RECORDER_NICENESS)
         start = time.monotonic()
         next_print = start + 1.0
         while time.monotonic() - start < args.seconds:

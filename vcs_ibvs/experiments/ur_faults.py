@@ -24,7 +24,7 @@ import sys
 import time
 
 import numpy as np
-from vcs_ibvs.robot.sim import ArmSim
+from vcs_ibvs.arm.sim import ArmSim
 from vcs_ibvs.robot.ur_bridge import BridgeConfig, CommandRefused, Limits, URBridge
 from vcs_ibvs.robot.ur_client import BridgeProcess
 from vcs_ibvs.robot.ur_controller_sim import control, spawn

@@ -22,12 +22,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
 from vcs_ibvs.nodes.joint_loop_params import declare_joint_loop, REFERENCE_TOPIC
-from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
-from vcs_ibvs.robot.ur5 import JOINT_NAMES, UR5Model
 
 
 class SimArmNode(Node):

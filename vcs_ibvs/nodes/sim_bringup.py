@@ -32,6 +32,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
+from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.rig import load_yaml
 from vcs_ibvs.experiments.run_report import norms, TrueErrors
@@ -44,7 +45,6 @@ from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.robot.scene import load_scene
 
 NODES = {'sim_arm': SimArmNode, 'stereo_camera_sim': StereoCameraSimNode,
          'stereo_tracker': StereoTrackerNode, 'virtual_composite': VirtualCompositeNode,

@@ -20,12 +20,12 @@ from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
+from vcs_ibvs.arm.scene import load_scene, PATH_KINDS, recorded_path
+from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, run, topic_prefix
-from vcs_ibvs.robot.scene import load_scene, PATH_KINDS, recorded_path
-from vcs_ibvs.robot.ur5 import JOINT_NAMES
 from vcs_ibvs.vision.families import check_ids
 from vcs_ibvs.vision.render import DICTIONARIES, Effects, StereoRenderer
 

@@ -29,13 +29,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, run
 from vcs_ibvs.nodes.joint_loop_params import REFERENCE_TOPIC
-from vcs_ibvs.robot.scene import load_scene
-from vcs_ibvs.robot.ur5 import JOINT_NAMES
 
 GAIN_DEFAULTS = SlidingModeGains()
 SERVO_DEFAULTS = ServoSettings()

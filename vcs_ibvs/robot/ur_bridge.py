@@ -116,7 +116,7 @@ class Limits:
     @classmethod
     def ur5(cls):
         """Return the limits of the UR5 model (example-robot-data URDF)."""
-        from vcs_ibvs.robot.ur5 import UR5Model
+        from vcs_ibvs.arm.ur5 import UR5Model
         return cls.of(UR5Model())
 
     @classmethod
@@ -464,7 +464,7 @@ class URBridge:
         self.joint_loop = None
         if config.joint_loop is not None:
             if model is None:
-                from vcs_ibvs.robot.ur5 import UR5Model
+                from vcs_ibvs.arm.ur5 import UR5Model
                 model = UR5Model()
             self.joint_loop = JointLoop(model, config.joint_loop, config.theta0)
         self._tracking = False        # the joint loop drives the arm

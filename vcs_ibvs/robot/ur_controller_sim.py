@@ -90,6 +90,8 @@ import threading
 import time
 
 import numpy as np
+from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, UR5Model
 from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.core.rotations import log_so3
 from vcs_ibvs.robot import rtde_wire as wire
@@ -97,8 +99,6 @@ from vcs_ibvs.robot.control_script import ControlScript, Motion, PROGRAM_NAME, s
 from vcs_ibvs.robot.dashboard import Dashboard, parse_version, ROBOT_MODES, RobotStatus, \
     SAFETY_MODES
 from vcs_ibvs.robot.lifetime import die_with_parent
-from vcs_ibvs.robot.sim import ArmSim, ArmSimConfig
-from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, UR5Model
 
 RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT = 30004, 29999, 30003
 TICK_HZ = 500.0

@@ -18,7 +18,7 @@ payload its controller does not know (``ArmSimConfig.payload``). ``step()`` is d
 from dataclasses import dataclass
 
 import numpy as np
-from vcs_ibvs.robot.ur5 import UR5Model
+from vcs_ibvs.arm.ur5 import UR5Model
 
 MODES = ('torque', 'velocity', 'stop')
 

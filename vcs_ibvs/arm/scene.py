@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import os
 
 import numpy as np
+from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, UR5Model
 from vcs_ibvs.core.rig import load_yaml, require
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.core.validation import as_array, as_rotation
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.robot.ur5 import BASE_IN_BASE_LINK, UR5Model
 from vcs_ibvs.vision.render import Marker
 
 PATH_KINDS = ('static', 'lissajous', 'recorded')
