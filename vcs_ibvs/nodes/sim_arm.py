@@ -87,6 +87,10 @@ class SimArmNode(Node):
         self.fault = None
         self.timeouts = 0
         self.create_timer(1.0 / publish, self._tick)
+        self.get_logger().info(
+            f'simulated UR5 at {rate:g} Hz, joint loop ({settings.mode}) at {joint_rate:g} Hz; '
+            f'{REFERENCE_TOPIC} in, /joint_states out at {publish:g} Hz, status on '
+            '/sim_arm/status')
 
     def _seconds(self):
         return (self.get_clock().now().nanoseconds - self.t0) * 1e-9

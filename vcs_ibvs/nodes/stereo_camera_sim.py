@@ -116,6 +116,9 @@ class StereoCameraSimNode(Node):
         self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
         self.create_timer(1.0 / rate, self._render)
         self.create_timer(1.0, self._publish_status)
+        self.get_logger().info(
+            f'rendering rig {self.camera.rig.name!r} at {rate:g} Hz ({transport}) on '
+            f'{self.ns}/left|right/{suffix}, the arm from /joint_states')
 
     def _target_path(self, motion):
         path = self.scene.target_path

@@ -142,6 +142,11 @@ class VisualServoControllerNode(Node):
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.timer = self.create_timer(1.0 / rate, self._tick)
         self.create_timer(0.1, self._publish_status)
+        self.get_logger().info(
+            f"visual loop at {rate:g} Hz, scene {scene_file or 'config/sim_scene.yaml'}, "
+            f"servoing {'enabled' if enabled else 'DISABLED (call ~/enable)'} at most "
+            f'{np.max(settings.max_velocity):g} rad/s; /vcs/visual_pose/*, /vcs/jacobian/end_effector '
+            f'and /joint_states in, {REFERENCE_TOPIC} out')
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
