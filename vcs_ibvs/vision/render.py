@@ -142,7 +142,8 @@ class StereoRenderer:
                                       borderMode=cv2.BORDER_REPLICATE),
                             (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         return {'camera': cam, 'pad': pad, 'canvas': canvas, 'map_x': maps[..., 0],
-                'map_y': maps[..., 1], 'background': background, 'sensor_background': sensor}
+                'map_y': maps[..., 1], 'background': background, 'sensor_background': sensor,
+                'sensor_background_8': _to_8_bits(sensor)}
 
     def texture(self, marker_id):
         """Return the marker image (float32) with its quiet zone, its size and border (px)."""
@@ -173,11 +174,13 @@ class StereoRenderer:
 
     def _render_side(self, side, markers, effects, rng, truth):
         """
-        Render one camera: only the sensor rectangle around the markers is recomputed.
+        Render one camera: only the sensor rectangles around the markers are recomputed.
 
-        The background's sensor image is fixed, so the markers are warped into the part of the
-        supersampled canvas that this rectangle's lookup maps read, and only that part is
-        remapped and area-averaged (same pixels as a full render, at a fraction of the cost).
+        The background's sensor image is fixed, so each marker's rectangle (markers whose
+        rectangles overlap share one) is remapped and area-averaged from the part of the
+        supersampled canvas its lookup maps read, with every marker warped into that part
+        (same pixels as a full render, at a fraction of the cost). Without effects only those
+        rectangles are converted to 8 bits.
         """
         setup = self._cameras[side]
         cam, pad, s = setup['camera'], setup['pad'], self.supersample
@@ -189,29 +192,30 @@ class StereoRenderer:
                 continue
             dst = ((cam.project(outer, distort=False) + pad + 0.5) * s - 0.5).astype(np.float32)
             placed.append((tex, dst))
-            boxes.append(cam.project(_edge_points(outer), distort=True))
+            seen = cam.project(_edge_points(outer), distort=True)
+            boxes.append(np.concatenate([
+                np.clip(np.floor(seen.min(axis=0)).astype(int) - 3, 0, [cam.width, cam.height]),
+                np.clip(np.ceil(seen.max(axis=0)).astype(int) + 4, 0, [cam.width, cam.height])]))
             truth.setdefault(key, {})[side] = cam.project(pts, distort=True)
-        if not placed:
-            return self._effects(image, side, effects, rng)
-        seen = np.concatenate(boxes)
-        bx0, by0 = np.clip(np.floor(seen.min(axis=0)).astype(int) - 3, 0,
-                           [cam.width, cam.height])
-        bx1, by1 = np.clip(np.ceil(seen.max(axis=0)).astype(int) + 4, 0,
-                           [cam.width, cam.height])
-        if bx1 <= bx0 or by1 <= by0:
-            return self._effects(image, side, effects, rng)
-        map_x = setup['map_x'][by0 * s:by1 * s, bx0 * s:bx1 * s]
-        map_y = setup['map_y'][by0 * s:by1 * s, bx0 * s:bx1 * s]
-        w, h = setup['canvas']
-        cx0, cy0 = (max(0, int(np.floor(v.min())) - 2) for v in (map_x, map_y))
-        cx1, cy1 = (min(n, int(np.ceil(v.max())) + 3) for v, n in ((map_x, w), (map_y, h)))
-        canvas = setup['background'][cy0:cy1, cx0:cx1].copy()
-        for tex, dst in placed:
-            _paste(canvas, tex, dst - np.float32([cx0, cy0]))
-        roi = cv2.remap(canvas, map_x - np.float32(cx0), map_y - np.float32(cy0),
-                        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        image[by0:by1, bx0:bx1] = cv2.resize(roi, (int(bx1 - bx0), int(by1 - by0)),
-                                             interpolation=cv2.INTER_AREA)
+        boxes = _merged([b for b in boxes if b[2] > b[0] and b[3] > b[1]])
+        for bx0, by0, bx1, by1 in boxes:
+            map_x = setup['map_x'][by0 * s:by1 * s, bx0 * s:bx1 * s]
+            map_y = setup['map_y'][by0 * s:by1 * s, bx0 * s:bx1 * s]
+            w, h = setup['canvas']
+            cx0, cy0 = (max(0, int(np.floor(v.min())) - 2) for v in (map_x, map_y))
+            cx1, cy1 = (min(n, int(np.ceil(v.max())) + 3) for v, n in ((map_x, w), (map_y, h)))
+            canvas = setup['background'][cy0:cy1, cx0:cx1].copy()
+            for tex, dst in placed:
+                _paste(canvas, tex, dst - np.float32([cx0, cy0]))
+            roi = cv2.remap(canvas, map_x - np.float32(cx0), map_y - np.float32(cy0),
+                            cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            image[by0:by1, bx0:bx1] = cv2.resize(roi, (int(bx1 - bx0), int(by1 - by0)),
+                                                 interpolation=cv2.INTER_AREA)
+        if effects == Effects():  # nothing to apply: only the changed rectangles to 8 bits
+            out = setup['sensor_background_8'].copy()
+            for bx0, by0, bx1, by1 in boxes:
+                out[by0:by1, bx0:bx1] = _to_8_bits(image[by0:by1, bx0:bx1])
+            return out
         return self._effects(image, side, effects, rng)
 
     def _placement(self, item, side):
@@ -246,7 +250,32 @@ class StereoRenderer:
             if box[0] == side:
                 x0, y0, x1, y1 = (int(v) for v in box[1:])
                 image[y0:y1, x0:x1] = 90.0
-        return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+        return _to_8_bits(image)
+
+
+def _to_8_bits(image):
+    """Return an image rounded and clipped to uint8."""
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def _merged(boxes):
+    """Return (x0, y0, x1, y1) boxes with every overlapping pair replaced by its union."""
+    boxes = [list(b) for b in boxes]
+    merged = True
+    while merged:
+        merged = False
+        for i in range(len(boxes)):
+            for j in range(i + 1, len(boxes)):
+                a, b = boxes[i], boxes[j]
+                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+                    boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]),
+                                max(a[3], b[3])]
+                    del boxes[j]
+                    merged = True
+                    break
+            if merged:
+                break
+    return [tuple(int(v) for v in b) for b in boxes]
 
 
 def _edge_points(square, per_edge=16):
