@@ -1,17 +1,7 @@
-# The closed-loop simulation cell (vcs_ibvs.arm.scene): a UR5 in front of the paper's rig.
+# The closed-loop simulation (vcs_ibvs.arm.scene): the cell of sim_cell.yaml (a UR5 in front of
+# the paper's rig) plus the simulation's target, start and offset.
 # Poses in the left camera frame (x right, y down, z forward; p_left = R p + t), metres.
-rig: stereo_paper.yaml            # relative to this file
-robot_base_in_left:               # base_link z up (= -y_left), x towards the left camera
-  frame: base_link                # base_link (the URDF's) | base (the UR controller's, as RTDE
-                                  # and the pendant give poses: Rz(pi) from base_link)
-  R: [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]
-  t: [-0.4, 0.3, 1.65]
-end_effector:                     # a marker plate on the flange, facing out along tool0 z
-  marker_id: 1
-  side: 0.15                      # outer black border, m
-  in_tool0:
-    R: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    t: [0.0, 0.0, 0.01]
+cell: sim_cell.yaml               # the cell calibration: rig, robot base, tool marker
 target:                           # on a stand, facing halfway between the two cameras
   marker_id: 2
   side: 0.15

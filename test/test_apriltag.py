@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.scene import scene_data
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.experiments import marker_families as mf
@@ -202,8 +202,7 @@ def test_camera_sim_renders_the_scene_in_its_dictionary(context, tmp_path):
         assert MarkerDetector(roles, APRILTAG).detect(image, cam)['target'].marker_id == 2
         assert MarkerDetector(roles, ARUCO).detect(image, cam) == {}
     # a scene id the dictionary lacks is refused at start, naming the id and the dictionary
-    text = yaml.safe_load(open(config_path('sim_scene.yaml'), encoding='utf-8'))
-    text['rig'] = load_scene().rig_file
+    text = scene_data(config_path('sim_scene.yaml'))
     text['target']['marker_id'] = 77
     bad = tmp_path / 'scene.yaml'
     bad.write_text(yaml.safe_dump(text))

@@ -10,7 +10,7 @@ import os
 import numpy as np
 import pinocchio as pin
 import pytest
-from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.arm.scene import load_scene, scene_data
 from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.resources import config_path
 import yaml
@@ -22,11 +22,8 @@ Q = np.array([[0.9077, -0.8465, 1.0484, -3.3055, -1.8368, 3.6499],
 
 
 def shipped():
-    """Return the shipped scene's data with the rig path made absolute."""
-    path = config_path('sim_scene.yaml')
-    data = load_yaml(path)
-    data['rig'] = os.path.join(os.path.dirname(path), data['rig'])
-    return data
+    """Return the shipped scene's data, its cell merged in, with the rig path made absolute."""
+    return scene_data(config_path('sim_scene.yaml'))
 
 
 def write(tmp_path, data, name='scene.yaml'):
@@ -81,12 +78,27 @@ def test_the_same_cell_in_both_frames_loads_the_same(tmp_path):
 def test_every_shipped_scene_names_its_base_frame():
     config = os.path.dirname(config_path('sim_scene.yaml'))
     scenes = [name for name in sorted(os.listdir(config)) if name.endswith('.yaml')
-              and 'robot_base_in_left' in (load_yaml(os.path.join(config, name)) or {})]
-    assert 'sim_scene.yaml' in scenes
+              and 'robot_base_in_left' in scene_data(os.path.join(config, name))]
+    assert 'sim_scene.yaml' in scenes and 'sim_cell.yaml' in scenes
     for name in scenes:
-        data = load_yaml(os.path.join(config, name))
+        data = scene_data(os.path.join(config, name))
         assert data['robot_base_in_left'].get('frame') == 'base_link', name
-        load_scene(os.path.join(config, name))
+        load_scene(os.path.join(config, name), require_simulation=name != 'sim_cell.yaml')
+
+
+def test_the_shipped_scene_is_its_cell_calibration_plus_the_simulation(tmp_path):
+    cell = load_scene(config_path('sim_cell.yaml'), require_simulation=False)
+    scene = load_scene()
+    assert cell.rig_file == scene.rig_file and cell.end_effector_id == scene.end_effector_id
+    np.testing.assert_array_equal(cell.base_R, scene.base_R)
+    np.testing.assert_array_equal(cell.marker_in_tool0, scene.marker_in_tool0)
+    assert cell.target_id is None and scene.target_id == 2
+    # the cell's keys belong in the cell file: repeated in the scene, they are refused
+    data = load_yaml(config_path('sim_scene.yaml'))
+    data['cell'] = config_path('sim_cell.yaml')
+    data['end_effector'] = shipped()['end_effector']
+    with pytest.raises(ValueError, match='end_effector given here and in its cell'):
+        load_scene(write(tmp_path, data))
 
 
 @pytest.mark.parametrize('frame', [None, 'world', 'Base', 'base_link ', 'tool0', 3.14])

@@ -12,7 +12,10 @@ controller takes from it only what a real cell's calibration gives: the base rot
 marker's mounting on the tool. A cell calibration file (what ``vcs_ibvs_calibrate hand-eye``
 writes: ``rig``, ``robot_base_in_left``, ``end_effector``) lacks the simulation's ``target``,
 ``initial_positions`` and ``desired_offset_px``: ``load_scene(path, require_simulation=False)``
-reads it, with those fields None.
+reads it, with those fields None. The shipped scene is two files: ``config/sim_cell.yaml``,
+the simulated cell's calibration (what hand-eye writes for a real cell), and
+``config/sim_scene.yaml``, which names it (``cell: sim_cell.yaml``) and adds the simulation's
+target, start and offset.
 """
 
 from dataclasses import dataclass
@@ -185,6 +188,36 @@ def _path(block, source):
                       start_s=float(block.get('start_s', 0.0)))
 
 
+def scene_data(path):
+    """
+    Return a scene file's data with its cell's merged in and ``rig`` an absolute path.
+
+    A scene names its cell calibration with ``cell: FILE`` (relative to the scene), whose
+    ``rig``, ``robot_base_in_left`` and ``end_effector`` it then must not repeat; or holds
+    those keys itself (a cell calibration file is a scene without the simulation keys).
+    """
+    data = dict(load_yaml(path) or {})
+    where = os.path.dirname(os.path.abspath(path))
+    if 'cell' in data:
+        cell_file = data.pop('cell')
+        if not isinstance(cell_file, str):
+            raise ValueError(f'{path}: cell must be the path of a cell file, got {cell_file!r}')
+        cell_path = os.path.join(where, cell_file)
+        cell = dict(load_yaml(cell_path) or {})
+        twice = sorted(set(cell) & set(data))
+        if twice:
+            raise ValueError(f'{path}: {", ".join(twice)} given here and in its cell '
+                             f'{cell_path}: the cell calibration belongs in the cell file')
+        if 'cell' in cell or any(k in cell for k in SIMULATION_KEYS):
+            raise ValueError(f'{cell_path}: a cell file holds rig, robot_base_in_left and '
+                             'end_effector only')
+        where = os.path.dirname(os.path.abspath(cell_path))
+        data.update(cell)
+    if isinstance(data.get('rig'), str):
+        data['rig'] = os.path.join(where, data['rig'])
+    return data
+
+
 def load_scene(path=None, require_simulation=True):
     """
     Load a scene file (default: the shipped config/sim_scene.yaml); errors name the key.
@@ -193,7 +226,7 @@ def load_scene(path=None, require_simulation=True):
     keys (target, initial_positions, desired_offset_px): their fields are then None.
     """
     path = path or config_path('sim_scene.yaml')
-    data = load_yaml(path)
+    data = scene_data(path)
     base_R, base_t = _base_link(require(data, 'robot_base_in_left', path),
                                 f'{path} [robot_base_in_left]')
     ee = require(data, 'end_effector', path)
@@ -202,7 +235,7 @@ def load_scene(path=None, require_simulation=True):
                           f'{path} [end_effector.in_tool0]')
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R_m, t_m
-    rig = os.path.join(os.path.dirname(os.path.abspath(path)), require(data, 'rig', path))
+    rig = require(data, 'rig', path)
     if not require_simulation and not any(k in data for k in SIMULATION_KEYS):
         return Scene(rig_file=rig, base_R=base_R, base_t=base_t, end_effector_id=ee_id,
                      end_effector_side=ee_side, marker_in_tool0=T, target_id=None,
