@@ -41,7 +41,7 @@ setup(
             'stereo_tracker = vcs_ibvs.nodes.stereo_tracker:main',
             'virtual_composite = vcs_ibvs.nodes.virtual_composite:main',
             'sim_arm = vcs_ibvs.nodes.sim_arm:main',
-            'ur_controller_sim = vcs_ibvs.robot.ur_controller_sim:main',
+            'ur_controller_sim = vcs_ibvs.ur_standin.ur_controller_sim:main',
             'bag_play = vcs_ibvs.nodes.bag_play:main',
             'bag_record = vcs_ibvs.nodes.bag_record:main',
             'bag_info = vcs_ibvs.nodes.bag_info:main',

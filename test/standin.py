@@ -13,7 +13,7 @@ import subprocess
 import sys
 import tempfile
 
-from vcs_ibvs.robot.ur_controller_sim import control, spawn
+from vcs_ibvs.ur_standin.ur_controller_sim import control, spawn
 
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -1,7 +1,7 @@
 """The emulated register protocol of ur_rtde's control script."""
 
 import pytest
-from vcs_ibvs.robot.control_script import ControlScript, DONE, READY, script_program
+from vcs_ibvs.ur_standin.control_script import ControlScript, DONE, READY, script_program
 
 
 def script(offset=0, torque=False, fixed=False):

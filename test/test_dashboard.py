@@ -3,7 +3,7 @@
 import re
 
 import pytest
-from vcs_ibvs.robot.dashboard import Dashboard, parse_version, RobotStatus
+from vcs_ibvs.ur_standin.dashboard import Dashboard, parse_version, RobotStatus
 
 
 class Clock:

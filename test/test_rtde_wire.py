@@ -3,7 +3,7 @@
 import struct
 
 import pytest
-from vcs_ibvs.robot import rtde_wire as wire
+from vcs_ibvs.ur_standin import rtde_wire as wire
 
 # ur_rtde 1.6.5's receive recipe at PolyScope 5.11 (rtde_receive_interface.cpp:123-217)
 RECEIVE_511 = (

@@ -17,8 +17,8 @@ import pytest
 from standin import PRELUDE, ROOT, StandIn
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import UR5Model
-from vcs_ibvs.robot import ur_controller_sim as ucs
-from vcs_ibvs.robot.control_script import Motion
+from vcs_ibvs.ur_standin import ur_controller_sim as ucs
+from vcs_ibvs.ur_standin.control_script import Motion
 
 Q0 = (0.3, -1.2, 1.4, -1.6, -1.4, 0.5)
 

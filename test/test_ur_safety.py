@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from vcs_ibvs.robot import ur_controller_sim as ucs
+from vcs_ibvs.ur_standin import ur_controller_sim as ucs
 
 JOINT_TOL = math.radians(1.15)  # accuracy of the joint speed limit (UR manuals)
 TCP_TOL = 0.05                  # accuracy of the tool speed limit, m/s

@@ -34,7 +34,7 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.robot.ur_controller_sim import build_parser as standin_parser, spawn
+from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, spawn
 
 NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
           '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',

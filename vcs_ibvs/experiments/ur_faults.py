@@ -27,7 +27,7 @@ import numpy as np
 from vcs_ibvs.arm.sim import ArmSim
 from vcs_ibvs.robot.ur_bridge import BridgeConfig, CommandRefused, Limits, URBridge
 from vcs_ibvs.robot.ur_client import BridgeProcess
-from vcs_ibvs.robot.ur_controller_sim import control, spawn
+from vcs_ibvs.ur_standin.ur_controller_sim import control, spawn
 
 LIMITS = Limits(lower=(-6.28,) * 6, upper=(6.28,) * 6, velocity=(3.15,) * 6,
                 effort=(150.0, 150.0, 150.0, 28.0, 28.0, 28.0))

@@ -26,7 +26,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
-from vcs_ibvs.robot.ur_controller_sim import spawn
+from vcs_ibvs.ur_standin.ur_controller_sim import spawn
 
 STEP = 0.1  # rad/s on wrist 3
 CHANGE = 1e-3  # rad/s: the smallest move that counts as the state showing the command

@@ -35,7 +35,7 @@ import sys
 import threading
 import time
 
-from vcs_ibvs.robot.lifetime import die_with_parent
+from vcs_ibvs.lifetime import die_with_parent
 from vcs_ibvs.robot.ur_bridge import BridgeConfig, CommandRefused, Limits, REFUSAL_REASONS, \
     refuse_unless_running, URBridge, validate_command
 

@@ -1,7 +1,7 @@
 """
 A UR controller stand-in that ur_rtde 1.6.5 talks to over loopback; run it as its own process.
 
-``python -m vcs_ibvs.robot.ur_controller_sim --host 127.0.0.2 --version 5.11.1`` serves, on
+``python -m vcs_ibvs.ur_standin.ur_controller_sim --host 127.0.0.2 --version 5.11.1`` serves, on
 that address, RTDE (30004), the dashboard (29999), the script port (30003) and a line-based
 control interface (``--control-port``, 30200) for tests and fault injection, then prints
 ``ready <host>``. ur_rtde's Python constructors hold the GIL while they block on a socket, so
@@ -94,11 +94,11 @@ from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, UR5Model
 from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.core.rotations import log_so3
-from vcs_ibvs.robot import rtde_wire as wire
-from vcs_ibvs.robot.control_script import ControlScript, Motion, PROGRAM_NAME, script_program
-from vcs_ibvs.robot.dashboard import Dashboard, parse_version, ROBOT_MODES, RobotStatus, \
+from vcs_ibvs.lifetime import die_with_parent
+from vcs_ibvs.ur_standin import rtde_wire as wire
+from vcs_ibvs.ur_standin.control_script import ControlScript, Motion, PROGRAM_NAME, script_program
+from vcs_ibvs.ur_standin.dashboard import Dashboard, parse_version, ROBOT_MODES, RobotStatus, \
     SAFETY_MODES
-from vcs_ibvs.robot.lifetime import die_with_parent
 
 RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT = 30004, 29999, 30003
 TICK_HZ = 500.0
@@ -886,7 +886,7 @@ def spawn(host, *args, stderr=None, timeout=30.0):
     The process gets SIGKILL when its parent dies, so a crashed test or demo leaves no
     stand-in behind holding the address. Raises RuntimeError if it does not come up.
     """
-    proc = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.robot.ur_controller_sim',
+    proc = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.ur_standin.ur_controller_sim',
                              '--host', host, *args], stdout=subprocess.PIPE, stderr=stderr,
                             text=True, preexec_fn=die_with_parent)
     ready, _, _ = select.select([proc.stdout], [], [], timeout)
