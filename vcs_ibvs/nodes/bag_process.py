@@ -29,7 +29,6 @@ import time
 import cv2
 from rclpy.serialization import deserialize_message, serialize_message
 from vcs_ibvs.cli import ArgumentParser, checked, number
-from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.core.composite import ANGULAR_MODES
 from vcs_ibvs.io import recorded_rig, ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
@@ -118,7 +117,6 @@ class Processor:
         self.tracker, self.composite, self.decode, self.sync = tracker, composite, decode, sync
         self.use_info = use_info
         self.infos = CameraInfoCache()
-        self.cameras = {}
         self.waiting = []  # pairs that came before both camera_infos
         self.pairs = self.waited = 0
         self.features = dict.fromkeys(tracker.roles, 0)
@@ -151,13 +149,7 @@ class Processor:
         return [out for pair in pairs for out in self._pair(pair)]
 
     def _camera(self, side):
-        info = self.infos.get(side)
-        key = ros.camera_info_key(info)  # as the node: any change is rebuilt, or refused
-        if self.cameras.get(side, (None,))[0] != key:
-            if side in self.cameras:  # the windows were in the old camera's pixels
-                self.tracker.reset()
-            self.cameras[side] = (key, PinholeCamera.from_camera_info(info))
-        return self.cameras[side][1]
+        return self.tracker.camera(side, self.infos.get(side))  # as the node
 
     def _pair(self, pair):
         left, right, stamp_left, _ = pair

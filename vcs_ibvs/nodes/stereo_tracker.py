@@ -16,7 +16,6 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
-from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, distinct, RecentCounts, run, \
     topic_names, topic_prefix
@@ -73,7 +72,6 @@ class StereoTrackerNode(Node):
         # stop the ones completed with it from being processed
         self.sync = StereoSynchronizer(int(round(slop * 1e9)), queue)
         self.infos = CameraInfoCache()
-        self.cameras = {}
         # the level follows the last 10 status periods, so it returns to OK after a fault
         self.errors = RecentCounts(10 * period)
         self.last_error = ''
@@ -173,12 +171,7 @@ class StereoTrackerNode(Node):
     def _camera(self, side):
         with self._lock:
             info = self.infos.get(side)
-        key = ros.camera_info_key(info)  # all of it: any change is rebuilt, or refused
-        if self.cameras.get(side, (None,))[0] != key:
-            if side in self.cameras:  # the windows were in the old camera's pixels
-                self.tracker.reset()
-            self.cameras[side] = (key, PinholeCamera.from_camera_info(info))
-        return self.cameras[side][1]
+        return self.tracker.camera(side, info)  # any change is rebuilt, or refused
 
     def _on_pair(self, left, right, stamp_left, stamp_right):
         cams = (self._camera('left'), self._camera('right'))

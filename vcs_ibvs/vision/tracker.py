@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 import time
 
 import numpy as np
+from vcs_ibvs.core.camera import PinholeCamera
+from vcs_ibvs.io import ros
 from vcs_ibvs.vision.markers import MarkerDetector
 
 WINDOW_MARGIN_PX = 16.0   # beyond the quad: the quiet zone and the thresholding neighbourhood
@@ -96,6 +98,21 @@ class StereoTracker:
         self.full_frame_every = int(full_frame_every)
         self.tracks = {'left': Track(), 'right': Track()}
         self.stats = TrackerStats()
+        self._cameras = {}  # side -> (camera_info key, PinholeCamera)
+
+    def camera(self, side, info):
+        """
+        Return the :class:`PinholeCamera` of ``side``'s CameraInfo (a message or its fields).
+
+        Rebuilt when any field a camera is built from changes; the tracks are then dropped,
+        as their windows were in the old camera's pixels.
+        """
+        key = ros.camera_info_key(info)
+        if self._cameras.get(side, (None,))[0] != key:
+            if side in self._cameras:
+                self.reset()
+            self._cameras[side] = (key, PinholeCamera.from_camera_info(info))
+        return self._cameras[side][1]
 
     def process(self, image_left, image_right, camera_left, camera_right):
         """
