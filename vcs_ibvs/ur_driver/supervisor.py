@@ -6,7 +6,7 @@ resets the socket (``RTDE::disconnect``) and, in ``reconnect()``, replaces the r
 object, while a ``speedJ()`` in another thread may be using both. A cable pulled mid-motion
 can so end the process with SIGSEGV, in C++ where no Python handler runs (measured: one
 crash in 135 kills of the stand-in mid-speedJ). So ``BridgeProcess`` runs the whole
-``URBridge`` (every ur_rtde object and call) in a child, ``python -m vcs_ibvs.robot.ur_client
+``URBridge`` (every ur_rtde object and call) in a child, ``python -m vcs_ibvs.ur_driver.supervisor
 --fd N``, and talks to it over a socket pair (pickled tuples). It offers the bridge's
 interface (``start``, ``submit``, ``recover``, ``reconnect_now``, ``status``, ``close``,
 ``state``) to the node.
@@ -36,7 +36,7 @@ import threading
 import time
 
 from vcs_ibvs.lifetime import die_with_parent
-from vcs_ibvs.robot.ur_bridge import BridgeConfig, CommandRefused, Limits, REFUSAL_REASONS, \
+from vcs_ibvs.ur_driver.bridge import BridgeConfig, CommandRefused, Limits, REFUSAL_REASONS, \
     refuse_unless_running, URBridge, validate_command
 
 KINDS = ('velocity', 'torque')
@@ -88,7 +88,7 @@ class BridgeProcess:
         parent, child = socket.socketpair()
         # PR_SET_PDEATHSIG follows the thread that forks: this one lives as long as we do
         proc = subprocess.Popen(
-            [sys.executable, '-m', 'vcs_ibvs.robot.ur_client', '--fd', str(child.fileno())],
+            [sys.executable, '-m', 'vcs_ibvs.ur_driver.supervisor', '--fd', str(child.fileno())],
             pass_fds=(child.fileno(),), preexec_fn=lambda: die_with_parent(signal.SIGTERM))
         child.close()
         conn = Connection(parent.detach())
