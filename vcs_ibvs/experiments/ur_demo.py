@@ -115,8 +115,10 @@ def build_parser():
     parser.add_argument('--camera', nargs='*', type=item, default=['supersample:=2'],
                         help='stereo_camera_sim overrides (name:=value); the camera runs at '
                         'the rate of the parameter file (30 Hz), rendered at 2x supersampling')
-    parser.add_argument('--controller', nargs='*', type=item, default=[],
-                        help='visual_servo_controller overrides (name:=value)')
+    parser.add_argument('--controller', nargs='*', type=item, default=['stale_timeout:=0.25'],
+                        help='visual_servo_controller overrides (name:=value): images up to '
+                        '0.25 s old, as seven processes on two shared cores delay some beyond '
+                        'the default 0.1 s (holds then kept a loaded run from converging)')
     parser.add_argument('--driver', nargs='*', type=item, default=['watchdog_frequency:=2.0'],
                         help='ur_driver overrides (name:=value): a 0.5 s watchdog, as a '
                         'two-core machine running six real-time processes starves a thread '
