@@ -5,7 +5,7 @@ import threading
 import time
 
 import pytest
-from vcs_ibvs.ur_driver.bridge import BridgeConfig, CommandRefused, Limits, probe_controller, \
+from vcs_ibvs.ur_driver import BridgeConfig, CommandRefused, Limits, probe_controller, \
     torque_refusal, URBridge, validate_command
 
 LIMITS = Limits(lower=(-6.28, -6.28, -3.14, -6.28, -6.28, -6.28),

@@ -25,8 +25,7 @@ import time
 
 import numpy as np
 from vcs_ibvs.arm.sim import ArmSim
-from vcs_ibvs.ur_driver.bridge import BridgeConfig, CommandRefused, Limits, URBridge
-from vcs_ibvs.ur_driver.supervisor import BridgeProcess
+from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess, CommandRefused, Limits, URBridge
 from vcs_ibvs.ur_standin.ur_controller_sim import control, spawn
 
 LIMITS = Limits(lower=(-6.28,) * 6, upper=(6.28,) * 6, velocity=(3.15,) * 6,

@@ -17,8 +17,8 @@ joint order; a command of the wrong length, with NaN/inf, beyond the velocity or
 or driving a joint near its position limit outward is refused with an error and nothing is
 sent. A command is held at most ``command_timeout``, then the arm is stopped (speedStop).
 
-All RTDE I/O runs in the bridge's own thread (``vcs_ibvs.ur_driver.bridge``), in a supervised
-child process (``vcs_ibvs.ur_driver.supervisor``: a crash inside ur_rtde, as when a cable is pulled
+All RTDE I/O runs in the bridge's own thread (``URBridge``, ``vcs_ibvs.ur_driver``), in a
+supervised child process (``BridgeProcess``: a crash inside ur_rtde, as when a cable is pulled
 mid-motion, ends only the child, which is restarted and then holds): connection with
 back-off, per-cycle ``isConnected()``/safety/``isProgramRunning()`` checks, the RTDE watchdog,
 the protective-stop latch (recovered only through ``~/recover``), speedStop and stopScript on
@@ -36,8 +36,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
 from vcs_ibvs.nodes.joint_loop_params import declare_joint_loop, REFERENCE_TOPIC
-from vcs_ibvs.ur_driver.bridge import BridgeConfig, CommandRefused, Limits, resolve_host
-from vcs_ibvs.ur_driver.supervisor import BridgeProcess
+from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess, CommandRefused, Limits, resolve_host
 
 
 def robot_address(value):

@@ -6,10 +6,10 @@ resets the socket (``RTDE::disconnect``) and, in ``reconnect()``, replaces the r
 object, while a ``speedJ()`` in another thread may be using both. A cable pulled mid-motion
 can so end the process with SIGSEGV, in C++ where no Python handler runs (measured: one
 crash in 135 kills of the stand-in mid-speedJ). So ``BridgeProcess`` runs the whole
-``URBridge`` (every ur_rtde object and call) in a child, ``python -m vcs_ibvs.ur_driver.supervisor
---fd N``, and talks to it over a socket pair (pickled tuples). It offers the bridge's
-interface (``start``, ``submit``, ``recover``, ``reconnect_now``, ``status``, ``close``,
-``state``) to the node.
+``URBridge`` (every ur_rtde object and call) in a child, ``python -m vcs_ibvs.ur_driver.client
+--fd N`` (client.py), and talks to it over a socket pair (pickled tuples). It offers the
+bridge's interface (``start``, ``submit``, ``recover``, ``reconnect_now``, ``status``,
+``close``, ``state``) to the node.
 
 When the child dies, the parent reports ``disconnected`` with the cause (the signal), and
 starts a new child after ``reconnect_min_delay`` (doubling up to ``reconnect_max_delay`` while
@@ -23,11 +23,9 @@ A side benefit: ur_rtde's constructors hold the GIL while they block in C++, whi
 only the child, never the node's executor.
 """
 
-import argparse
 from dataclasses import asdict
 import itertools
 from multiprocessing.connection import Connection
-import os
 import signal
 import socket
 import subprocess
@@ -36,8 +34,8 @@ import threading
 import time
 
 from vcs_ibvs.lifetime import die_with_parent
-from vcs_ibvs.ur_driver.bridge import BridgeConfig, CommandRefused, Limits, REFUSAL_REASONS, \
-    refuse_unless_running, URBridge, validate_command
+from vcs_ibvs.ur_driver.commands import CommandRefused, Limits, REFUSAL_REASONS, \
+    refuse_unless_running, validate_command
 
 KINDS = ('velocity', 'torque')
 REPLY_TIMEOUT = 1.0  # s a status request may take before the last known status is used
@@ -88,7 +86,7 @@ class BridgeProcess:
         parent, child = socket.socketpair()
         # PR_SET_PDEATHSIG follows the thread that forks: this one lives as long as we do
         proc = subprocess.Popen(
-            [sys.executable, '-m', 'vcs_ibvs.ur_driver.supervisor', '--fd', str(child.fileno())],
+            [sys.executable, '-m', 'vcs_ibvs.ur_driver.client', '--fd', str(child.fileno())],
             pass_fds=(child.fileno(),), preexec_fn=lambda: die_with_parent(signal.SIGTERM))
         child.close()
         conn = Connection(parent.detach())
@@ -292,75 +290,3 @@ class BridgeProcess:
             callback(value)
         except Exception as error:  # a failing consumer must not take the reader down
             self.log('warn', f'bridge callback failed: {error!r}')
-
-
-def serve(conn):
-    """Run one URBridge for the parent on ``conn`` until it says close or goes away."""
-    send_lock, stop = threading.Lock(), threading.Event()
-
-    def send(message):
-        with send_lock:
-            try:
-                conn.send(message)
-            except (OSError, ValueError):
-                stop.set()
-
-    _, config, limits, reconnected = conn.recv()
-    config = BridgeConfig(**config)
-    if config.rt_priority:
-        try:  # the threads started below (the RTDE loop, ur_rtde's) inherit it
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
-        except OSError as error:
-            send(('log', 'warn', f'rt_priority {config.rt_priority} not applied ({error}): '
-                  'the RTDE loop runs at normal priority'))
-    bridge = URBridge(config, Limits(**limits),
-                      on_state=lambda sample: send(('state', sample)),
-                      on_event=lambda status: send(('event', status)),
-                      log=lambda level, message: send(('log', level, message)),
-                      reconnected=reconnected)
-
-    def answer(kind, key):
-        call = {'recover': bridge.recover, 'reconnect': bridge.reconnect_now,
-                'status': bridge.status}[kind]
-        send(('reply', key, call()))
-
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    bridge.start()
-    while not stop.is_set():
-        try:
-            if not conn.poll(0.1):
-                continue
-            message = conn.recv()
-        except (EOFError, OSError):
-            break
-        if message[0] in ('submit', 'reference'):
-            try:
-                if message[0] == 'submit':
-                    bridge.submit(message[1], message[2])
-                else:
-                    bridge.submit_reference(*message[1:])
-            except CommandRefused as refusal:
-                send(('refused', refusal.reason, str(refusal)))
-        elif message[0] == 'status':
-            answer('status', message[1])
-        elif message[0] in ('recover', 'reconnect'):  # may block for seconds: not here
-            threading.Thread(target=answer, args=message, daemon=True).start()
-        elif message[0] == 'close':
-            break
-    bridge.close()
-    send(('closed', bridge.status()))
-
-
-def main(argv=None):
-    """Serve the parent on the inherited socket ``--fd``."""
-    parser = argparse.ArgumentParser(prog='ur_client', description=__doc__.splitlines()[1])
-    parser.add_argument('--fd', type=int, required=True, help='inherited socket (from '
-                        'BridgeProcess)')
-    args = parser.parse_args(argv)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the parent, which says close
-    serve(Connection(args.fd))
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())
