@@ -145,8 +145,8 @@ class VisualServoControllerNode(Node):
         self.get_logger().info(
             f"visual loop at {rate:g} Hz, scene {scene_file or 'config/sim_scene.yaml'}, "
             f"servoing {'enabled' if enabled else 'DISABLED (call ~/enable)'} at most "
-            f'{np.max(settings.max_velocity):g} rad/s; /vcs/visual_pose/*, /vcs/jacobian/end_effector '
-            f'and /joint_states in, {REFERENCE_TOPIC} out')
+            f'{np.max(settings.max_velocity):g} rad/s; /vcs/visual_pose/*, '
+            f'/vcs/jacobian/end_effector and /joint_states in, {REFERENCE_TOPIC} out')
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
