@@ -4,6 +4,7 @@ import os
 
 import numpy as np
 import pytest
+import rclpy
 from standin import StandIn
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.pbvs import square_marker_model
@@ -66,3 +67,12 @@ def standin():
     yield start
     for s in started:
         s.stop()
+
+
+@pytest.fixture(scope='module')
+def context():
+    """Yield an initialised rclpy context for the module's nodes; shut it down after."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)

@@ -5,7 +5,6 @@ import json
 import cv2
 import numpy as np
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 from vcs_ibvs.arm.scene import scene_data
 from vcs_ibvs.core.composite import VirtualCompositeCamera
@@ -177,14 +176,6 @@ def test_figure_command_prints_the_families_side_by_side(tmp_path, capsys):
     figures = json.loads(out.read_text())
     assert figures[1]['dictionary'] == APRILTAG and figures[1]['ids'] == [61, 586]
     assert all(f['detect_ms'] > 0 and f['bare_detect_markers_ms'] > 0 for f in figures)
-
-
-@pytest.fixture(scope='module')
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 def test_camera_sim_renders_the_scene_in_its_dictionary(context, tmp_path):

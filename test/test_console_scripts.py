@@ -9,7 +9,6 @@ import sys
 import time
 
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -137,14 +136,6 @@ def test_a_wrong_length_offset_is_named_as_the_parameter(runs):
 
 def test_dash_h_is_help(runs):
     assert runs[('short', 'stereo_tracker')].stdout == runs[('help', 'stereo_tracker')].stdout
-
-
-@pytest.fixture(scope='module')
-def context():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
 
 
 @pytest.mark.parametrize('name', sorted(NODES))
