@@ -247,7 +247,8 @@ def test_command_is_sent_every_cycle_then_ramped_down_and_speedstopped(bridge):
     assert 0.04 < held < 0.2 and 10 <= len(sent) <= 40  # 50 ms at 500 Hz, then the stop
     ramp = names.index('speedStop') - 1
     assert robot.calls[ramp] == ('speedJ', ((0.0,) * 6, 10.0))  # the zero ramp, then stop
-    assert b.status()['timeouts'] == 1 and b.motion == 'idle'
+    # the loop marks the arm idle once speedStop returned: wait for it (a race, seen once)
+    assert wait_for(lambda: b.motion == 'idle', 1.0) and b.status()['timeouts'] == 1
     robot.calls.clear()
     time.sleep(0.05)
     assert set(robot.names()) == {'kickWatchdog'}  # idle: the watchdog is fed
