@@ -393,10 +393,7 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(),
         return collector, references, arm
     finally:
         collector.close()
-        for node in nodes:
-            loop.executor.remove_node(node)
-            node.destroy_node()
-        loop.executor.shutdown()
+        loop.close()
         rclpy.shutdown(context=context)
 
 

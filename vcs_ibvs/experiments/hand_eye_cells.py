@@ -116,10 +116,7 @@ def collect(scene_file, bag, count=10, seed=0, timeout=120.0, **overrides):
         collector.elapsed = loop.elapsed
     finally:
         collector.close()
-        for node in nodes:
-            loop.executor.remove_node(node)
-            node.destroy_node()
-        loop.executor.shutdown()
+        loop.close()
         rclpy.shutdown(context=context)
     return collector
 

@@ -174,8 +174,9 @@ class Lockstep:
         self.t0_ns = self.t_ns
         self.step_ns = int(round(step_s * 1e9))
         self.callbacks = int(callbacks)
+        self.nodes = list(nodes)
         self._set()
-        for node in nodes:
+        for node in self.nodes:
             self.clock.attach_clock(node.get_clock())
             self.executor.add_node(node)
 
@@ -197,6 +198,13 @@ class Lockstep:
         """Step for ``seconds`` of simulated time."""
         for _ in range(int(round(seconds * 1e9 / self.step_ns))):
             self.step()
+
+    def close(self):
+        """Remove and destroy the loop's nodes, then shut its executor down."""
+        for node in self.nodes:
+            self.executor.remove_node(node)
+            node.destroy_node()
+        self.executor.shutdown()
 
 
 def build(parameters, context, record=None, record_images=False):
@@ -272,13 +280,10 @@ def main(argv=None):
         if not args.quiet:
             print(f'{loop.elapsed:.1f} s simulated in {wall:.1f} s: real-time factor '
                   f'{loop.elapsed / wall:.2f}')
-        for node in everyone:
-            loop.executor.remove_node(node)
-            node.destroy_node()
+        loop.close()
         if recorder:
             recorder.close()
             print(f'recorded {recorder.recorded} messages to {args.record}')
-        loop.executor.shutdown()
         rclpy.try_shutdown(context=context)
     return 0
 
