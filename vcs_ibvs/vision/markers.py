@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from vcs_ibvs.vision.boxes import merge_overlapping
 from vcs_ibvs.vision.families import subpixel_window
 from vcs_ibvs.vision.render import DICTIONARIES
 
@@ -185,26 +186,9 @@ def merge_boxes(boxes, shape):
     Overlapping windows become their bounding box, so no marker is found twice.
     """
     height, width = shape[:2]
-    merged = []
-    for box in boxes:
-        x0, y0, x1, y1 = (int(np.floor(box[0])), int(np.floor(box[1])),
-                          int(np.ceil(box[2])), int(np.ceil(box[3])))
-        box = [max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)]
-        if box[2] <= box[0] or box[3] <= box[1]:
-            continue
-        again = True
-        while again:  # a merged box may now overlap one merged before
-            again = False
-            for other in merged:
-                if (box[0] < other[2] and other[0] < box[2] and box[1] < other[3]
-                        and other[1] < box[3]):
-                    merged.remove(other)
-                    box = [min(box[0], other[0]), min(box[1], other[1]),
-                           max(box[2], other[2]), max(box[3], other[3])]
-                    again = True
-                    break
-        merged.append(box)
-    return [tuple(b) for b in merged]
+    return merge_overlapping(
+        (max(int(np.floor(b[0])), 0), max(int(np.floor(b[1])), 0),
+         min(int(np.ceil(b[2])), width), min(int(np.ceil(b[3])), height)) for b in boxes)
 
 
 def undistort(camera, uv):

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from vcs_ibvs.vision.boxes import merge_overlapping
 
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco)
                 if name.startswith('DICT_')}
@@ -197,7 +198,7 @@ class StereoRenderer:
                 np.clip(np.floor(seen.min(axis=0)).astype(int) - 3, 0, [cam.width, cam.height]),
                 np.clip(np.ceil(seen.max(axis=0)).astype(int) + 4, 0, [cam.width, cam.height])]))
             truth.setdefault(key, {})[side] = cam.project(pts, distort=True)
-        boxes = _merged([b for b in boxes if b[2] > b[0] and b[3] > b[1]])
+        boxes = merge_overlapping(boxes)
         for bx0, by0, bx1, by1 in boxes:
             map_x = setup['map_x'][by0 * s:by1 * s, bx0 * s:bx1 * s]
             map_y = setup['map_y'][by0 * s:by1 * s, bx0 * s:bx1 * s]
@@ -256,26 +257,6 @@ class StereoRenderer:
 def _to_8_bits(image):
     """Return an image rounded and clipped to uint8."""
     return np.clip(np.rint(image), 0, 255).astype(np.uint8)
-
-
-def _merged(boxes):
-    """Return (x0, y0, x1, y1) boxes with every overlapping pair replaced by its union."""
-    boxes = [list(b) for b in boxes]
-    merged = True
-    while merged:
-        merged = False
-        for i in range(len(boxes)):
-            for j in range(i + 1, len(boxes)):
-                a, b = boxes[i], boxes[j]
-                if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
-                    boxes[i] = [min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]),
-                                max(a[3], b[3])]
-                    del boxes[j]
-                    merged = True
-                    break
-            if merged:
-                break
-    return [tuple(int(v) for v in b) for b in boxes]
 
 
 def _edge_points(square, per_edge=16):
