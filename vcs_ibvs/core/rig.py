@@ -111,24 +111,36 @@ class StereoRig:
         such a file, relative to the rig file. ``extrinsics`` holds ``R_lr`` (3x3 nested
         list) and ``t_lr`` (3). Optional: ``workspace_center``, ``name``.
         """
-        data = load_yaml(path)
-        base = os.path.dirname(os.path.abspath(path))
+        return cls.from_dict(load_yaml(path), os.path.dirname(os.path.abspath(path)), path,
+                             os.path.splitext(os.path.basename(path))[0])
+
+    @classmethod
+    def from_dict(cls, data, base='.', source='<rig>', name='rig'):
+        """
+        Build a rig from a loaded rig file (see :meth:`from_yaml`); errors name ``source``.
+
+        Camera blocks given as paths are read relative to ``base``; ``name`` is the default
+        of the ``name`` key.
+        """
+        if not isinstance(data, dict):
+            raise ValueError(f'{source}: not a rig file (a mapping)')
         cams = []
         for side in ('left', 'right'):
-            block = require(data, side, path)
+            block = require(data, side, source)
             if isinstance(block, str):
                 cams.append(PinholeCamera.from_yaml(os.path.join(base, block)))
             else:
-                cams.append(PinholeCamera.from_dict(block, source=f'{path} [{side}]'))
-        ext = require(data, 'extrinsics', path)
+                cams.append(PinholeCamera.from_dict(block, source=f'{source} [{side}]'))
+        ext = require(data, 'extrinsics', source)
         try:
-            R_lr = as_rotation(require(ext, 'R_lr', f'{path} [extrinsics]'), 'extrinsics.R_lr')
-            t_lr = as_array(require(ext, 't_lr', f'{path} [extrinsics]'), (3,), 'extrinsics.t_lr')
+            R_lr = as_rotation(require(ext, 'R_lr', f'{source} [extrinsics]'),
+                               'extrinsics.R_lr')
+            t_lr = as_array(require(ext, 't_lr', f'{source} [extrinsics]'), (3,),
+                            'extrinsics.t_lr')
         except ValueError as exc:
-            raise ValueError(f'{path}: {exc}') from exc
-        return cls(cams[0], cams[1], R_lr, t_lr,
-                   workspace_center=data.get('workspace_center'),
-                   name=data.get('name', os.path.splitext(os.path.basename(path))[0]))
+            raise ValueError(f'{source}: {exc}') from exc
+        return cls(cams[0], cams[1], R_lr, t_lr, workspace_center=data.get('workspace_center'),
+                   name=data.get('name', name))
 
     def to_dict(self):
         """Return the rig file structure :meth:`from_yaml` reads (cameras inline)."""

@@ -11,10 +11,9 @@ look fine.
 """
 
 import os
-import tempfile
 
 import numpy as np
-from vcs_ibvs.core.rig import StereoRig
+from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.core.rotations import rotation_angle
 from vcs_ibvs.resources import config_path
 import yaml
@@ -26,15 +25,11 @@ TOPIC = '/vcs/recorded_rig'
 
 def rig_text(path):
     """Return a rig file's YAML with camera blocks given as file paths inlined."""
-    with open(path, encoding='utf-8') as f:
-        data = yaml.safe_load(f)
-    if not isinstance(data, dict):
-        raise ValueError(f'{path}: not a rig file (a mapping)')
+    data = load_yaml(path)
     base = os.path.dirname(os.path.abspath(path))
     for side in ('left', 'right'):
         if isinstance(data.get(side), str):
-            with open(os.path.join(base, data[side]), encoding='utf-8') as f:
-                data[side] = yaml.safe_load(f)
+            data[side] = load_yaml(os.path.join(base, data[side]))
     data.setdefault('name', os.path.splitext(os.path.basename(path))[0])
     return yaml.safe_dump(data, sort_keys=False)
 
@@ -64,13 +59,14 @@ def from_custom_data(custom):
 
 def rig_of_text(text, source='recorded rig'):
     """Return the :class:`StereoRig` of a rig YAML text; ValueError names what is wrong."""
-    with tempfile.NamedTemporaryFile('w', suffix='.yaml', encoding='utf-8') as f:
-        f.write(text)
-        f.flush()
-        try:
-            return StereoRig.from_yaml(f.name)
-        except (ValueError, TypeError) as exc:
-            raise ValueError(str(exc).replace(f.name, source)) from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f'{source}: not YAML: {exc}') from None
+    try:
+        return StereoRig.from_dict(data, source=source)
+    except TypeError as exc:
+        raise ValueError(f'{source}: {exc}') from None
 
 
 def differences(rig, other, atol=1e-9):
