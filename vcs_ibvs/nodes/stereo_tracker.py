@@ -136,7 +136,7 @@ class StereoTrackerNode(Node):
         if not pairs:
             return
         with self._lock:
-            if not self._has_cameras():  # kept, so the first pairs of a bag are used
+            if not self.infos.ready():  # kept, so the first pairs of a bag are used
                 self._waiting.extend(pairs)
                 self.waited_for_camera_info += len(pairs)
                 overflow = len(self._waiting) - self.sync.queue_size
@@ -151,15 +151,12 @@ class StereoTrackerNode(Node):
                     del self._queue[:overflow]
             self._lock.notify_all()
 
-    def _has_cameras(self):
-        return all(self.infos.get(side) is not None for side in ('left', 'right'))
-
     def _work(self):
         """Track pairs in order until the node stops: those that waited for camera_info first."""
         while True:
             with self._lock:
                 self._lock.wait_for(lambda: self._stopping or (
-                    self._has_cameras() and (self._waiting or self._queue)))
+                    self.infos.ready() and (self._waiting or self._queue)))
                 if self._stopping:
                     return
                 pair = (self._waiting or self._queue).pop(0)
