@@ -303,8 +303,11 @@ def test_nodes_at_the_recorded_rate_give_every_pair_and_bag_process_results(name
                                 ['--max-chunk-interval', '0.1'], env, logs['record'])
         procs['track'] = start(['vcs_ibvs.nodes.stereo_tracker', '--ros-args', '-p',
                                 'image_transport:=compressed'], env, logs['track'])
-        procs['comp'] = start(['vcs_ibvs.nodes.virtual_composite', '--ros-args', '-p',
-                               f'rig_config:={RIG}'], env, logs['comp'])
+        # both executors of the nodes' run(): the composite of the last bag spins rclpy's
+        # SingleThreadedExecutor, every other node the default EventsExecutor
+        executor = 'single' if name == BAGS[-1] else 'events'
+        procs['comp'] = start(['vcs_ibvs.nodes.virtual_composite', '--executor', executor,
+                               '--ros-args', '-p', f'rig_config:={RIG}'], env, logs['comp'])
         # the composite and the recorder on every feature topic, the recorder on the rest
         wanted = {t: 2 if '/features/' in t else 1 for t in OUTPUTS}
         wait_until(lambda: all(probe.count_subscribers(t) >= n for t, n in wanted.items())

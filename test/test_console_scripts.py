@@ -45,6 +45,7 @@ BAD = [
     ('ur_driver', ['--ros-args', '-p', 'robot_ip:=127.0.0.58', '-p', 'status_rate:=0'],
      'status_rate'),
     ('ur_driver', ['--bogus'], '--bogus'),
+    ('virtual_composite', ['--executor', 'multi'], '--executor'),
     ('ur_controller_sim', ['--q0', '1'], '--q0'),
     ('bag_play', ['--rate', '0', '{tmp}/bag'], '--rate'),
     ('bag_record', ['{tmp}/bag'], 'topics'),

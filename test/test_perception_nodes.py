@@ -409,3 +409,42 @@ def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
         assert stamps[-1] == 5_066_000_000  # the newest is never the one skipped
     finally:
         h.close()
+
+
+def test_status_latencies_count_from_the_image_stamp_stage_by_stage(model, renderer):
+    """The tracker's and composite's latency figures: nan before an image, then from its stamp."""
+    import time
+    from diagnostic_msgs.msg import DiagnosticArray
+    h = Harness(node(StereoTrackerNode, diagnostics_period=0.1),
+                node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1))
+    for name in ('tracker', 'composite'):
+        h.listen(DiagnosticArray, f'/vcs/{name}/status')
+    h.listen(PoseStamped, '/vcs/visual_pose/end_effector')
+    add_stereo_publishers(h)
+
+    def last(name, predicate=lambda v: True):
+        found = [ros.diagnostic_values(m) for m in h.received[f'/vcs/{name}/status']]
+        found = [v for v in found if predicate(v)]
+        return found[-1] if found else None
+    try:
+        assert h.spin_until(lambda: last('tracker') and last('composite'), 5.0)
+        assert last('tracker')['features_latency_ms_p99'] == 'nan'
+        assert last('composite')['pose_latency_ms_median'] == 'nan'
+        left, right, _ = renderer.render(scene(model))
+        sent = time.time_ns()  # the nodes' clock is the system's
+        send(h, model, left, right, sent - 300_000_000)  # exposed 300 ms before it is sent
+        assert h.spin_until(lambda: h.received['/vcs/visual_pose/end_effector'], 10.0)
+        arrived = time.time_ns()
+        measured = lambda v: v['pose_latency_ms_median' if 'poses' in v else  # noqa: E731
+                               'features_latency_ms_median'] != 'nan'
+        assert h.spin_until(lambda: last('tracker', measured) and last('composite', measured),
+                            5.0)
+        tracker, composite = last('tracker', measured), last('composite', measured)
+        upper = (arrived - sent) * 1e-6 + 300.0
+        figures = [float(tracker['pair_arrival_ms_median']),
+                   float(tracker['features_latency_ms_median']),
+                   float(composite['pose_latency_ms_median'])]
+        assert 300.0 <= figures[0] <= figures[1] <= figures[2] <= upper, (figures, upper)
+        assert float(tracker['features_latency_ms_p99']) == figures[1]  # one image: p99 = median
+    finally:
+        h.close()

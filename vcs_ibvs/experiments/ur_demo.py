@@ -25,13 +25,13 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.experiments import run_report
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
+from vcs_ibvs.nodes.common import make_executor
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, spawn
@@ -201,7 +201,7 @@ def run(args, out):
     driver = {}
     progress.create_subscription(DiagnosticArray, '/ur_driver/status',
                                  lambda m: driver.update(ros.diagnostic_values(m)), 10)
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context=context)
     executor.add_node(recorder)
     executor.add_node(progress)
     procs, standin = {}, None

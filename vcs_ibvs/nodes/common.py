@@ -5,6 +5,7 @@ from collections import deque
 from collections.abc import Mapping
 import contextlib
 import difflib
+import gc
 import math
 import os
 import re
@@ -15,10 +16,15 @@ import textwrap
 import threading
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+try:  # rclpy >= 7.1 (Jazzy's wheels have it)
+    from rclpy.experimental import EventsExecutor
+except ImportError:  # pragma: no cover - an older rclpy
+    EventsExecutor = None
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -285,6 +291,31 @@ class RecentCounts(Mapping):
             self._events.popleft()
 
 
+class Latencies:
+    """
+    The last ``size`` durations of one kind (s), reported in ms as ``<key>_median``/``_p99``.
+
+    A node measures what its status tells a user about time: a stamp to a publish, a tick.
+    Before the first one the figures read ``nan`` (nothing measured yet, not zero).
+    """
+
+    def __init__(self, size=2000):
+        self._s = deque(maxlen=int(size))
+
+    def __len__(self):
+        return len(self._s)
+
+    def add(self, seconds):
+        """Record one duration in seconds."""
+        self._s.append(float(seconds))
+
+    def values(self, key, digits=1):
+        """Return {``key``_median: ..., ``key``_p99: ...} in ms as text of ``digits`` decimals."""
+        ms = [v * 1e3 for v in self._s] or [math.nan]
+        return {f'{key}_median': f'{float(np.median(ms)):.{digits}f}',
+                f'{key}_p99': f'{float(np.percentile(ms, 99)):.{digits}f}'}
+
+
 class _Declared(BaseException):
     """The first call into rclpy of a node class whose declarations are being recorded."""
 
@@ -358,7 +389,8 @@ def parameter_help(node_class, prog=None):
     name, params = declarations(node_class)
     prog = prog or name
     doc = (sys.modules[node_class.__module__].__doc__ or '').strip()
-    lines = [f'usage: {prog} [-h] [--ros-args [-p NAME:=VALUE ...] [--params-file FILE]]', '',
+    lines = [f'usage: {prog} [-h] [--executor {{{",".join(EXECUTORS)}}}] [--ros-args [-p '
+             'NAME:=VALUE ...] [--params-file FILE]]', '',
              doc.splitlines()[0].replace('``', '') if doc else name, '',
              'parameters, NAME:=DEFAULT (set at start-up with --ros-args -p NAME:=VALUE or',
              '--params-file FILE; read-only unless said):']
@@ -366,7 +398,11 @@ def parameter_help(node_class, prog=None):
         lines.append(f'  {pname}:={_ros_value(default)}')
         text = f"{description}; {allowed}{'' if read_only else '; settable while running'}"
         lines += textwrap.wrap(text, 99, initial_indent=' ' * 6, subsequent_indent=' ' * 6)
-    lines += ['', 'and, as every node, use_sim_time:=false (take the time from /clock)']
+    lines += ['', 'and, as every node, use_sim_time:=false (take the time from /clock)', '',
+              'options:', '  --executor events|single',
+              "      rclpy's executor: events (default; EventsExecutor, a third of the CPU "
+              'per message;', '      single under use_sim_time) or single '
+              '(SingleThreadedExecutor)']
     return '\n'.join(lines)
 
 
@@ -432,13 +468,37 @@ def init(prog, ros_args, context=None):
         sys.stderr.write(rcl_log.read().decode(errors='replace'))  # whatever else it said
 
 
+EXECUTORS = ('events', 'single')
+
+
+def make_executor(kind='events', context=None, sim_time=False):
+    """
+    Return the executor a node spins in: ``events`` (rclpy's EventsExecutor) or ``single``.
+
+    The EventsExecutor dispatches in C++: 170 us of CPU per JointState message against 450 us
+    for the SingleThreadedExecutor (``python -m vcs_ibvs.experiments.executor_cost``), which
+    in the UR demo's seven processes on two cores is the difference between a saturated and a
+    loaded machine. ``single`` is used instead when the node runs on ``/clock``
+    (``sim_time``): rclpy 7.1's EventsExecutor fired a 100 ms timer every 2 ms of simulated
+    time there (test_executors), and when rclpy has no EventsExecutor (before 7.1).
+    """
+    if kind not in EXECUTORS:
+        raise ValueError(f'executor must be one of {EXECUTORS}, not {kind!r}')
+    if kind == 'events' and EventsExecutor is not None and not sim_time:
+        return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
 def run(node_class, args=None):
     """
     Init rclpy, spin one node of ``node_class`` until SIGINT/SIGTERM, then clean up.
 
     ``args``: the command line without the program (default: ``sys.argv[1:]``); before
     ``--ros-args`` only ``-h``/``--help`` is taken, which prints the node's parameters
-    (:func:`parameter_help`) and returns without rclpy.
+    (:func:`parameter_help`) and returns without rclpy, and ``--executor events|single``
+    (:func:`make_executor`). Once the node is built, the objects of the start-up are moved
+    out of the garbage collector's reach (``gc.freeze``): a full collection over them cost
+    8-10 ms, a stall of the node at a random moment.
     rclpy's own signal handlers are off: they would shut the context down before the node
     could send its last messages (a zero command, a stop to the robot) in ``destroy_node``.
     The signals only set a flag that the spin loop checks every 0.1 s: an exception raised
@@ -450,10 +510,13 @@ def run(node_class, args=None):
     traceback. Parameters given but never declared are warned of (:func:`warn_undeclared`).
     """
     own, ros_args = split_ros_args(args)
-    parser = ArgumentParser(prog=_program(), add_help=False, usage='%(prog)s [-h] [--ros-args '
+    parser = ArgumentParser(prog=_program(), add_help=False, usage='%(prog)s [-h] [--executor '
+                            f'{{{",".join(EXECUTORS)}}}] [--ros-args '
                             '...]')
     parser.add_argument('-h', '--help', action='store_true')
-    if parser.parse_args(own).help:
+    parser.add_argument('--executor', choices=EXECUTORS, default='events')
+    opts = parser.parse_args(own)
+    if opts.help:
         print(parameter_help(node_class, parser.prog))
         return
     init(parser.prog, ros_args)
@@ -468,7 +531,9 @@ def run(node_class, args=None):
             refused = exc                                 # while spinning is a bug
         else:
             warn_undeclared(node)
-            executor = SingleThreadedExecutor()
+            executor = make_executor(opts.executor,
+                                     sim_time=node.get_parameter('use_sim_time').value)
+            gc.freeze()
             executor.add_node(node)
             while not stop.is_set():
                 executor.spin_once(timeout_sec=0.1)

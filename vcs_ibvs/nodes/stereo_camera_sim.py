@@ -25,7 +25,8 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
-from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, run, topic_prefix
+from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, Latencies, run, \
+    topic_prefix
 from vcs_ibvs.vision.families import check_ids
 from vcs_ibvs.vision.render import DICTIONARIES, Effects, StereoRenderer
 
@@ -103,6 +104,7 @@ class StereoCameraSimNode(Node):
         self.counts = {'frames': 0, 'joint_states': 0, 'joint_states_refused': 0,
                        'frames_without_arm': 0}
         self.last_error = ''
+        self.latency_s = Latencies()  # exposure stamp to the images and truth published
         self.t0 = self.get_clock().now().nanoseconds
         image_type = CompressedImage if self.compressed else Image
         suffix = 'image_raw/compressed' if self.compressed else 'image_raw'
@@ -168,11 +170,14 @@ class StereoCameraSimNode(Node):
             self.truth_pubs[role].publish(ros.pose_msg(now, GROUND_TRUTH_FRAME,
                                                        marker.t - origin, marker.R))
         self.counts['frames'] += 1
+        self.latency_s.add((self.get_clock().now().nanoseconds - now) * 1e-9)
 
     def _publish_status(self):
         level = 'warn' if self.counts['joint_states_refused'] else 'ok'
         self.status_pub.publish(diagnostics(self, 'stereo_camera_sim', level,
-                                            self.last_error or 'ok', self.counts))
+                                            self.last_error or 'ok',
+                                            {**self.counts,
+                                             **self.latency_s.values('publish_latency_ms')}))
 
 
 def main(args=None):

@@ -17,8 +17,8 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import declare, diagnostics, distinct, RecentCounts, run, \
-    topic_names, topic_prefix
+from vcs_ibvs.nodes.common import declare, diagnostics, distinct, Latencies, RecentCounts, \
+    run, topic_names, topic_prefix
 from vcs_ibvs.vision.render import DICTIONARIES
 from vcs_ibvs.vision.sync import CameraInfoCache, stamp_of, StereoSynchronizer
 from vcs_ibvs.vision.tracker import StereoTracker
@@ -83,6 +83,8 @@ class StereoTrackerNode(Node):
         self._waiting = []  # pairs that arrived before both camera_infos, in order
         self.skipped = 0
         self.waited_for_camera_info = 0
+        # image stamp to the pair's completion here, and to its features' publishing
+        self.arrival_s, self.latency_s = Latencies(), Latencies()
         self._stopping = False
         self.pubs = {r: self.create_publisher(PolygonStamped, f'/vcs/features/{r}', 10)
                      for r in names}
@@ -135,7 +137,10 @@ class StereoTrackerNode(Node):
             return
         if not pairs:
             return
+        now = self._now()
         with self._lock:
+            for pair in pairs:
+                self.arrival_s.add(now - pair[2] * 1e-9)
             if not self.infos.ready():  # kept, so the first pairs of a bag are used
                 self._waiting.extend(pairs)
                 self.waited_for_camera_info += len(pairs)
@@ -178,6 +183,9 @@ class StereoTrackerNode(Node):
             self.pubs[role].publish(ros.features_msg(stamp_left, left.header.frame_id,
                                                      corners_l, corners_r))
             self.published += 1
+        if found:
+            with self._lock:
+                self.latency_s.add(self._now() - stamp_left * 1e-9)
         if self.debug:
             self.debug_pub.publish(ros.array_to_image(annotate(images[0], views[0]), stamp_left,
                                                       left.header.frame_id))
@@ -221,6 +229,8 @@ class StereoTrackerNode(Node):
                   'pairs_waited_for_camera_info': self.waited_for_camera_info,
                   **{f'searches/{k}': n for k, n in sorted(s.searches.items())},
                   'processing_ms_median': f'{median:.2f}', 'processing_ms_max': f'{worst:.2f}',
+                  **self.arrival_s.values('pair_arrival_ms'),
+                  **self.latency_s.values('features_latency_ms'),
                   **{f'detection_rate/{r}': f'{s.detections.get(r, 0) / max(s.pairs, 1):.3f}'
                      for r in self.tracker.roles},
                   **{f'one_camera_only/{r}': n for r, n in s.one_camera.items()},

@@ -22,7 +22,7 @@ from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import recorded_rig, ros
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, frame_name, \
-    RecentCounts, run, topic_names, topic_prefix
+    Latencies, RecentCounts, run, topic_names, topic_prefix
 from vcs_ibvs.resources import config_path
 
 
@@ -129,6 +129,7 @@ class VirtualCompositeNode(Node):
         self.composite = Composite(composite_model(rig_file, origin, angle), self.mode,
                                    self.frame_id, self.use_info)
         self.poses = 0
+        self.latency_s = Latencies()  # image stamp to the pose and Jacobian published
         # refused features and refused camera_infos apart; the level follows the last 10
         # status periods, so it returns to OK after a fault
         self.refused = RecentCounts(10 * period, ('refused/features', 'refused/camera_info'))
@@ -221,6 +222,7 @@ class VirtualCompositeNode(Node):
         self.pose_pubs[role].publish(pose)
         self.jac_pubs[role].publish(jacobian)
         self.poses += 1
+        self.latency_s.add(self._now() - ros.to_ns(msg.header.stamp) * 1e-9)
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
@@ -240,7 +242,7 @@ class VirtualCompositeNode(Node):
                   'origin_in_left': np.round(self.model.origin_in_left, 4).tolist(),
                   'virtual_rotation_deg': self.model.virtual_rotation_deg,
                   'rig': self.model.rig.name, 'rig_mismatch': self.rig_mismatch,
-                  'last_error': self.last_error}
+                  'last_error': self.last_error, **self.latency_s.values('pose_latency_ms')}
         # an old refusal stays in last_error, but is not the message of an OK status
         message = (self.rig_mismatch if self.rig_mismatch else self.last_error if recent else
                    f'camera_info K differs from the rig file ({mismatch})' if mismatch else 'ok')

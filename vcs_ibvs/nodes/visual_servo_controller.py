@@ -18,7 +18,6 @@ The Jacobian message has no header: it is paired with the end-effector pose that
 it (``virtual_composite`` publishes the pose, then its Jacobian).
 """
 
-from collections import deque
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -34,7 +33,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, run
+from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, Latencies, run
 from vcs_ibvs.nodes.joint_loop_params import REFERENCE_TOPIC
 
 GAIN_DEFAULTS = SlidingModeGains()
@@ -125,9 +124,9 @@ class VisualServoControllerNode(Node):
         self.counts = {'ticks': 0, 'refused/visual_pose': 0, 'refused/jacobian': 0,
                        'refused/joint_states': 0}
         self.last_refusal = ''
-        self.tick_s = deque(maxlen=2000)
-        self.visual_age_s = deque(maxlen=2000)  # image stamp to publish, while servoing
-        self.visual_latency_s = deque(maxlen=2000)  # image stamp to its first command
+        self.tick_s = Latencies()
+        self.visual_age_s = Latencies()  # image stamp to publish, while servoing
+        self.visual_latency_s = Latencies()  # image stamp to its first command
         self.last_stamp_used = None
         self.last = None
         self.stopped = False
@@ -216,13 +215,13 @@ class VisualServoControllerNode(Node):
                                                  cmd.ddq_r, hold=cmd.state != 'servoing'))
         if cmd.state == 'servoing':
             age = self._now() - cmd.stamp
-            self.visual_age_s.append(age)
+            self.visual_age_s.add(age)
             if cmd.stamp != self.last_stamp_used:
-                self.visual_latency_s.append(age)
+                self.visual_latency_s.add(age)
                 self.last_stamp_used = cmd.stamp
         self.last = cmd
         self.counts['ticks'] += 1
-        self.tick_s.append(time.perf_counter() - t0)
+        self.tick_s.add(time.perf_counter() - t0)
 
     def _command(self, t):
         """Return the servo's command at ``t``; the servo resets itself if time went back."""
@@ -240,19 +239,12 @@ class VisualServoControllerNode(Node):
         cmd = self.last
         if cmd is None:
             return
-        ticks = np.array(self.tick_s) * 1e3
-        ages = np.array(self.visual_age_s) * 1e3 if self.visual_age_s else np.full(1, np.nan)
-        latency = (np.array(self.visual_latency_s) * 1e3 if self.visual_latency_s
-                   else np.full(1, np.nan))
         values = {'state': cmd.state, 'reason': cmd.reason,
                   'enabled': self.servo.enabled, 'condition': f'{cmd.condition:.4g}',
                   'slowdown': f'{cmd.scale:.3f}', 'limited': ','.join(cmd.limited),
-                  'tick_ms_median': f'{np.median(ticks):.3f}',
-                  'tick_ms_p99': f'{np.percentile(ticks, 99):.3f}',
-                  'visual_age_ms_median': f'{np.median(ages):.1f}',
-                  'visual_age_ms_p99': f'{np.percentile(ages, 99):.1f}',
-                  'visual_latency_ms_median': f'{np.median(latency):.1f}',
-                  'visual_latency_ms_p99': f'{np.percentile(latency, 99):.1f}',
+                  **self.tick_s.values('tick_ms', 3),
+                  **self.visual_age_s.values('visual_age_ms'),
+                  **self.visual_latency_s.values('visual_latency_ms'),
                   'last_refusal': self.last_refusal, **self.counts}
         if cmd.error is not None:
             values['position_error_px'] = f'{np.linalg.norm(cmd.error[:3]):.3f}'
