@@ -3,6 +3,7 @@
 import json
 import os
 import re
+import signal
 import subprocess
 import sys
 
@@ -85,3 +86,22 @@ def test_every_figure_has_a_unit():
         run_report.units({'speed_of_light': 1.0})
     assert run_report.units({'a_px': 1, 'b_ms_p99': 2, 'detection_rate': 0.5}) == {
         'a_px': 'px', 'b_ms_p99': 'ms', 'detection_rate': run_report.UNITS['detection_rate']}
+
+
+def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
+    from vcs_ibvs.experiments.ur_demo import cpu_seconds
+    # a parent that starts a child burning 0.5 s of CPU, as ur_driver starts its RTDE client
+    burn = ('import sys, time\nt = time.process_time()\nwhile time.process_time() - t < 0.5:\n'
+            '    pass\nprint("burnt", flush=True)\ntime.sleep(60)')
+    parent = subprocess.Popen([sys.executable, '-c', 'import subprocess, sys; subprocess.run('
+                               f'[sys.executable, "-c", {burn!r}])'], stdout=subprocess.PIPE,
+                              text=True, start_new_session=True)
+    try:
+        before = cpu_seconds([parent.pid])
+        assert parent.stdout.readline().strip() == 'burnt'
+        spent = cpu_seconds([parent.pid]) - before
+        assert 0.4 <= spent < 5.0, spent  # the child's 0.5 s (start-up before `before` aside)
+        assert cpu_seconds([]) == 0.0
+    finally:
+        os.killpg(parent.pid, signal.SIGKILL)  # the child too
+        parent.wait()

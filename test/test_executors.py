@@ -62,3 +62,12 @@ def test_the_events_executor_is_the_default_on_wall_time_and_runs_timers(context
     assert isinstance(make_executor('single', context=context), SingleThreadedExecutor)
     with pytest.raises(ValueError, match='executor must be one of'):
         make_executor('multi', context=context)
+
+
+def test_executor_cost_measures_both_executors_on_the_messages_they_received():
+    from vcs_ibvs.experiments import executor_cost
+    figures = executor_cost.compare(rate=200.0, seconds=1.0, rounds=1)
+    assert set(figures) == {'single', 'events'}
+    for kind, f in figures.items():
+        assert 100.0 < f['messages_per_s'] < 250.0, (kind, f)  # the publisher's 200 Hz
+        assert f['cpu_us_per_message'] > 0.0 and 0.0 < f['cpu_percent'] < 100.0, (kind, f)

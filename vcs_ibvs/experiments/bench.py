@@ -15,6 +15,7 @@ import numpy as np
 from vcs_ibvs.core import classical
 from vcs_ibvs.core.composite import paper_points, VirtualCompositeCamera
 from vcs_ibvs.core.laws import CompositeLaw, StereoObservation
+from vcs_ibvs.experiments import executor_cost
 from vcs_ibvs.experiments.kinematic_sim import observe
 from vcs_ibvs.experiments.scenario import load_scenario
 from vcs_ibvs.resources import config_path, SOURCE_ROOT
@@ -267,6 +268,9 @@ def main(argv=None):
     print_tracker_figures(tracking)
     loop = closed_loop_figures()
     print()
+    executors = executor_cost.compare()
+    executor_cost.print_figures(executors)
+    print()
     for name, r in loop.items():
         if 'median_ms' in r:
             print(f'{name:38s} median {r["median_ms"]:.3f} ms, p99 {r["p99_ms"]:.3f} ms '
@@ -278,7 +282,8 @@ def main(argv=None):
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump({'machine': platform.platform(), 'cpus': os.cpu_count(),
-                       'stages': results, 'tracker': tracking, 'closed_loop': loop}, f, indent=2)
+                       'stages': results, 'tracker': tracking, 'closed_loop': loop,
+                       'executors': executors}, f, indent=2)
         print(f'wrote {args.json}')
 
 

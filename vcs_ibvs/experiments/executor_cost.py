@@ -88,8 +88,35 @@ def measure(kind, rate, seconds):
     return result
 
 
+def compare(rate=500.0, seconds=4.0, rounds=2):
+    """
+    Measure both executors alternately ``rounds`` times each; return their medians.
+
+    {kind: {'messages_per_s', 'cpu_us_per_message', 'cpu_percent'}}, medians over the rounds.
+    """
+    runs = {'single': [], 'events': []}
+    for _ in range(rounds):
+        for kind in runs:
+            runs[kind].append(measure(kind, rate, seconds))
+
+    def median(values):
+        return float(sorted(values)[len(values) // 2])
+    return {kind: {'messages_per_s': median([n / wall for n, _, wall in r]),
+                   'cpu_us_per_message': median([cpu / max(n, 1) * 1e6 for n, cpu, _ in r]),
+                   'cpu_percent': median([cpu / wall * 100.0 for _, cpu, wall in r])}
+            for kind, r in runs.items()}
+
+
+def print_figures(figures):
+    """Print the figures of :func:`compare` as a table."""
+    print(f'{"executor":10s} {"messages/s":>11s} {"CPU per message (us)":>21s} {"CPU (%)":>8s}')
+    for kind, f in figures.items():
+        print(f'{kind:10s} {f["messages_per_s"]:11.0f} {f["cpu_us_per_message"]:21.0f} '
+              f'{f["cpu_percent"]:8.1f}')
+
+
 def main(argv=None):
-    """Measure both executors alternately; return {kind: [(messages, cpu_s, wall_s)]}."""
+    """Measure both executors alternately and print the table; return the figures."""
     parser = ArgumentParser(prog='executor_cost', description=__doc__.splitlines()[1])
     parser.add_argument('--rate', type=number(above=0.0), default=500.0,
                         help='messages per second')
@@ -99,18 +126,9 @@ def main(argv=None):
                         help='rounds per executor, alternating')
     args = parser.parse_args(argv)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    results = {'single': [], 'events': []}
-    for _ in range(args.rounds):
-        for kind in results:
-            results[kind].append(measure(kind, args.rate, args.seconds))
-    print(f'{"executor":10s} {"messages/s":>11s} {"CPU per message (us)":>21s} {"CPU (%)":>8s}')
-    for kind, rounds in results.items():
-        per = sorted(cpu / max(n, 1) * 1e6 for n, cpu, _ in rounds)
-        share = sorted(cpu / wall * 100 for _, cpu, wall in rounds)
-        rate = sorted(n / wall for n, _, wall in rounds)
-        print(f'{kind:10s} {rate[len(rate) // 2]:11.0f} {per[len(per) // 2]:21.0f} '
-              f'{share[len(share) // 2]:8.1f}')
-    return results
+    figures = compare(args.rate, args.seconds, args.rounds)
+    print_figures(figures)
+    return figures
 
 
 if __name__ == '__main__':

@@ -172,7 +172,10 @@ def log_from_bag(path, scene=None):
 UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - dq_r|)',
          'servoing_fraction': '1 (fraction of the controller status messages saying servoing)',
          'detection_rate': '1 (fraction of frames with both markers measured)',
-         'mode': 'none (the joint loop mode)'}
+         'mode': 'none (the joint loop mode)',
+         'executor': "none (the nodes' rclpy executor)",
+         'cpu_percent': "% of one core (the cell's processes while servoing)",
+         'load_average': "none (the machine's 1-minute load average before servoing)"}
 SUFFIXES = (('_px', 'px'), ('_deg', 'deg'), ('_mm', 'mm'), ('_hz', 'Hz'), ('_s', 's'),
             ('_ms_median', 'ms'), ('_ms_p99', 'ms'))
 LEGEND = ("true: the camera simulator's ground truth (exact marker corners through the "
@@ -233,6 +236,10 @@ def table(figures):
              f"{figures['joint_loop_rate_hz']:.1f} Hz, "
              f"{figures['joint_loop_period_ms_median']:.3f} / "
              f"{figures['joint_loop_period_ms_p99']:.3f} ms")]
+    if 'cpu_percent' in figures:
+        rows.append(("CPU of the cell's processes; load average before",
+                     f"{figures['cpu_percent']:.0f} % of one core ({figures['executor']} "
+                     f"executor); {figures['load_average']:.2f}"))
     width = max(len(k) for k, _ in rows)
     return '\n'.join(f'{k:<{width}}  {v}' for k, v in rows) + '\n\n' + LEGEND
 
@@ -356,15 +363,16 @@ def run_arguments(prog, argv, args, **resolved):
             'parsed': dict(vars(args)), 'resolved': resolved}
 
 
-def report(bag, out=None, scene=None, arguments=None):
+def report(bag, out=None, scene=None, arguments=None, run_figures=None):
     """
     Return (figures dict, table text); with ``out`` also write summary.json and plots there.
 
     summary.json holds the figures, ``units`` ({figure: unit}), ``versions``, ``outputs``
     and ``args`` (``arguments``, e.g. :func:`run_arguments`; null if not given).
+    ``run_figures``: figures the run measured itself, not in the bag (e.g. ``cpu_percent``).
     """
     log, extras, measured = log_from_bag(bag, scene)
-    figures = {**summary(log), **extras}
+    figures = {**summary(log), **extras, **(run_figures or {})}
     figures.pop('real_time_factor', None)  # not recorded in the bag
     text = table(figures)
     if out:
@@ -454,9 +462,9 @@ def announce(out):
     print(f'outputs go to {where(out)}', flush=True)
 
 
-def finish(bag, out, arguments=None):
+def finish(bag, out, arguments=None, run_figures=None):
     """Report a recorded run into ``out``, print the table and the outputs; return the figures."""
-    figures, text = report(bag, out, arguments=arguments)
+    figures, text = report(bag, out, arguments=arguments, run_figures=run_figures)
     print()
     print(text)
     print(f'\noutputs in {where(out)}:')

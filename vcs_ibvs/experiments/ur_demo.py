@@ -16,6 +16,7 @@ directTorque, which needs ``--version 5.26.0``).
 """
 
 import json
+import math
 import os
 import re
 import signal
@@ -46,13 +47,40 @@ NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite'
          'visual_servo_controller')
 
 
-def node_process(name, params_file, *overrides):
-    """Start ``python -m vcs_ibvs.nodes.<name>`` with the parameter file and overrides."""
-    args = [sys.executable, '-m', f'vcs_ibvs.nodes.{name}', '--ros-args', '--params-file',
-            params_file]
+def node_process(name, params_file, executor, *overrides):
+    """Start ``python -m vcs_ibvs.nodes.<name>`` with its executor, parameter file, overrides."""
+    args = [sys.executable, '-m', f'vcs_ibvs.nodes.{name}', '--executor', executor,
+            '--ros-args', '--params-file', params_file]
     for override in overrides:
         args += ['-p', override]
     return subprocess.Popen(args)
+
+
+def cpu_seconds(pids):
+    """
+    Return the CPU time (s, user + system) of processes ``pids`` and all their descendants.
+
+    Read from Linux's /proc (nan elsewhere); a process that ended meanwhile counts 0.
+    """
+    if not os.path.isdir('/proc/self'):
+        return math.nan
+    stats = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue  # /proc/self, /proc/meminfo ...
+        try:
+            with open(f'/proc/{entry}/stat', encoding='ascii') as f:
+                fields = f.read().rsplit(')', 1)[1].split()
+        except (OSError, IndexError, ValueError):
+            continue  # gone meanwhile
+        # after the name: state, ppid (field 4), ..., utime (14), stime (15)
+        stats[int(entry)] = (int(fields[1]), int(fields[11]) + int(fields[12]))
+    tree, grown = set(pids), True
+    while grown:
+        more = {pid for pid, (ppid, _) in stats.items() if ppid in tree} - tree
+        grown = bool(more)
+        tree |= more
+    return sum(stats[p][1] for p in tree if p in stats) / os.sysconf('SC_CLK_TCK')
 
 
 def stop(proc, timeout=5.0):
@@ -125,6 +153,10 @@ def build_parser():
                         'for longer than the default 0.1 s (rt_priority stays 0 here: on two '
                         'cores a SCHED_FIFO RTDE loop starved perception, images 320 ms old '
                         'instead of 150, and convergence slowed)')
+    parser.add_argument('--executor', choices=('events', 'single', 'alternate'),
+                        default='events', help="the nodes' rclpy executor (events: the nodes' "
+                        'default; alternate: events in odd runs, single in even ones, to '
+                        'compare them in one command)')
     parser.add_argument('--runs', type=number(low=1, integer=True), default=1,
                         help='repeat the run this many times (outputs in <out>/run_N) and '
                         'print a table of the figures of all')
@@ -148,10 +180,12 @@ def main(argv=None):
     outs = [folder] if args.runs == 1 else [os.path.join(folder, f'run_{i + 1}')
                                             for i in range(args.runs)]
     results = []
-    for out in outs:
-        run(args, out)
+    for i, out in enumerate(outs):
+        executor = (args.executor if args.executor != 'alternate' else
+                    ('events', 'single')[i % 2])
+        measured = run(args, out, executor)
         arguments = run_report.run_arguments(parser.prog, argv, args, out=out)
-        results.append(run_report.finish(os.path.join(out, 'bag'), out, arguments))
+        results.append(run_report.finish(os.path.join(out, 'bag'), out, arguments, measured))
     if args.runs == 1:
         return results
     print(runs_table(results, args))
@@ -161,7 +195,8 @@ def main(argv=None):
     return results
 
 
-RUN_COLUMNS = (('converged_s', 'converged (s)', '.2f'), ('final_position_px', 'end (px)', '.3f'),
+RUN_COLUMNS = (('executor', 'executor', ''), ('converged_s', 'converged (s)', '.2f'),
+               ('final_position_px', 'end (px)', '.3f'),
                ('final_orientation_deg', 'end (deg)', '.3f'),
                ('max_joint_speed', 'max joint speed (rad/s)', '.3f'),
                ('joint_loop_rate_hz', 'joint loop (Hz)', '.1f'),
@@ -170,7 +205,9 @@ RUN_COLUMNS = (('converged_s', 'converged (s)', '.2f'), ('final_position_px', 'e
                ('visual_latency_ms_median', 'image to command median (ms)', '.0f'),
                ('visual_latency_ms_p99', 'image to command p99 (ms)', '.0f'),
                ('visual_age_ms_p99', 'image age p99 (ms)', '.0f'),
-               ('detection_rate', 'frames measured', '.3f'))
+               ('detection_rate', 'frames measured', '.3f'),
+               ('cpu_percent', 'CPU (% of a core)', '.0f'),
+               ('load_average', 'load before', '.2f'))
 
 
 def runs_table(results, args):
@@ -185,8 +222,14 @@ def runs_table(results, args):
     return '\n'.join(lines)
 
 
-def run(args, out):
-    """Run the demo once into ``out`` (bag and processes; the report is the caller's)."""
+def run(args, out, executor='events'):
+    """
+    Run the demo once into ``out`` (bag and processes; the report is the caller's).
+
+    Returns the figures the bag cannot hold: ``executor``, ``cpu_percent`` (of one core: every
+    process of the cell, this one included, over the servoing) and ``load_average`` (the
+    machine's, 1 minute, just before servoing: what else was running).
+    """
     bag = run_report.prepare(out)
     overrides = {'ur_driver': [f'robot_ip:={args.host}', f'joint_loop_mode:={args.mode}',
                                *args.driver],
@@ -201,16 +244,16 @@ def run(args, out):
     driver = {}
     progress.create_subscription(DiagnosticArray, '/ur_driver/status',
                                  lambda m: driver.update(ros.diagnostic_values(m)), 10)
-    executor = make_executor(context=context)
-    executor.add_node(recorder)
-    executor.add_node(progress)
+    spinner = make_executor(executor, context=context)
+    spinner.add_node(recorder)
+    spinner.add_node(progress)
     procs, standin = {}, None
     try:
         # the heavy start-up of the Python nodes first, so that the driver's watchdog (which
         # a starved driver lets expire, as it should) does not fire while they import
         for name in NODES[1:]:
-            procs[name] = node_process(name, args.config, *overrides.get(name, ()))
-        wait_for(executor, lambda: progress.status is not None, 60.0,
+            procs[name] = node_process(name, args.config, executor, *overrides.get(name, ()))
+        wait_for(spinner, lambda: progress.status is not None, 60.0,
                  'the controller did not come up', procs)
         q0 = ','.join(str(v) for v in load_scene().initial_positions)
         standin = spawn(args.host, '--version', args.version, '--q0', q0)
@@ -218,42 +261,48 @@ def run(args, out):
         # it shares two cores with the nodes, behind them
         os.setpriority(os.PRIO_PROCESS, standin.pid, STANDIN_NICENESS)
         print(f'ur_controller_sim on {args.host} (PolyScope {args.version}) ready', flush=True)
-        procs['ur_driver'] = node_process('ur_driver', args.config, *overrides['ur_driver'])
-        wait_for(executor, lambda: driver.get('state') in ('running', 'program_stopped'), 60.0,
+        procs['ur_driver'] = node_process('ur_driver', args.config, executor,
+                                          *overrides['ur_driver'])
+        wait_for(spinner, lambda: driver.get('state') in ('running', 'program_stopped'), 60.0,
                  'ur_driver did not connect', procs)
         if driver['state'] != 'running':
             print(f"ur_driver: {driver['state']}; recovering", flush=True)
-            call(executor, progress.create_client(Trigger, '/ur_driver/recover'),
+            call(spinner, progress.create_client(Trigger, '/ur_driver/recover'),
                  Trigger.Request(), procs)
-        wait_for(executor, lambda: all(t in recorder.subs for t in NEEDED), 30.0,
+        wait_for(spinner, lambda: all(t in recorder.subs for t in NEEDED), 30.0,
                  'the recorder did not hear every topic', procs)
-        call(executor, progress.create_client(SetBool, '/visual_servo_controller/enable'),
+        call(spinner, progress.create_client(SetBool, '/visual_servo_controller/enable'),
              SetBool.Request(data=True), procs)
         print('all nodes up, servoing enabled', flush=True)
         # recording and progress are not in the loop: leave the CPU to the nodes first (the
         # nodes, started before, keep their priority)
         os.nice(RECORDER_NICENESS)
+        load = os.getloadavg()[0]
+        pids = [os.getpid(), standin.pid, *(p.pid for p in procs.values())]
+        cpu0 = cpu_seconds(pids)
         start = time.monotonic()
         next_print = start + 1.0
         while time.monotonic() - start < args.seconds:
-            wait_for(executor, lambda: time.monotonic() >= next_print, 5.0, 'clock', procs)
+            wait_for(spinner, lambda: time.monotonic() >= next_print, 5.0, 'clock', procs)
             print(progress.line(time.monotonic() - start), flush=True)
             next_print += 1.0
+        cpu = (cpu_seconds(pids) - cpu0) / (time.monotonic() - start) * 100.0
     finally:
         if 'visual_servo_controller' in procs:  # its zero reference reaches the robot first
             stop(procs.pop('visual_servo_controller'))
         end = time.monotonic() + 0.3
         while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
+            spinner.spin_once(timeout_sec=0.02)
         for proc in procs.values():
             stop(proc)
         if standin is not None:
             stop(standin)
         recorder.close()
-        executor.shutdown()
+        spinner.shutdown()
         for node in (recorder, progress):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+    return {'executor': executor, 'cpu_percent': cpu, 'load_average': load}
 
 
 if __name__ == '__main__':
