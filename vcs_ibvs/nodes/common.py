@@ -475,9 +475,9 @@ def make_executor(kind='events', context=None, sim_time=False):
     """
     Return the executor a node spins in: ``events`` (rclpy's EventsExecutor) or ``single``.
 
-    The EventsExecutor dispatches in C++: 170 us of CPU per JointState message against 450 us
-    for the SingleThreadedExecutor (``python -m vcs_ibvs.experiments.executor_cost``), which
-    in the UR demo's seven processes on two cores is the difference between a saturated and a
+    The EventsExecutor dispatches in C++: 160-210 us of CPU per JointState message against
+    470-490 us for the SingleThreadedExecutor (``python -m vcs_ibvs.experiments.executor_cost``),
+    which in the UR demo's seven processes on two cores is the difference between a saturated and a
     loaded machine. ``single`` is used instead when the node runs on ``/clock``
     (``sim_time``): rclpy 7.1's EventsExecutor fired a 100 ms timer every 2 ms of simulated
     time there (test_executors), and when rclpy has no EventsExecutor (before 7.1).
