@@ -89,6 +89,28 @@ def test_end_to_end_over_dds_moves_the_arm_to_the_target(context):
     assert len(commands) > 250  # 100 Hz over 3 s, a few ticks lost to discovery
 
 
+def test_simulated_time_waits_for_the_tracker_however_slow_its_thread(context):
+    """The tracker works in its own thread; in lockstep no simulated time passes meanwhile."""
+    import time
+    nodes, _, _ = build(load_parameters(config_path('sim_bringup.yaml')), context)
+    tracker = next(n for n in nodes if n.get_name() == 'stereo_tracker')
+    process = tracker.tracker.process
+
+    def slow(*args):  # 40 ms of wall time per pair: 20 lockstep steps' worth of wall time
+        time.sleep(0.04)
+        return process(*args)
+    tracker.tracker.process = slow
+    loop = Lockstep(nodes, context)
+    try:
+        loop.run_for(1.0)
+        latency = tracker.latency_s.values('features_latency_ms')
+    finally:
+        loop.close()
+    assert len(tracker.latency_s) >= 20  # 30 Hz images, features for most pairs
+    # image stamp to features in simulated time: the steps the messages take, not the wall
+    assert float(latency['features_latency_ms_p99']) <= 10.0, latency
+
+
 class ControllerRig:
     """The controller alone, fed by a probe with exact visual data of the scene."""
 

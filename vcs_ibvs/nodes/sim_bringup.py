@@ -163,8 +163,13 @@ class Lockstep:
     topic), then lets the executor run the callbacks that are ready (at most ``callbacks``;
     a message still in flight is taken a step later, like latency). Timers fire on
     simulated time, so the loop is correct however slow the machine is; how much slower
-    than real time it runs is the real-time factor it reports.
+    than real time it runs is the real-time factor it reports. A node that works in a thread
+    of its own (the tracker) offers ``wait_until_idle(timeout_s)``: each step waits for it
+    after the callbacks, so that no simulated time passes while it works (its latency in
+    simulated time would otherwise be the host's speed: 34 ms at a real-time factor of 0.75).
     """
+
+    IDLE_TIMEOUT_S = 30.0
 
     def __init__(self, nodes, context, step_s=0.002, callbacks=50, start_ns=None):
         self.executor = DrainingExecutor(context=context)
@@ -189,10 +194,15 @@ class Lockstep:
         self.clock.clock_callback(Clock(clock=Time(nanoseconds=self.t_ns).to_msg()))
 
     def step(self):
-        """Advance one step and run what became ready."""
+        """Advance one step and run what became ready (and what it started in a thread)."""
         self.t_ns += self.step_ns
         self._set()
         self.executor.spin_ready(self.callbacks)
+        for node in self.nodes:
+            wait = getattr(node, 'wait_until_idle', None)
+            if wait is not None and not wait(self.IDLE_TIMEOUT_S):
+                raise RuntimeError(f'{node.get_name()} still busy after '
+                                   f'{self.IDLE_TIMEOUT_S:g} s of wall time')
 
     def run_for(self, seconds):
         """Step for ``seconds`` of simulated time."""

@@ -86,6 +86,7 @@ class StereoTrackerNode(Node):
         # image stamp to the pair's completion here, and to its features' publishing
         self.arrival_s, self.latency_s = Latencies(), Latencies()
         self._stopping = False
+        self._busy = False  # the worker is tracking a pair
         self.pubs = {r: self.create_publisher(PolygonStamped, f'/vcs/features/{r}', 10)
                      for r in names}
         self.debug_pub = self.create_publisher(Image, '/vcs/debug/image', 2)
@@ -165,10 +166,26 @@ class StereoTrackerNode(Node):
                 if self._stopping:
                     return
                 pair = (self._waiting or self._queue).pop(0)
+                self._busy = True
             try:
                 self._on_pair(*pair)
             except (ValueError, cv2.error) as exc:  # an unusable pair is dropped, never half-used
                 self._error(str(exc))
+            finally:
+                with self._lock:
+                    self._busy = False
+                    self._lock.notify_all()
+
+    def wait_until_idle(self, timeout_s):
+        """
+        Wait until the worker has tracked every pair it can; return False after ``timeout_s``.
+
+        For a lockstep simulation (``sim_bringup.Lockstep``): no simulated time passes while
+        the worker tracks, as if tracking took no time, whatever the machine's speed.
+        """
+        with self._lock:
+            return self._lock.wait_for(lambda: self._stopping or not (self._busy or (
+                self.infos.ready() and (self._waiting or self._queue))), timeout_s)
 
     def _camera(self, side):
         with self._lock:
