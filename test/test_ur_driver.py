@@ -504,19 +504,29 @@ def test_a_joint_beyond_the_robots_speed_limit_gets_its_protective_stop(standin,
     assert 'protective stop' in d.status()['last_error']
 
 
+def stream_until(d, s, pub, reference, speed, timeout=10.0):
+    """Stream ``reference`` rad/s on the last joint until the stand-in's speed is ``speed``."""
+    seen, deadline = [], time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [reference],
+                                            [0.0] * 6))
+        d.h.spin_for(0.01)
+        seen.append(s.ctl('state')['dq'][5])
+        if abs(seen[-1] - speed) < 0.005:
+            break
+    return seen
+
+
 def test_the_speed_slider_scales_the_joint_reference(standin, driver):
     s = standin('127.0.0.45', '--speed-slider', '0.5')
     d = driver(s.host)
     assert d.wait_state('running')
     pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
     assert d.h.wait_for_subscribers(pub)
-    for _ in range(50):
-        pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.4], [0.0] * 6))
-        d.h.spin_for(0.01)
-    assert s.ctl('state')['dq'][5] == pytest.approx(0.2, abs=0.01)  # half of 0.4 rad/s
+    # a deadline, not a fixed count: a starved stream is stopped as stale and ramps up again
+    seen = stream_until(d, s, pub, 0.4, 0.2)
+    assert seen[-1] == pytest.approx(0.2, abs=0.005)  # half of 0.4 rad/s
+    assert max(seen) < 0.21  # never the unscaled 0.4
     assert float(d.status()['speed_scaling']) == pytest.approx(0.5)
     assert s.ctl('speed_slider 1.0') == 'ok'
-    for _ in range(50):
-        pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.4], [0.0] * 6))
-        d.h.spin_for(0.01)
-    assert s.ctl('state')['dq'][5] == pytest.approx(0.4, abs=0.01)
+    assert stream_until(d, s, pub, 0.4, 0.4)[-1] == pytest.approx(0.4, abs=0.005)
