@@ -6,7 +6,7 @@ import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import RecentCounts
+from vcs_ibvs.nodes.common import Latencies, RecentCounts
 
 
 def test_recent_counts_keep_totals_and_forget_old_events():
@@ -75,3 +75,30 @@ def test_jacobian_row_stride_is_followed_or_refused():
     msg.layout.dim[1].stride = 5
     with pytest.raises(ValueError, match=r'row stride \(dim\[1\].stride\) is 5'):
         ros.matrix_from_msg(msg, (6, 6))
+
+
+def test_latencies_are_read_while_another_thread_adds_to_them():
+    """The tracker's worker adds features latencies while the status timer reads them."""
+    import sys
+    import threading
+    latencies = Latencies()
+    assert latencies.values('x') == {'x_median': 'nan', 'x_p99': 'nan'}
+    for _ in range(2000):
+        latencies.add(0.010)
+    stop = threading.Event()
+
+    def add():
+        while not stop.is_set():
+            latencies.add(0.020)
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as the interpreter can
+    worker = threading.Thread(target=add)
+    worker.start()
+    try:
+        figures = [latencies.values('x') for _ in range(300)]
+    finally:
+        stop.set()
+        worker.join()
+        sys.setswitchinterval(switch)
+    assert all(10.0 <= float(f['x_median']) <= 20.0 for f in figures)
+    assert latencies.values('x', 3) == {'x_median': '20.000', 'x_p99': '20.000'}

@@ -296,22 +296,27 @@ class Latencies:
     The last ``size`` durations of one kind (s), reported in ms as ``<key>_median``/``_p99``.
 
     A node measures what its status tells a user about time: a stamp to a publish, a tick.
-    Before the first one the figures read ``nan`` (nothing measured yet, not zero).
+    Before the first one the figures read ``nan`` (nothing measured yet, not zero). One
+    thread may add while another reads (the tracker's worker and its status timer): reading
+    a deque that grows meanwhile raised ``deque mutated during iteration``.
     """
 
     def __init__(self, size=2000):
         self._s = deque(maxlen=int(size))
+        self._lock = threading.Lock()
 
     def __len__(self):
         return len(self._s)
 
     def add(self, seconds):
         """Record one duration in seconds."""
-        self._s.append(float(seconds))
+        with self._lock:
+            self._s.append(float(seconds))
 
     def values(self, key, digits=1):
         """Return {``key``_median: ..., ``key``_p99: ...} in ms as text of ``digits`` decimals."""
-        ms = [v * 1e3 for v in self._s] or [math.nan]
+        with self._lock:
+            ms = [v * 1e3 for v in self._s] or [math.nan]
         return {f'{key}_median': f'{float(np.median(ms)):.{digits}f}',
                 f'{key}_p99': f'{float(np.percentile(ms, 99)):.{digits}f}'}
 

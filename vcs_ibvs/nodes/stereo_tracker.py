@@ -136,12 +136,11 @@ class StereoTrackerNode(Node):
         except (TypeError, ValueError) as exc:  # a malformed stamp
             self._error(str(exc))
             return
+        for pair in pairs:  # completed by this image, now
+            self.arrival_s.add(self.last_image - pair[2] * 1e-9)
         if not pairs:
             return
-        now = self._now()
         with self._lock:
-            for pair in pairs:
-                self.arrival_s.add(now - pair[2] * 1e-9)
             if not self.infos.ready():  # kept, so the first pairs of a bag are used
                 self._waiting.extend(pairs)
                 self.waited_for_camera_info += len(pairs)
@@ -201,8 +200,7 @@ class StereoTrackerNode(Node):
                                                      corners_l, corners_r))
             self.published += 1
         if found:
-            with self._lock:
-                self.latency_s.add(self._now() - stamp_left * 1e-9)
+            self.latency_s.add(self._now() - stamp_left * 1e-9)
         if self.debug:
             self.debug_pub.publish(ros.array_to_image(annotate(images[0], views[0]), stamp_left,
                                                       left.header.frame_id))
