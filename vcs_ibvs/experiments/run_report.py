@@ -34,11 +34,11 @@ from vcs_ibvs.vision.render import Marker
 
 REFERENCE_TOPIC = '/vcs/joint_reference'
 ARM_STATUS = ('/sim_arm/status', '/ur_driver/status')   # whichever ran the joint loop
-# the image's way to a command, each figure from the image stamp (ms): (status, key, figure)
+# the image's way to the controller, each from the image stamp (ms): (status, key, figure);
+# the last stage, to the first joint reference, is the controller's visual_latency_ms
 STAGES = (('/vcs/camera_sim/status', 'publish_latency_ms', 'images_published'),
           ('/vcs/tracker/status', 'features_latency_ms', 'features_published'),
-          ('/vcs/composite/status', 'pose_latency_ms', 'pose_published'),
-          ('/vcs/controller/status', 'visual_latency_ms', 'first_reference'))
+          ('/vcs/composite/status', 'pose_latency_ms', 'pose_published'))
 
 
 def _read(reader, topic):
@@ -114,7 +114,7 @@ def log_from_bag(path, scene=None):
                     for r in ('end_effector', 'target')}
         status_msgs = _read(reader, '/vcs/controller/status')
         stages = {topic: [ros.diagnostic_values(m) for _, m in _read(reader, topic)]
-                  for topic, _, _ in STAGES[:-1] if topic in topics}
+                  for topic, _, _ in STAGES if topic in topics}
         status = [ros.diagnostic_values(m) for _, m in status_msgs]
     if not commands or not joints:
         raise ValueError(f'{path}: no joint references or joint states recorded')
@@ -163,7 +163,7 @@ def log_from_bag(path, scene=None):
               'joint_loop_rate_hz': last(arm, 'joint_loop_rate'),
               'joint_loop_period_ms_median': last(arm, 'joint_loop_period_ms_median'),
               'joint_loop_period_ms_p99': last(arm, 'joint_loop_period_ms_p99')}
-    for topic, key, figure in STAGES[:-1]:
+    for topic, key, figure in STAGES:
         for end in ('median', 'p99'):
             extras[f'latency_{figure}_ms_{end}'] = last(stages.get(topic, []), f'{key}_{end}')
     return log.finish(), extras, own
@@ -227,7 +227,7 @@ def table(figures):
              f"{figures['visual_latency_ms_p99']:.1f} ms"),
             ('image stamp to: images, features, pose, reference (median / p99)',
              ', '.join(f"{figures[f'latency_{name}_ms_median']:.0f}/"
-                       f"{figures[f'latency_{name}_ms_p99']:.0f}" for _, _, name in STAGES[:-1])
+                       f"{figures[f'latency_{name}_ms_p99']:.0f}" for _, _, name in STAGES)
              + f", {figures['visual_latency_ms_median']:.0f}/"
                f"{figures['visual_latency_ms_p99']:.0f} ms"),
             ('age of the image every joint reference acts on median / p99',
