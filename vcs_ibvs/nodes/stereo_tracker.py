@@ -156,12 +156,15 @@ class StereoTrackerNode(Node):
                     del self._queue[:overflow]
             self._lock.notify_all()
 
+    def _trackable(self):
+        """Return whether a pair can be tracked now (call with the lock held)."""
+        return bool(self.infos.ready() and (self._waiting or self._queue))
+
     def _work(self):
         """Track pairs in order until the node stops: those that waited for camera_info first."""
         while True:
             with self._lock:
-                self._lock.wait_for(lambda: self._stopping or (
-                    self.infos.ready() and (self._waiting or self._queue)))
+                self._lock.wait_for(lambda: self._stopping or self._trackable())
                 if self._stopping:
                     return
                 pair = (self._waiting or self._queue).pop(0)
@@ -183,8 +186,8 @@ class StereoTrackerNode(Node):
         the worker tracks, as if tracking took no time, whatever the machine's speed.
         """
         with self._lock:
-            return self._lock.wait_for(lambda: self._stopping or not (self._busy or (
-                self.infos.ready() and (self._waiting or self._queue))), timeout_s)
+            return self._lock.wait_for(
+                lambda: self._stopping or not (self._busy or self._trackable()), timeout_s)
 
     def _camera(self, side):
         with self._lock:
