@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings, LoopTiming
 from vcs_ibvs.experiments.supervisor_figures import theta_drift
@@ -188,3 +189,85 @@ def test_loop_timing_reports_rate_and_jitter():
     f = timing.figures()
     assert f['rate_hz'] == pytest.approx(500.0) and f['period_ms_median'] == pytest.approx(2.0)
     assert f['period_ms_p99'] > 2.5
+
+
+START = np.array([0.9077, -0.8465, 1.0484, -3.3055, -1.8368, 3.6499])  # the demo's start
+
+
+def hold_on_arm(ur5, mode, payload_kg, seconds=3.0, servo_before=0.0, **settings):
+    """
+    Hold a simulated arm with a payload its joint loop does not know; return the run.
+
+    ``servo_before``: seconds of a live reference (wrist 1 at 0.1 rad/s) first. Returns
+    (the loop, the tool0 positions at each joint-loop step, the commands, their times).
+    """
+    sim = ArmSim(START, ArmSimConfig(rate_hz=1000.0, gravity_compensation=True,
+                                     payload=(payload_kg, (0.0, 0.0, 0.05)) if payload_kg
+                                     else None))
+    j = loop(ur5, mode=mode, **settings)
+    tools, commands, times = [], [], []
+    for k in range(int((servo_before + seconds) * 1000)):
+        if k % 2 == 0:  # a 500 Hz joint loop
+            servo = sim.t < servo_before
+            j.set_reference(sim.t, [0, 0, 0, 0.1 if servo else 0.0, 0, 0], ZERO, adapt=servo)
+            cmd = j.step(sim.t, sim.q, sim.dq)
+            tools.append(ur5.tool_position(sim.q))
+            commands.append(cmd)
+            times.append(sim.t)
+            if cmd.state == 'fault':
+                break
+            (sim.set_velocity if mode == 'velocity' else sim.set_torque)(cmd.values)
+        sim.step()
+    return j, np.array(tools), commands, np.array(times)
+
+
+@pytest.mark.parametrize('mode', ['torque', 'velocity'])
+def test_a_hold_holds_an_arm_with_a_payload_the_model_does_not_know(ur5, mode):
+    """Defect: a zero reference in torque mode was a damper, and a 1.5 kg payload fell."""
+    j, tools, commands, _ = hold_on_arm(ur5, mode, 1.5)
+    drift = np.linalg.norm(tools - tools[0], axis=1)
+    assert {c.state for c in commands} == {'position_hold'} and j.fault is None
+    assert drift.max() < 1e-3                  # before: 198 mm in 3 s (sim_arm node)
+    assert drift[-1] < 1e-5                    # no steady sag: the integral carries it
+    if mode == 'torque':
+        assert abs(j.load[1]) > 5.0            # it found the payload on the shoulder
+    else:
+        assert all(not np.any(c.values) for c in commands)
+
+
+def test_a_load_the_hold_cannot_carry_latches_a_fault_fast(ur5):
+    j, tools, commands, times = hold_on_arm(ur5, 'torque', 5.0)
+    assert commands[-1].state == 'fault' and j.fault.startswith('hold_drift: tool0')
+    assert times[-1] < 0.5
+    assert 'hold' in commands[-2].limited      # the bound, hold_max_torque, was reached
+    # the fault stays latched, the hold does not come back by itself
+    j.set_reference(1.0, ZERO, ZERO, adapt=False)
+    assert j.step(1.0, START, ZERO).state == 'fault'
+
+
+def test_a_hold_drift_at_a_joint_latches(ur5):
+    j = loop(ur5, mode='velocity', hold_drift_joint=0.01)
+    j.set_reference(0.0, ZERO, ZERO, adapt=False)
+    assert j.step(0.0, START, ZERO).state == 'position_hold'
+    q = START.copy()
+    q[5] += 0.011  # wrist 3 turns the tool about its axis: tool0 does not move
+    j.set_reference(0.002, ZERO, ZERO, adapt=False)
+    cmd = j.step(0.002, q, ZERO)
+    assert cmd.state == 'fault' and j.fault.startswith('hold_drift: joint 6')
+
+
+def test_servoing_resumes_from_the_hold_without_a_jump(ur5):
+    """The hold's load estimate is fed forward on the live reference that follows it."""
+    j, tools, commands, times = hold_on_arm(ur5, 'torque', 1.5, seconds=1.0)
+    load = j.load.copy()
+    last = commands[-1].values
+    j.set_reference(1.0, [0, 0, 0, 1e-4, 0, 0], ZERO)
+    cmd = j.step(1.002, START, ZERO)
+    assert cmd.state == 'tracking'
+    assert np.abs(cmd.values - last).max() < 0.5  # N m; without the load: 10 N m
+    assert np.array_equal(j.load, load)
+    j.set_reference(1.004, ZERO, ZERO, adapt=False)  # the next hold starts from it
+    assert j.step(1.004, START, ZERO).state == 'position_hold'
+    assert np.abs(j.load - load).max() < 1e-9
+    j.clear_fault()
+    assert not np.any(j.load)

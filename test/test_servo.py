@@ -333,11 +333,14 @@ def test_visual_poses_from_the_future_are_refused(scene):
     """Clock skew: a pose stamped ahead of the controller's clock never counts as fresh."""
     loop = make(scene)
     servo, q = loop.servo, loop.sim.q
-    feed(loop, 10.0)  # stamped 10 s ahead of the ticks below, then no more poses
-    for t in np.arange(0.0, 4.0, 0.01):
-        cmd = servo.tick(t, q, np.zeros(6))
-        assert cmd.state == 'hold' and 'in the future' in cmd.reason
-        assert np.all(cmd.values == 0.0)
+    feed(loop, 2.0)  # stamped 2 s ahead of the ticks below, then no more poses
+    cmd = servo.tick(0.0, q, np.zeros(6))
+    assert cmd.state == 'hold' and 'in the future' in cmd.reason
+    # dropped, not kept: once the clock passes its stamp it is never servoed on (defect:
+    # 2.2 s after such poses stopped arriving, the controller servoed 110 ms on them)
+    states = [servo.tick(t, q, np.zeros(6)) for t in np.arange(0.01, 4.0, 0.01)]
+    assert {c.state for c in states} == {'waiting'}
+    assert all(np.all(c.values == 0.0) for c in states)
     # within the tolerance (a few ms of skew) a pose is used, and its age counts as zero
     stamp = 4.0 + 0.5 * servo.settings.future_tolerance_s
     feed(loop, stamp)

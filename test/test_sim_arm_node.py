@@ -16,7 +16,8 @@ TOPICS = {'velocity': '/forward_velocity_controller/commands',
 
 def sim_arm(*overrides):
     h = Harness(lambda ctx, _: SimArmNode(context=ctx, parameter_overrides=[
-        Parameter('initial_positions', value=Q0), *overrides]))
+        Parameter('initial_positions', value=Q0), Parameter('commander', value='probe'),
+        *overrides]))
     h.listen(JointState, '/joint_states')
     return h
 

@@ -51,7 +51,7 @@ class Driver:
 
     def __init__(self, host, **params):
         params = {'robot_ip': host, 'reconnect_min_delay': 0.2, 'reconnect_max_delay': 1.0,
-                  'watchdog_frequency': WATCHDOG_HZ, **params}
+                  'watchdog_frequency': WATCHDOG_HZ, 'commander': 'probe', **params}
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         self.h = Harness(lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=overrides))
         self.node = self.h.nodes[0]
@@ -186,8 +186,8 @@ def test_bad_commands_are_refused_clearly_and_nothing_is_sent(standin, driver):
     st = s.ctl('state')
     assert 'speedj' not in st['script']['commanded'] and 'torque' not in st['script']['commanded']
     assert np.allclose(st['q'], q0, atol=1e-9)
-    assert 'within 0.05 rad of its upper limit' in c['last_error'] or \
-        'exceeds the limit 28' in c['last_error']
+    assert 'within 0.05 rad of its upper limit' in c['last_refusal'] or \
+        'exceeds the limit 28' in c['last_refusal']
     d.send([0, 0, -0.1, 0, 0, 0], 0.3)  # inward is allowed
     st = s.ctl('state')
     assert st['script']['commanded']['speedj'] == [0, 0, -0.1, 0, 0, 0]
@@ -313,7 +313,7 @@ def test_cb3_streams_at_125_hz_and_refuses_torque_mode(standin, driver):
     d.h.spin_for(0.1)
     c = d.counts()
     assert c['refused_torque_unsupported'] == count and c['commands_sent'] == 0
-    assert 'PolyScope >= 5.26' in c['last_error'] and '3.15.7 (CB3)' in c['last_error']
+    assert 'PolyScope >= 5.26' in c['last_refusal'] and '3.15.7 (CB3)' in c['last_refusal']
     assert d.status()['torque_mode'] == 'unavailable' and d.status()['rtde_frequency'] == '125.0'
     script = s.ctl('state')['script']
     assert '66' not in script['ignored'] and 'torque' not in script['commanded']

@@ -60,7 +60,7 @@ class UR5Model:
         T = np.eye(4) if marker_in_tool0 is None else np.asarray(marker_in_tool0, float)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError('marker_in_tool0 must be a finite 4x4 transform')
-        tool0 = self.model.getFrameId('tool0')
+        tool0 = self.tool0 = self.model.getFrameId('tool0')
         parent = self.model.frames[tool0]
         placement = parent.placement * pin.SE3(T[:3, :3], T[:3, 3])
         self.marker = self.model.addFrame(pin.Frame('marker', parent.parentJoint, tool0,
@@ -82,6 +82,11 @@ class UR5Model:
         pin.framesForwardKinematics(self.model, self.data, _q(q))
         M = self.data.oMf[self.marker]
         return M.rotation.copy(), M.translation.copy()
+
+    def tool_position(self, q):
+        """Return the position of tool0 (the flange) in the base frame (m)."""
+        pin.framesForwardKinematics(self.model, self.data, _q(q))
+        return self.data.oMf[self.tool0].translation.copy()
 
     def jacobian(self, q):
         """Return the 6x6 geometric Jacobian J(q): [v of the marker origin, w], base frame."""

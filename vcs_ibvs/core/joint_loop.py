@@ -31,8 +31,24 @@ what it causes: a joint faster than ``speed_envelope`` or an RMS of |S_q| over t
 fault (the caller stops the arm and sends nothing until
 :meth:`JointLoop.clear_fault`).
 
+A hold holds position. While the reference in force is a hold of the visual loop (``adapt``
+False) that has reached zero, the loop holds the joints where that ramp ended, q_h (state
+``position_hold``): in torque mode a joint position loop on top of the damping and the model's
+gravity, tau = Y_r(q, dq, 0, 0) Theta - K_h,d dq + u, u = K_h,p (q_h - q) + K_h,i int (q_h - q)
+dt, with the gains of three poles at w on the nominal inertia M_ii(q_h) (K_h,p = 3 w^2 M_ii,
+K_h,i = w^3 M_ii, K_h,d = max(K_d, 3 w M_ii)), so a constant load the model does not know (a
+gripper, a part) leaves no steady sag. w is ``hold_bandwidth``, or less where the loop runs
+slower than it should: w T <= ``hold_w_t`` with T the loop's measured mean period (at 250 Hz,
+w = 50 rad/s oscillated up in simulation); u, what the hold adds to the model, is
+bounded by ``hold_max_torque`` per joint (the largest unmodelled load it will carry). In
+velocity mode the hold is zero speed, as before. A drift from q_h beyond ``hold_drift_joint``
+at a joint or ``hold_drift_tool`` at tool0 latches ``hold_drift``: a hold that cannot hold is
+reported, never silent. The hold's u is the loop's estimate of the unmodelled load: it is fed
+forward when servoing resumes (no drop of the arm at the switch) and the next hold starts
+from it; it is forgotten on a fault's clearing and when time goes backwards.
+
 The robot model is duck-typed: ``regressor(q, dq, dq_r, ddq_r)``, ``gravity(q)``,
-``parameters``.
+``mass_matrix(q)``, ``tool_position(q)``, ``parameters``.
 """
 
 from collections import deque
@@ -42,7 +58,8 @@ import numpy as np
 from vcs_ibvs.core.validation import as_array
 
 MODES = ('torque', 'velocity')
-STATES = ('idle', 'tracking', 'stopping', 'holding', 'fault')
+PERIOD_BLEND = 0.02  # weight of a new period in the loop's running mean period
+STATES = ('idle', 'tracking', 'position_hold', 'stopping', 'holding', 'fault')
 
 
 def _vector6(value, name, positive=True):
@@ -78,6 +95,18 @@ class JointLoopSettings:
     # kg m^2 (Pinocchio's [m, m c, I] per link), a mass at up to 1 m; the defaults leave room
     # for more than the UR5's 5 kg payload
     theta_bound: tuple = (1.0, 2.0)
+    # the position hold: three poles at this bandwidth (rad/s) on the nominal M_ii(q_h); at
+    # 500 Hz w T = 0.1. A 1.5 kg payload the model lacks sags the UR5's tool < 1 mm
+    hold_bandwidth: float = 50.0
+    # N m per joint: the most the hold adds to the model's torque, about a 3 kg payload the
+    # model lacks at the UR5's reach (5 kg: 29, 26, 7 N m on joints 2-4 at the demo's start)
+    hold_max_torque: object = (20.0, 20.0, 15.0, 5.0, 5.0, 2.0)
+    hold_drift_joint: float = 0.02    # rad at any joint from q_h ...
+    hold_drift_tool: float = 0.005    # ... or m at tool0 latches 'hold_drift'
+    # the hold's bandwidth times the loop's mean period, at most: 0.1 where a command acts at
+    # the next step (sim_arm); through RTDE a command acts a period later, and on the UR
+    # stand-in 50 rad/s at 500 Hz (0.1) oscillated up while 35 held: ur_driver uses 0.06
+    hold_w_t: float = 0.1
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -85,10 +114,11 @@ class JointLoopSettings:
         self.K_d = _vector6(self.K_d, 'K_d')
         for name in ('max_velocity', 'max_torque', 'speed_envelope'):
             setattr(self, name, _vector6(getattr(self, name), name))
-        for name in ('friction_viscous', 'friction_coulomb'):
+        for name in ('friction_viscous', 'friction_coulomb', 'hold_max_torque'):
             setattr(self, name, _vector6(getattr(self, name), name, positive=False))
         for name in ('reference_timeout', 'stop_deceleration', 'divergence_bound',
-                     'divergence_time', 'friction_speed'):
+                     'divergence_time', 'friction_speed', 'hold_bandwidth',
+                     'hold_drift_joint', 'hold_drift_tool', 'hold_w_t'):
             if not np.isfinite(getattr(self, name)) or not getattr(self, name) > 0:
                 raise ValueError(f'{name} must be positive, got {getattr(self, name)!r}')
         if not 0 <= self.extrapolation_s <= self.reference_timeout:
@@ -138,6 +168,16 @@ class _Watch:
     samples: deque = field(default_factory=deque)   # (t, |S_q|^2) of the last window
 
 
+@dataclass
+class _PositionHold:
+    """Where a hold began (q_h, tool0 there), its gains and the integral of q_h - q."""
+
+    q: np.ndarray
+    tool: np.ndarray
+    inertia: np.ndarray        # the nominal M_ii(q_h)
+    integral: np.ndarray       # N m: the integral term, K_h,i int (q_h - q) dt
+
+
 class JointLoop:
     """
     Eq. (17) on a joint reference, with the checks of the module docstring.
@@ -164,6 +204,9 @@ class JointLoop:
         self._t = None
         self._q = None
         self._watch = _Watch()
+        self._held = None          # the position hold in force (None while not holding)
+        self.period = None         # s: the running mean of the loop's periods
+        self.load = np.zeros(6)    # N m: the hold's estimate of the unmodelled load
 
     def set_reference(self, received, dq_r, ddq_r, stamp=float('nan'), adapt=True):
         """
@@ -185,6 +228,7 @@ class JointLoop:
         self.fault = None
         self.reference = None
         self._watch = _Watch()
+        self._held, self.load = None, np.zeros(6)
 
     def step(self, t, q, dq):
         """Return the :class:`JointCommand` at time ``t`` (s) for the joint state (q, dq)."""
@@ -197,10 +241,14 @@ class JointLoop:
         back = 0.0 if self._t is None else self._t - t
         dt = 0.0 if self._t is None or back > 0 else t - self._t
         self._t, self._q = t, q
+        if dt > 0:
+            self.period = dt if self.period is None else \
+                (1 - PERIOD_BLEND) * self.period + PERIOD_BLEND * dt
         if back > 0:
             # the reference's arrival time and the divergence window belong to the old time
             # line: a reference kept would never go stale
             self.reference, self._watch = None, _Watch()
+            self._held, self.load = None, np.zeros(6)
         if self.fault is None:
             self._watch_motion(t, dq, dt)
         if self.fault is not None:
@@ -222,6 +270,9 @@ class JointLoop:
         dq_r[braking & (dq_r * ref.dq_r < 0)] = 0.0
         ddq_r = ref.ddq_r if age < s.extrapolation_s else np.zeros(6)
         limited = ()
+        if not ref.adapt and not np.any(dq_r):  # the visual loop's hold, at rest
+            return self._position_hold(t, q, dq, dt, age, ref.stamp)
+        self._held = None
         ratio = float(np.max(np.abs(dq_r) / s.max_velocity))
         if ratio > 1:
             dq_r, ddq_r, limited = dq_r / ratio, ddq_r / ratio, ('velocity',)
@@ -257,6 +308,60 @@ class JointLoop:
                 self.fault = (f'diverged: |S_q| RMS {rms:.3g} rad/s over {s.divergence_time:g} '
                               f's above {s.divergence_bound:g}')
 
+    def _position_hold(self, t, q, dq, dt, age, stamp):
+        """Hold the joints where the hold began (module docstring); latch a drift."""
+        s, zero = self.settings, np.zeros(6)
+        held = self._held
+        if held is None:
+            held = self._held = self._begin_hold(q)
+        drift = self._drift(q, held)
+        if drift:
+            self.fault = drift
+            self._held = None
+            return self._hold(t, q, dq, dt, 'fault', f'fault: {drift}', age=age, stamp=stamp)
+        self._dq_r = zero
+        limited = ()
+        if s.mode == 'velocity':
+            values = zero.copy()
+        else:
+            w = s.hold_bandwidth if self.period is None else \
+                min(s.hold_bandwidth, s.hold_w_t / self.period)
+            error = held.q - q
+            # anti-windup: the integral alone never asks for more than the bound
+            held.integral = np.clip(held.integral + w ** 3 * held.inertia * error * dt,
+                                    -s.hold_max_torque, s.hold_max_torque)
+            u = 3 * w * w * held.inertia * error + held.integral
+            if np.any(np.abs(u) > s.hold_max_torque):
+                limited = ('hold',)
+            self.load = np.clip(u, -s.hold_max_torque, s.hold_max_torque)
+            values, saturated = self._torque(q, dq, zero, zero, dt, adapt=False,
+                                             damping=np.maximum(s.K_d, 3 * w * held.inertia))
+            if saturated:
+                limited += ('torque',)
+        return JointCommand(s.mode, values, 'position_hold', 'holding the joints where the '
+                            "visual loop's hold began", zero, dq.copy(), limited, age, stamp)
+
+    def _begin_hold(self, q):
+        # bumpless: the integral starts from the load the last hold found
+        return _PositionHold(q.copy(), np.asarray(self.model.tool_position(q), float).copy(),
+                             np.diag(self.model.mass_matrix(q)).copy(), self.load.copy())
+
+    def _drift(self, q, held):
+        """Return the 'hold_drift' fault text if q left the hold's bounds, else ''."""
+        s = self.settings
+        joint = np.abs(q - held.q)
+        i = int(np.argmax(joint))
+        if joint[i] > s.hold_drift_joint:
+            return (f'hold_drift: joint {i + 1} {joint[i]:.3g} rad from where the hold began '
+                    f'(bound {s.hold_drift_joint:g} rad): the hold cannot carry the load '
+                    '(hold_max_torque) or something pushes the arm')
+        tool = float(np.linalg.norm(np.asarray(self.model.tool_position(q)) - held.tool))
+        if tool > s.hold_drift_tool:
+            return (f'hold_drift: tool0 {tool * 1e3:.1f} mm from where the hold began (bound '
+                    f'{s.hold_drift_tool * 1e3:g} mm): the hold cannot carry the load '
+                    '(hold_max_torque) or something pushes the arm')
+        return ''
+
     def _hold(self, t, q, dq, dt, state, reason, age=float('nan'), stamp=float('nan')):
         """Ramp dq_r to zero at stop_deceleration, then hold it there."""
         s = self.settings
@@ -290,12 +395,18 @@ class JointLoop:
         return JointCommand(self.settings.mode, values, state, reason, dq_r.copy(), S_q,
                             limited, age, stamp)
 
-    def _torque(self, q, dq, dq_r, ddq_r, dt, adapt):
-        """Return (eq. 17's torque less what the robot adds, saturated?); adapt Theta."""
+    def _torque(self, q, dq, dq_r, ddq_r, dt, adapt, damping=None):
+        """
+        Return (eq. 17's torque less what the robot adds, saturated?); adapt Theta.
+
+        The hold's load estimate is added (the position hold's own u, or the last hold's
+        when servoing); ``damping``: the hold's, instead of K_d.
+        """
         s = self.settings
         S_q = dq - dq_r
         Y = self.model.regressor(q, dq, dq_r, ddq_r)
-        tau = -s.K_d * S_q + Y @ self.theta                                        # (17)
+        K_d = s.K_d if damping is None else damping
+        tau = -K_d * S_q + Y @ self.theta + self.load                              # (17)
         tau = tau + s.friction_viscous * dq_r + \
             s.friction_coulomb * np.tanh(dq_r / s.friction_speed)
         if s.robot_gravity_compensation:

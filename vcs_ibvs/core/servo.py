@@ -13,7 +13,8 @@ wrong by O(|log R_e| |w|)).
 
 Supervisor: every tick it checks what a controller must not trust, and holds when in doubt:
 no or stale visual data (older than ``stale_s`` at the tick, or stamped more than
-``future_tolerance_s`` after it: clock skew between the camera and the control computer),
+``future_tolerance_s`` after it: clock skew between the camera and the control computer; such
+a sample is dropped, never acted on later when the clock has caught up with its stamp),
 non-finite poses, Jacobians or joint states, J_s's condition number past ``condition_stop``
 (slowing down linearly from ``condition_slowdown``), the clock going backwards (the law is
 reset). Hold is a reference ramped to zero at the acceleration limit. The joint reference
@@ -204,6 +205,9 @@ class VisualServo:
                 return self._hold(t, q, dq, 'hold', f'{name} visual pose is stale '
                                   f'({age * 1e3:.0f} ms > {s.stale_s * 1e3:.0f} ms)')
             if age < -s.future_tolerance_s:  # a negative age would never go stale
+                # dropped: kept, it would be servoed on once the clock reached its stamp,
+                # seconds after it was taken
+                setattr(self, name, None)
                 return self._hold(t, q, dq, 'hold', f'{name} visual pose is stamped in the '
                                   f'future ({-age * 1e3:.0f} ms ahead of the control clock, '
                                   f'tolerance {s.future_tolerance_s * 1e3:.0f} ms): are the '

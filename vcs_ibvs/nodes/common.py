@@ -313,12 +313,22 @@ class Latencies:
         with self._lock:
             self._s.append(float(seconds))
 
-    def values(self, key, digits=1):
-        """Return {``key``_median: ..., ``key``_p99: ...} in ms as text of ``digits`` decimals."""
+    def values(self, key, digits=1, upper='p99'):
+        """
+        Return {``key``_median: ..., ``key``_p99: ...} in ms as text of ``digits`` decimals.
+
+        ``upper='max'``: ``key``_max, the largest, instead of the 99th percentile.
+        """
         with self._lock:
             ms = [v * 1e3 for v in self._s] or [math.nan]
+        top = float(np.max(ms)) if upper == 'max' else float(np.percentile(ms, 99))
         return {f'{key}_median': f'{float(np.median(ms)):.{digits}f}',
-                f'{key}_p99': f'{float(np.percentile(ms, 99)):.{digits}f}'}
+                f'{key}_{upper}': f'{top:.{digits}f}'}
+
+    def median(self):
+        """Return the median in seconds (NaN before the first)."""
+        with self._lock:
+            return float(np.median(self._s)) if self._s else math.nan
 
 
 class _Declared(BaseException):

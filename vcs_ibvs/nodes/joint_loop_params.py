@@ -1,19 +1,34 @@
 """The parameters of the joint loop (eq. 17), declared alike by sim_arm and ur_driver."""
 
 from vcs_ibvs.core.joint_loop import JointLoopSettings, MODES
+from vcs_ibvs.nodes.commander_guard import CommanderGuard
 from vcs_ibvs.nodes.common import declare
 
 REFERENCE_TOPIC = '/vcs/joint_reference'
+VELOCITY_TOPIC = '/forward_velocity_controller/commands'
+EFFORT_TOPIC = '/forward_effort_controller/commands'
+COMMAND_TOPICS = (REFERENCE_TOPIC, VELOCITY_TOPIC, EFFORT_TOPIC)
+
+
+def commander_guard(node, on_violation):
+    """Declare ``commander`` on a robot driver; return its CommanderGuard of COMMAND_TOPICS."""
+    commander = declare(node, 'commander', 'visual_servo_controller', 'the one node allowed to '
+                        f'publish {", ".join(COMMAND_TOPICS)} (its name, or /namespace/name); '
+                        "'': any one node. Another publisher stops the arm and latches a "
+                        'fault until ~/recover', True)
+    return CommanderGuard(node, COMMAND_TOPICS, commander, on_violation)
 
 
 def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensation,
-                       friction=(0.0, 0.0)):
+                       friction=(0.0, 0.0), hold_w_t=0.1):
     """
     Declare the joint loop's parameters on ``node``; return (JointLoopSettings, theta0).
 
     ``robot`` (a UR5Model) gives the nominal dynamic parameters and the limits that bound
     the velocity and torque parameters; the stop ramp is the node's own ``stop_deceleration``;
-    ``friction`` the default (viscous, Coulomb) friction fed forward, the same on every joint.
+    ``friction`` the default (viscous, Coulomb) friction fed forward, the same on every joint;
+    ``hold_w_t`` the hold's bandwidth times the loop period at most, which the robot's
+    transport delay sets (JointLoopSettings).
     """
     fastest = float(min(robot.velocity_limit))
     mode = declare(node, 'joint_loop_mode', 'velocity', f'how the joint reference on '
@@ -57,7 +72,23 @@ def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensatio
                                  '(rad/s) over divergence_time above this stops the arm and '
                                  'latches a fault', True, above=0.0, high=10.0),
         divergence_time=declare(node, 'divergence_time', 0.25, 's; see divergence_bound', True,
-                                above=0.0, high=10.0))
+                                above=0.0, high=10.0),
+        hold_bandwidth=declare(node, 'hold_bandwidth', 50.0, "torque mode: the position hold's "
+                               'bandwidth (rad/s; three poles on the nominal inertia; at most '
+                               'a tenth of the joint loop rate in rad/s)', True, low=1.0,
+                               high=100.0),
+        hold_max_torque=declare(node, 'hold_max_torque', [20.0, 20.0, 15.0, 5.0, 5.0, 2.0],
+                                'torque mode: the most the position hold adds to the model '
+                                '(N m per joint): the largest unmodelled load it carries',
+                                True, low=0.0, high=[float(v) for v in robot.effort_limit],
+                                length=6),
+        hold_drift_joint=declare(node, 'hold_drift_joint', 0.02, 'a held joint further than '
+                                 'this (rad) from where the hold began latches hold_drift and '
+                                 'stops the arm', True, above=0.0, high=0.5),
+        hold_drift_tool=declare(node, 'hold_drift_tool', 0.005, 'a held tool0 further than '
+                                'this (m) from where the hold began latches hold_drift', True,
+                                above=0.0, high=0.1),
+        hold_w_t=hold_w_t)
     scale = declare(node, 'model_parameter_scale', 1.0, "eq. 17's initial dynamic parameters: "
                     'the URDF ones times this', True, low=0.0, high=10.0)
     return settings, robot.parameters * scale

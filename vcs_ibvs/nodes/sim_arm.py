@@ -27,7 +27,8 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import declare_joint_loop, REFERENCE_TOPIC
+from vcs_ibvs.nodes.joint_loop_params import commander_guard, declare_joint_loop, \
+    EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
 
 
 class SimArmNode(Node):
@@ -71,11 +72,17 @@ class SimArmNode(Node):
                                            gravity_compensation=gravity,
                                            friction_compensation=tuple(friction)))
         self.pub = self.create_publisher(JointState, '/joint_states', 10)
-        self.create_subscription(Float64MultiArray, '/forward_effort_controller/commands',
-                                 lambda m: self._command(m, self.sim.set_torque), 10)
-        self.create_subscription(Float64MultiArray, '/forward_velocity_controller/commands',
-                                 lambda m: self._command(m, self.sim.set_velocity), 10)
-        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._reference, 10)
+        self.fault = None
+        self.guard = commander_guard(self, self._latch)
+        events = self.guard.events
+        self.create_subscription(Float64MultiArray, EFFORT_TOPIC,
+                                 lambda m: self._command(m, self.sim.set_torque), 10,
+                                 event_callbacks=events())
+        self.create_subscription(Float64MultiArray, VELOCITY_TOPIC,
+                                 lambda m: self._command(m, self.sim.set_velocity), 10,
+                                 event_callbacks=events())
+        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._reference, 10,
+                                 event_callbacks=events())
         self.create_service(Trigger, '~/recover', self._recover)
         self.status_pub = self.create_publisher(DiagnosticArray, '/sim_arm/status', 10)
         self.create_timer(0.5, self._publish_status)
@@ -84,7 +91,6 @@ class SimArmNode(Node):
         self.t0 = self.get_clock().now().nanoseconds
         self.command_time = None   # node clock (ns) of the live command; None once stopped
         self.tracking = False      # the joint loop drives the arm
-        self.fault = None
         self.timeouts = 0
         self.create_timer(1.0 / publish, self._tick)
         self.get_logger().info(
@@ -124,8 +130,11 @@ class SimArmNode(Node):
         self.command_time = None
 
     def _recover(self, request, response):
+        still = self.guard.recover()
         if self.fault is None:
             response.success, response.message = True, 'nothing to recover'
+        elif still:
+            response.success, response.message = False, f'{still}: stop the other node first'
         elif max(abs(v) for v in self.sim.dq) > 1e-3:
             response.success, response.message = False, 'the arm is still moving'
         else:

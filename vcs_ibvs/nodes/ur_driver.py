@@ -35,7 +35,8 @@ from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import declare_joint_loop, REFERENCE_TOPIC
+from vcs_ibvs.nodes.joint_loop_params import commander_guard, declare_joint_loop, \
+    EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
 from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess, CommandRefused, Limits, resolve_host
 
 
@@ -80,6 +81,9 @@ BRIDGE_PARAMETERS = (
     ('rt_priority', 0, 'SCHED_FIFO priority of the RTDE client process, whose loop closes the '
      'joint loop (0: normal; needs root or CAP_SYS_NICE)', {'low': 0, 'high': 99}),
 )
+# what a running driver does, by the bridge's motion
+DOING = {'idle': 'idle', 'stopping': 'stopping the arm', 'velocity': 'sending velocity commands',
+         'torque': 'sending torque commands'}
 LEVEL_OF_STATE = {'running': 'ok', 'connecting': 'warn', 'recovering': 'warn',
                   'stopped': 'warn', 'reconnected': 'warn'}  # the rest: error
 
@@ -96,7 +100,7 @@ class URDriverNode(Node):
         # uncompensated under directTorque; identify a real robot's
         config.joint_loop, config.theta0 = declare_joint_loop(
             self, model, config.stop_deceleration, robot_gravity_compensation=True,
-            friction=(0.5, 0.8))
+            friction=(0.5, 0.8), hold_w_t=0.06)
         prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
         self.publish_rate = declare(self, 'publish_rate', 0.0, '/joint_states rate (Hz); 0: '
                                     'every RTDE sample', True, low=0.0, high=500.0)
@@ -108,11 +112,16 @@ class URDriverNode(Node):
         self._last_published = None
         self.bridge = BridgeProcess(config, Limits.of(model), on_state=self._on_state,
                                     on_event=self._publish_status, log=self._log)
-        self.create_subscription(Float64MultiArray, '/forward_velocity_controller/commands',
-                                 lambda m: self._command('velocity', m), 10)
-        self.create_subscription(Float64MultiArray, '/forward_effort_controller/commands',
-                                 lambda m: self._command('torque', m), 10)
-        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._reference, 10)
+        self.guard = commander_guard(self, self.bridge.halt)
+        events = self.guard.events
+        self.create_subscription(Float64MultiArray, VELOCITY_TOPIC,
+                                 lambda m: self._command('velocity', m), 10,
+                                 event_callbacks=events())
+        self.create_subscription(Float64MultiArray, EFFORT_TOPIC,
+                                 lambda m: self._command('torque', m), 10,
+                                 event_callbacks=events())
+        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._reference, 10,
+                                 event_callbacks=events())
         self.create_service(Trigger, '~/recover', self._recover)
         self.create_service(Trigger, '~/reconnect', self._reconnect)
         self.create_timer(1.0 / status_rate, lambda: self._publish_status(self.bridge.status()))
@@ -162,12 +171,15 @@ class URDriverNode(Node):
 
     def _publish_status(self, status):
         state = status['state']
-        message = state if not status['last_error'] else f'{state}: {status["last_error"]}'
         self.status_pub.publish(diagnostics(self, 'ur_driver', LEVEL_OF_STATE.get(state, 'error'),
-                                            message, status))
+                                            status_message(status), status))
 
     def _recover(self, request, response):
-        response.success, response.message = self.bridge.recover()
+        still = self.guard.recover()
+        if still:
+            response.success, response.message = False, f'{still}: stop the other node first'
+        else:
+            response.success, response.message = self.bridge.recover()
         return response
 
     def _reconnect(self, request, response):
@@ -178,6 +190,17 @@ class URDriverNode(Node):
         """Stop the arm and the control script, disconnect, then destroy the node."""
         self.bridge.close()
         super().destroy_node()
+
+
+def status_message(status):
+    """Return what the driver does now: its state, and why, or what it sends while running."""
+    state = status['state']
+    if state == 'running':
+        doing = 'tracking the joint reference' if status.get('tracking') else \
+            DOING.get(status.get('motion'), status.get('motion', ''))
+        return f'running: {doing}'
+    reason = status.get('state_reason') or status.get('last_error')
+    return f'{state}: {reason}' if reason else state
 
 
 def main(args=None):

@@ -11,8 +11,12 @@ target's plus ``desired_offset_px`` with the target's visual orientation. The wo
 :class:`vcs_ibvs.core.servo.VisualServo`: stale, non-finite or missing inputs, a singular
 J_s or a joint at its limit ramp the reference to zero and say why on
 ``/vcs/controller/status``, which also reports the age of the visual data each reference
-acts on (image stamp to publish); the service ``~/enable`` (std_srvs/SetBool) starts and stops
-servoing; shutdown sends a zero reference.
+acts on (image stamp to publish) and how far ahead of this computer's clock the visual poses are
+stamped (``stamp_lead_ms``: a clock skew; a steady lead above half of ``future_tolerance`` warns
+once). The service ``~/enable`` (std_srvs/SetBool) starts and stops servoing; it refuses to
+start while an arm driver (``/sim_arm/status``, ``/ur_driver/status``) reports an error, or
+while another node publishes the joint reference. Shutdown sends a zero reference marked as a
+hold (the joint loop holds position until it goes stale, then the driver stops the arm).
 
 The Jacobian message has no header: it is paired with the end-effector pose that precedes
 it (``virtual_composite`` publishes the pose, then its Jacobian).
@@ -20,7 +24,7 @@ it (``virtual_composite`` publishes the pose, then its Jacobian).
 
 import time
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rclpy.node import Node
@@ -33,8 +37,13 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.commander_guard import full_name, publishers
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, Latencies, run
 from vcs_ibvs.nodes.joint_loop_params import REFERENCE_TOPIC
+
+ARM_STATUS_TOPICS = ('/sim_arm/status', '/ur_driver/status')
+ARM_STATUS_FRESH_S = 3.0  # an arm driver's status older than this is not held against enable
+SKEW_MIN_SAMPLES = 30     # poses before a steady stamp lead warns
 
 GAIN_DEFAULTS = SlidingModeGains()
 SERVO_DEFAULTS = ServoSettings()
@@ -116,6 +125,7 @@ class VisualServoControllerNode(Node):
         self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
         enabled = declare(self, 'start_enabled', True, 'servo from the start (else wait for '
                           '~/enable)', True)
+        self.future_tolerance = settings.future_tolerance_s
         self.servo = VisualServo(robot, scene.base_R, settings)
         self.names = [self.prefix + n for n in JOINT_NAMES]
         self.servo.set_enabled(enabled)
@@ -127,6 +137,9 @@ class VisualServoControllerNode(Node):
         self.tick_s = Latencies()
         self.visual_age_s = Latencies()  # image stamp to publish, while servoing
         self.visual_latency_s = Latencies()  # image stamp to its first command
+        self.stamp_lead_s = Latencies(200)  # a pose's stamp less its arrival: > 0 is skew
+        self.skew_warned = False
+        self.arm_status = {}  # topic: (level, message, arrival by the node clock)
         self.last_stamp_used = None
         self.last = None
         self.stopped = False
@@ -138,6 +151,10 @@ class VisualServoControllerNode(Node):
                                  self._on_jacobian, 10)
         self.create_subscription(PoseStamped, '/vcs/visual_pose/target', self._on_target, 10)
         self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
+        for topic in ARM_STATUS_TOPICS:
+            self.create_subscription(DiagnosticArray, topic,
+                                     lambda msg, topic=topic: self._on_arm_status(topic, msg),
+                                     10)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.timer = self.create_timer(1.0 / rate, self._tick)
         self.create_timer(0.1, self._publish_status)
@@ -157,6 +174,25 @@ class VisualServoControllerNode(Node):
 
     def _on_end_effector(self, msg):
         self.pending_pose = msg
+        self._stamp_lead(msg)
+
+    def _stamp_lead(self, msg):
+        """Record how far ahead of the clock a pose is stamped; warn once of a steady skew."""
+        self.stamp_lead_s.add(ros.to_ns(msg.header.stamp) * 1e-9 - self._now())
+        lead = self.stamp_lead_s.median()
+        if not self.skew_warned and len(self.stamp_lead_s) >= SKEW_MIN_SAMPLES and \
+                lead > 0.5 * self.future_tolerance:
+            self.skew_warned = True
+            self.get_logger().warning(
+                f'visual poses are stamped {lead * 1e3:.0f} ms (median) ahead of this '
+                f"computer's clock, more than half of future_tolerance "
+                f'({self.future_tolerance * 1e3:.0f} ms): poses beyond it are dropped and the '
+                'arm holds. Synchronise the camera and control computers (chrony, or PTP for '
+                'sub-millisecond), or raise future_tolerance if the skew is known and steady')
+
+    def _on_arm_status(self, topic, msg):
+        for status in msg.status:
+            self.arm_status[topic] = (status.level, status.message, self._now())
 
     def _on_jacobian(self, msg):
         pose, self.pending_pose = self.pending_pose, None
@@ -180,6 +216,7 @@ class VisualServoControllerNode(Node):
             self._tick()
 
     def _on_target(self, msg):
+        self._stamp_lead(msg)
         try:
             position, rotation = ros.pose_from_msg(msg)
             self.servo.observe_target(ros.to_ns(msg.header.stamp) * 1e-9, position, rotation)
@@ -195,10 +232,29 @@ class VisualServoControllerNode(Node):
         self.joint_time = self._now()
 
     def _on_enable(self, request, response):
+        why = self._enable_refused() if request.data else ''
+        if why:
+            response.success, response.message = False, f'not enabled: {why}'
+            self.get_logger().warning(response.message)
+            return response
         self.servo.set_enabled(request.data)
         response.success = True
         response.message = 'servoing enabled' if request.data else 'servoing disabled: holding'
         return response
+
+    def _enable_refused(self):
+        """Return why servoing may not start (an arm driver's fault, another commander)."""
+        now = self._now()
+        for topic, (level, message, when) in sorted(self.arm_status.items()):
+            if level >= DiagnosticStatus.ERROR and now - when < ARM_STATUS_FRESH_S:
+                return f'{topic} reports {message!r}: recover the arm driver first'
+        me = full_name(self.get_namespace(), self.get_name())
+        others = [f'{full_name(ns, name)} (gid {gid})'
+                  for _, ns, name, gid in publishers(self, (REFERENCE_TOPIC,))
+                  if full_name(ns, name) != me]
+        if others:
+            return f'another node publishes {REFERENCE_TOPIC}: {", ".join(others)}'
+        return ''
 
     def _tick(self):
         if self.stopped:
@@ -245,6 +301,7 @@ class VisualServoControllerNode(Node):
                   **self.tick_s.values('tick_ms', 3),
                   **self.visual_age_s.values('visual_age_ms'),
                   **self.visual_latency_s.values('visual_latency_ms'),
+                  **self.stamp_lead_s.values('stamp_lead_ms', upper='max'),
                   'last_refusal': self.last_refusal, **self.counts}
         if cmd.error is not None:
             values['position_error_px'] = f'{np.linalg.norm(cmd.error[:3]):.3f}'
@@ -259,7 +316,7 @@ class VisualServoControllerNode(Node):
         try:
             zero = [0.0] * 6
             self.pub.publish(ros.joint_reference_msg(self.names, self.get_clock().now()
-                                                     .nanoseconds, zero, zero))
+                                                     .nanoseconds, zero, zero, hold=True))
         except Exception:  # the context may already be shut down: nothing to reach
             self.get_logger().warn('could not send the zero command at shutdown')
 

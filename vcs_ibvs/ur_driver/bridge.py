@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
-from vcs_ibvs.ur_driver.commands import CommandIntake, Limits, REFUSAL_REASONS
+from vcs_ibvs.ur_driver.commands import CommandIntake, Limits, refusal_age, REFUSAL_REASONS
 from vcs_ibvs.ur_driver.connection import RtdeConnection, RtdeFactory
 from vcs_ibvs.ur_driver.controller import format_version, generation
 from vcs_ibvs.ur_driver.health import FAULTS, HealthWatch
@@ -48,6 +48,7 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
         self.motion = 'idle'
         self.last_error = ''
         self.state_reason = ''
+        self.last_refusal = ('', None)   # (text, monotonic time) of the last refused command
         self.sample = None
         self.refused = dict.fromkeys(REFUSAL_REASONS, 0)
         self.counts = {'commands_sent': 0, 'timeouts': 0, 'speed_stops': 0, 'connects': 0,
@@ -90,6 +91,11 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
         """Skip the back-off: try to reconnect at once; return (success, message)."""
         return self._ask('reconnect', timeout)
 
+    def halt(self, reason):
+        """Stop the arm and latch 'commander' (``reason``: who else commands) until recover."""
+        self._requests.put(('halt', threading.Event(), [], (reason,)))
+        self._wake.set()
+
     def status(self):
         """Return the status figures as a dict of plain values."""
         with self._lock:
@@ -108,6 +114,9 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
                                 'available' if not self.torque_error else 'unavailable'),
                 'torque_error': self.torque_error or '',
                 'last_error': self.last_error,
+                'state_reason': self.state_reason,
+                'last_refusal': self.last_refusal[0],
+                'last_refusal_age_s': refusal_age(self.last_refusal[1]),
                 'next_attempt_in': round(max(0.0, self._next_attempt - time.monotonic()), 2)
                 if self.state == 'disconnected' else 0.0,
                 'watchdog_frequency': self.config.watchdog_frequency,
@@ -128,6 +137,7 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
         timing, cmd = self._joint_timing.figures(), self.last_joint
         return {'joint_loop_mode': self.joint_loop.settings.mode,
                 'tracking': self._tracking,
+                'joint_state': cmd.state if cmd and self._tracking else '',
                 'joint_loop_rate': round(timing['rate_hz'], 1),
                 'joint_loop_period_ms_median': round(timing['period_ms_median'], 3),
                 'joint_loop_period_ms_p99': round(timing['period_ms_p99'], 3),
@@ -138,7 +148,7 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
         if self._thread is None or not self._thread.is_alive():
             return False, 'the bridge is not running'
         done, result = threading.Event(), []
-        self._requests.put((kind, done, result))
+        self._requests.put((kind, done, result, ()))
         self._wake.set()
         if not done.wait(timeout):
             return False, f'{kind} still in progress after {timeout:g} s'

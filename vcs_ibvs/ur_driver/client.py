@@ -65,6 +65,8 @@ def serve(conn):
                     bridge.submit_reference(*message[1:])
             except CommandRefused as refusal:
                 send(('refused', refusal.reason, str(refusal)))
+        elif message[0] == 'halt':
+            bridge.halt(message[1])
         elif message[0] == 'status':
             answer('status', message[1])
         elif message[0] in ('recover', 'reconnect'):  # may block for seconds: not here

@@ -14,7 +14,7 @@ import numpy as np
 REFUSAL_REASONS = ('length', 'non_finite', 'velocity_limit', 'effort_limit', 'joint_limit',
                    'torque_unsupported', 'no_joint_loop', 'connecting', 'disconnected',
                    'protective_stop', 'emergency_stop', 'program_stopped', 'runaway',
-                   'reconnected', 'recovering', 'stopped')
+                   'commander', 'reconnected', 'recovering', 'stopped')
 
 
 class CommandRefused(ValueError):
@@ -94,6 +94,11 @@ def validate_command(kind, values, limits, q=None, margin=0.05):
                                  f'q = {q[i]:.4f} rad, within {margin:g} rad of its {edge} '
                                  f'limit {limit:.4f}')
     return arr
+
+
+def refusal_age(when):
+    """Return the seconds since ``when`` (monotonic, rounded to 10 ms), NaN for None."""
+    return float('nan') if when is None else round(time.monotonic() - when, 2)
 
 
 def refuse_unless_running(what, state, reason, torque_error=''):
@@ -176,4 +181,4 @@ class CommandIntake:
     def _refuse(self, refusal):
         with self._lock:
             self.refused[refusal.reason] = self.refused.get(refusal.reason, 0) + 1
-            self.last_error = str(refusal)
+            self.last_refusal = (str(refusal), time.monotonic())

@@ -13,10 +13,13 @@ import time
 import numpy as np
 
 STATES = ('connecting', 'running', 'disconnected', 'protective_stop', 'emergency_stop',
-          'program_stopped', 'runaway', 'reconnected', 'recovering', 'stopped')
-# latched until recover(), most severe first; 'reconnected' is the hold after a reconnect
-FAULTS = ('emergency_stop', 'protective_stop', 'program_stopped', 'runaway', 'reconnected')
-HOLDS = ('runaway', 'reconnected')  # faults in which the script keeps running: stop, then idle
+          'program_stopped', 'runaway', 'commander', 'reconnected', 'recovering', 'stopped')
+# latched until recover(), most severe first; 'reconnected' is the hold after a reconnect;
+# 'commander': another node publishes commands (the node's CommanderGuard)
+FAULTS = ('emergency_stop', 'protective_stop', 'program_stopped', 'runaway', 'commander',
+          'reconnected')
+# faults in which the script keeps running: stop, then idle
+HOLDS = ('runaway', 'commander', 'reconnected')
 AT_REST = 0.01            # rad/s: below this on every joint the arm counts as still
 
 
@@ -99,13 +102,19 @@ class HealthWatch:
         if fast:
             self._runaway(fast)
 
-    def _runaway(self, reason):
-        """Stop the arm (ramp, speedStop), latch 'runaway' until recover()."""
-        self.fault = 'runaway'
+    def _runaway(self, reason, fault='runaway'):
+        """Stop the arm (ramp, speedStop), latch ``fault`` until recover()."""
+        self.fault = fault
         self._command, self._tracking, self._pending_reference = None, False, None
         if self.motion != 'idle':
             self.motion, self._stop_started = 'stopping', None
-        self._set_state('runaway', f'{reason}: arm stopped, commands refused until ~/recover')
+        self._set_state(fault, f'{reason}: arm stopped, commands refused until ~/recover')
+
+    def _do_halt(self, reason):
+        """Latch 'commander' (unless a more severe fault is latched already), or restate it."""
+        if self.fault is None or FAULTS.index(self.fault) >= FAULTS.index('commander'):
+            self._runaway(reason, 'commander')
+        return True, self.fault
 
     def _do_recover(self):
         if self.fault is None:

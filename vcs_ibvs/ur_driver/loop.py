@@ -68,11 +68,13 @@ class RtdeLoop:
     def _serve_requests(self):
         while True:
             try:
-                kind, done, result = self._requests.get_nowait()
+                kind, done, result, args = self._requests.get_nowait()
             except queue.Empty:
                 return
             try:
-                result.append(self._do_recover() if kind == 'recover' else self._do_reconnect())
+                act = {'recover': self._do_recover, 'reconnect': self._do_reconnect,
+                       'halt': self._do_halt}[kind]
+                result.append(act(*args))
             except Exception as error:  # a failure is the caller's answer, not the thread's end
                 result.append((False, f'{kind} failed: {error}'))
             done.set()

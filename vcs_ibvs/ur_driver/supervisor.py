@@ -34,8 +34,8 @@ import threading
 import time
 
 from vcs_ibvs.lifetime import die_with_parent
-from vcs_ibvs.ur_driver.commands import CommandRefused, Limits, REFUSAL_REASONS, \
-    refuse_unless_running, validate_command
+from vcs_ibvs.ur_driver.commands import CommandRefused, Limits, refusal_age, \
+    REFUSAL_REASONS, refuse_unless_running, validate_command
 
 KINDS = ('velocity', 'torque')
 REPLY_TIMEOUT = 1.0  # s a status request may take before the last known status is used
@@ -59,8 +59,7 @@ class BridgeProcess:
         self._proc = self._conn = self._thread = None
         self._refused = dict.fromkeys(REFUSAL_REASONS, 0)  # refused here, before the child
         self._last_refusal_log = {}
-        # the newest of the child's last_error and of the refusals made here wins
-        self._errors = {'child': ('', 0.0), 'local': ('', 0.0)}
+        self._last_refusal = ('', None)  # refused here: (text, monotonic time)
         self.restarts = 0
         self.last_exit = ''
         self.state = 'connecting'
@@ -107,9 +106,7 @@ class BridgeProcess:
                 raise ValueError(f'unknown command kind {kind!r}')
             arr = self._check_running(kind, values, f'{kind} command', kind == 'torque')
         except CommandRefused as refusal:
-            with self._lock:
-                self._refused[refusal.reason] += 1
-                self._errors['local'] = (str(refusal), time.monotonic())
+            self._count_refusal(refusal)
             raise
         self._send(('submit', kind, arr.tolist()))
         return arr
@@ -123,19 +120,26 @@ class BridgeProcess:
             self._check_running('velocity', dq_r, 'joint reference',
                                 self.config.joint_loop.mode == 'torque')
         except CommandRefused as refusal:
-            with self._lock:
-                self._refused[refusal.reason] += 1
-                self._errors['local'] = (str(refusal), time.monotonic())
+            self._count_refusal(refusal)
             raise
         self._send(('reference', [float(v) for v in dq_r], [float(v) for v in ddq_r],
                     float(stamp), bool(adapt)))
+
+    def _count_refusal(self, refusal):
+        with self._lock:
+            self._refused[refusal.reason] += 1
+            self._last_refusal = (str(refusal), time.monotonic())
+
+    def halt(self, reason):
+        """Have the child stop the arm and latch 'commander' (see ``URBridge.halt``)."""
+        self._send(('halt', reason))
 
     def _check_running(self, kind, values, what, needs_torque):
         """Return the checked values; CommandRefused unless the bridge runs and can."""
         arr = validate_command(kind, values, self.limits)
         with self._lock:
             state, status = self.state, self._status
-        refuse_unless_running(what, state, status.get('last_error', ''),
+        refuse_unless_running(what, state, status.get('state_reason', ''),
                               needs_torque and status.get('torque_error'))
         return arr
 
@@ -160,11 +164,11 @@ class BridgeProcess:
                 status['refused_total'] = int(status.get('refused_total', 0)) + count
             status['client_restarts'] = self.restarts
             status['client_last_exit'] = self.last_exit
-            child = status.get('last_error', '')
-            if child != self._errors['child'][0]:
-                self._errors['child'] = (child, time.monotonic())
-            if self._errors['local'][1] > self._errors['child'][1]:
-                status['last_error'] = self._errors['local'][0]
+            # the newer of the child's last refusal and of those made here
+            text, when = self._last_refusal
+            age = refusal_age(when)
+            if text and not age >= float(status.get('last_refusal_age_s', float('nan'))):
+                status['last_refusal'], status['last_refusal_age_s'] = text, age
         return status
 
     def close(self, timeout=8.0):
