@@ -21,7 +21,8 @@ from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES, UR5Model
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.calibration.cli import main
-from vcs_ibvs.calibration.poses import PoseCollector, PosesConfig, Profile
+from vcs_ibvs.calibration.poses import NODE_NAME as POSES_NODE, PoseCollector, PosesConfig, \
+    Profile
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.experiments import hand_eye_cells as cells
@@ -348,8 +349,13 @@ def test_the_closed_loop_converges_with_the_calibrated_cell(collected):
 
 
 def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(),
-                  controller=False, **overrides):
-    """Run the collector on the simulated cell until ``until(collector, loop)``."""
+                  controller=False, hand=False, **overrides):
+    """
+    Run the collector on the simulated cell until ``until(collector, loop)``.
+
+    ``hand``: ``loop.command`` moves the arm (velocity commands of the listener node, which
+    is then the arm's commander).
+    """
     import rclpy
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -364,7 +370,8 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(),
     kw = {'context': context, 'start_parameter_services': False}
     arm = SimArmNode(**kw, parameter_overrides=[
         Parameter('initial_positions', value=scene.initial_positions.tolist()),
-        Parameter('publish_rate', value=100.0), *arm])
+        Parameter('publish_rate', value=100.0),
+        Parameter('commander', value='listener' if hand else POSES_NODE), *arm])
     camera = StereoCameraSimNode(**kw, parameter_overrides=[
         Parameter('scene_config', value=scene_file), Parameter('rate', value=10.0),
         Parameter('supersample', value=2)])
@@ -377,8 +384,9 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(),
         listener.create_publisher(JointTrajectory, '/vcs/joint_reference', 10)
     nodes = [arm, camera, collector, listener]
     loop = Lockstep(nodes, context)
-    loop.command = listener.create_publisher(Float64MultiArray,   # a hand on the arm
-                                             '/forward_velocity_controller/commands', 10)
+    if hand:  # a hand on the arm
+        loop.command = listener.create_publisher(Float64MultiArray,
+                                                 '/forward_velocity_controller/commands', 10)
     try:
         while not until(collector, loop) and loop.elapsed < seconds:
             loop.step()
@@ -503,7 +511,7 @@ def test_freedrive_records_where_the_user_holds_still_and_commands_nothing(colle
             user.start = loop.elapsed + next(moves, 1e9)
         return collector.finished
     collector, references, _ = collector_run(tmp_path, path, user, freedrive=True, count=2,
-                                             seconds=15.0)
+                                             seconds=15.0, hand=True)
     assert collector.fault is None and len(collector.poses) == 3
     assert all(p['seen'] == 'both cameras' and p['pairs'] == 3 for p in collector.poses)
     turns = np.diff([p['q'][5] for p in collector.poses])

@@ -181,11 +181,14 @@ class Profile:
         return self.q_a + pos * self.delta, vel * self.delta, acc * self.delta
 
 
+NODE_NAME = 'calibration_poses'  # the driver's commander while poses are collected
+
+
 class PoseCollector(Node):
     """The collection's state machine: start, move, settle, dwell, done (or fault)."""
 
     def __init__(self, config, **kwargs):
-        super().__init__('calibration_poses', **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         self.config = c = config
         self.rig = StereoRig.from_yaml(c.rig)
         guess = load_scene(c.guess or None, require_simulation=False)
@@ -221,7 +224,10 @@ class PoseCollector(Node):
         self.create_subscription(JointState, '/joint_states', self._on_joints, 50)
         for topic in STATUS_TOPICS:
             self.create_subscription(DiagnosticArray, topic, self._on_status, 10)
-        self.pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, 10)
+        # in freedrive nothing is commanded: no publisher, so the driver's commander guard
+        # sees none from here
+        self.pub = None if c.freedrive else \
+            self.create_publisher(JointTrajectory, REFERENCE_TOPIC, 10)
         self.create_timer(1.0 / c.rate, self._tick)
 
     # inputs ----------------------------------------------------------------------------

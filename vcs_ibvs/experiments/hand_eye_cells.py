@@ -31,7 +31,7 @@ import numpy as np
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.calibration import hand_eye as he
-from vcs_ibvs.calibration.poses import PoseCollector, PosesConfig
+from vcs_ibvs.calibration.poses import NODE_NAME as POSES_NODE, PoseCollector, PosesConfig
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3
 import yaml
@@ -103,7 +103,8 @@ def collect(scene_file, bag, count=10, seed=0, timeout=120.0, **overrides):
     quiet = {'context': context, 'start_parameter_services': False}
     nodes = [SimArmNode(**quiet, parameter_overrides=[
                  Parameter('initial_positions', value=scene.initial_positions.tolist()),
-                 Parameter('publish_rate', value=100.0)]),
+                 Parameter('publish_rate', value=100.0),
+                 Parameter('commander', value=POSES_NODE)]),
              StereoCameraSimNode(**quiet, parameter_overrides=[
                  Parameter('scene_config', value=scene_file), Parameter('rate', value=10.0),
                  Parameter('supersample', value=2)]),

@@ -34,7 +34,8 @@ CHANGE = 1e-3  # rad/s: the smallest move that counts as the state showing the c
 
 def measure(host, trials=100, hold=0.12):
     """Run ``trials`` velocity steps against a driver connected to ``host``; return figures."""
-    params = [Parameter('robot_ip', value=host), Parameter('speedj_acceleration', value=20.0)]
+    params = [Parameter('robot_ip', value=host), Parameter('speedj_acceleration', value=20.0),
+              Parameter('commander', value='probe')]  # the Harness's probe commands
     h = Harness(lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=params))
     samples = []
     h.probe.create_subscription(
