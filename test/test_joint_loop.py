@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings, LoopTiming
+from vcs_ibvs.experiments.hold_figures import hold_on_arm, START
 from vcs_ibvs.experiments.supervisor_figures import theta_drift
 
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
@@ -191,40 +191,10 @@ def test_loop_timing_reports_rate_and_jitter():
     assert f['period_ms_p99'] > 2.5
 
 
-START = np.array([0.9077, -0.8465, 1.0484, -3.3055, -1.8368, 3.6499])  # the demo's start
-
-
-def hold_on_arm(ur5, mode, payload_kg, seconds=3.0, servo_before=0.0, **settings):
-    """
-    Hold a simulated arm with a payload its joint loop does not know; return the run.
-
-    ``servo_before``: seconds of a live reference (wrist 1 at 0.1 rad/s) first. Returns
-    (the loop, the tool0 positions at each joint-loop step, the commands, their times).
-    """
-    sim = ArmSim(START, ArmSimConfig(rate_hz=1000.0, gravity_compensation=True,
-                                     payload=(payload_kg, (0.0, 0.0, 0.05)) if payload_kg
-                                     else None))
-    j = loop(ur5, mode=mode, **settings)
-    tools, commands, times = [], [], []
-    for k in range(int((servo_before + seconds) * 1000)):
-        if k % 2 == 0:  # a 500 Hz joint loop
-            servo = sim.t < servo_before
-            j.set_reference(sim.t, [0, 0, 0, 0.1 if servo else 0.0, 0, 0], ZERO, adapt=servo)
-            cmd = j.step(sim.t, sim.q, sim.dq)
-            tools.append(ur5.tool_position(sim.q))
-            commands.append(cmd)
-            times.append(sim.t)
-            if cmd.state == 'fault':
-                break
-            (sim.set_velocity if mode == 'velocity' else sim.set_torque)(cmd.values)
-        sim.step()
-    return j, np.array(tools), commands, np.array(times)
-
-
 @pytest.mark.parametrize('mode', ['torque', 'velocity'])
 def test_a_hold_holds_an_arm_with_a_payload_the_model_does_not_know(ur5, mode):
     """Defect: a zero reference in torque mode was a damper, and a 1.5 kg payload fell."""
-    j, tools, commands, _ = hold_on_arm(ur5, mode, 1.5)
+    j, tools, commands, _ = hold_on_arm(mode, 1.5, model=ur5)
     drift = np.linalg.norm(tools - tools[0], axis=1)
     assert {c.state for c in commands} == {'position_hold'} and j.fault is None
     assert drift.max() < 1e-3                  # before: 198 mm in 3 s (sim_arm node)
@@ -236,7 +206,7 @@ def test_a_hold_holds_an_arm_with_a_payload_the_model_does_not_know(ur5, mode):
 
 
 def test_a_load_the_hold_cannot_carry_latches_a_fault_fast(ur5):
-    j, tools, commands, times = hold_on_arm(ur5, 'torque', 5.0)
+    j, tools, commands, times = hold_on_arm('torque', 5.0, model=ur5)
     assert commands[-1].state == 'fault' and j.fault.startswith('hold_drift: tool0')
     assert times[-1] < 0.5
     assert 'hold' in commands[-2].limited      # the bound, hold_max_torque, was reached
@@ -258,7 +228,7 @@ def test_a_hold_drift_at_a_joint_latches(ur5):
 
 def test_servoing_resumes_from_the_hold_without_a_jump(ur5):
     """The hold's load estimate is fed forward on the live reference that follows it."""
-    j, tools, commands, times = hold_on_arm(ur5, 'torque', 1.5, seconds=1.0)
+    j, tools, commands, times = hold_on_arm('torque', 1.5, seconds=1.0, model=ur5)
     load = j.load.copy()
     last = commands[-1].values
     j.set_reference(1.0, [0, 0, 0, 1e-4, 0, 0], ZERO)
@@ -271,3 +241,18 @@ def test_servoing_resumes_from_the_hold_without_a_jump(ur5):
     assert np.abs(j.load - load).max() < 1e-9
     j.clear_fault()
     assert not np.any(j.load)
+
+
+def test_the_hold_takes_the_load_over_from_the_arms_own_hold(ur5):
+    """Bumpless: the torque the arm applied holding itself starts the load estimate."""
+    j, tools, commands, times = hold_on_arm('torque', 1.5, model=ur5, handover=True)
+    drift = np.linalg.norm(tools - tools[0], axis=1)
+    assert j.fault is None and drift.max() < 0.05e-3   # without it: 0.62 mm
+    payload = UR5Model(payload=(1.5, (0.0, 0.0, 0.05))).gravity(START) - ur5.gravity(START)
+    assert np.abs(j.load - payload).max() < 1.0        # N m: it is the payload's gravity
+    j, tools, commands, times = hold_on_arm('torque', 5.0, model=ur5, handover=True)
+    assert j.fault.startswith('hold_drift') and times[-1] < 0.5   # beyond hold_max_torque
+    silent = loop(ur5)   # a robot that reports no torque: nothing is taken over
+    silent.set_reference(0.0, ZERO, ZERO, adapt=False)
+    silent.step(0.0, START, ZERO, effort=ZERO)
+    assert not np.any(silent.load)

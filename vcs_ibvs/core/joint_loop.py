@@ -45,7 +45,10 @@ velocity mode the hold is zero speed, as before. A drift from q_h beyond ``hold_
 at a joint or ``hold_drift_tool`` at tool0 latches ``hold_drift``: a hold that cannot hold is
 reported, never silent. The hold's u is the loop's estimate of the unmodelled load: it is fed
 forward when servoing resumes (no drop of the arm at the switch) and the next hold starts
-from it; it is forgotten on a fault's clearing and when time goes backwards.
+from it; it is forgotten on a fault's clearing and when time goes backwards. Where the robot
+held the arm itself before the loop took over (at the start, after the driver's own stop, a
+fault's clearing), the first torque step starts the estimate from the torque the robot applied
+then, ``effort`` - g(q) (a bumpless transfer: the robot's own hold knew the payload).
 
 The robot model is duck-typed: ``regressor(q, dq, dq_r, ddq_r)``, ``gravity(q)``,
 ``mass_matrix(q)``, ``tool_position(q)``, ``parameters``.
@@ -207,6 +210,7 @@ class JointLoop:
         self._held = None          # the position hold in force (None while not holding)
         self.period = None         # s: the running mean of the loop's periods
         self.load = np.zeros(6)    # N m: the hold's estimate of the unmodelled load
+        self._handover = True      # the robot holds the arm: take the load from its effort
 
     def set_reference(self, received, dq_r, ddq_r, stamp=float('nan'), adapt=True):
         """
@@ -220,20 +224,28 @@ class JointLoop:
             self.reference = ref
 
     def clear_reference(self):
-        """Forget the reference: the loop ramps to zero and holds."""
+        """Forget the reference (the driver stops the arm itself, the loop hands over)."""
         self.reference = None
+        self._handover = True
 
     def clear_fault(self):
         """Clear a latched fault; the loop then holds until a new reference arrives."""
         self.fault = None
         self.reference = None
         self._watch = _Watch()
-        self._held, self.load = None, np.zeros(6)
+        self._held, self.load, self._handover = None, np.zeros(6), True
 
-    def step(self, t, q, dq):
-        """Return the :class:`JointCommand` at time ``t`` (s) for the joint state (q, dq)."""
+    def step(self, t, q, dq, effort=None):
+        """
+        Return the :class:`JointCommand` at time ``t`` (s) for the joint state (q, dq).
+
+        ``effort``: the joint torques the robot applies (N m, gravity included), if it tells;
+        read on the first step after the robot held the arm itself (module docstring).
+        """
         s = self.settings
         q, dq = np.asarray(q, float), np.asarray(dq, float)
+        if self._handover:
+            self._take_over(q, effort)
         if q.shape != (6,) or dq.shape != (6,) or not np.all(np.isfinite(q)) \
                 or not np.all(np.isfinite(dq)):
             return self._latch(t, self._q, None, 'invalid_state', 'joint state invalid (not '
@@ -248,7 +260,7 @@ class JointLoop:
             # the reference's arrival time and the divergence window belong to the old time
             # line: a reference kept would never go stale
             self.reference, self._watch = None, _Watch()
-            self._held, self.load = None, np.zeros(6)
+            self._held, self.load, self._handover = None, np.zeros(6), True
         if self.fault is None:
             self._watch_motion(t, dq, dt)
         if self.fault is not None:
@@ -280,6 +292,18 @@ class JointLoop:
                              'reference', limited, adapt=ref.adapt, age=age, stamp=ref.stamp)
 
     # -- below the step ------------------------------------------------------------------
+
+    def _take_over(self, q, effort):
+        """Start the load estimate from the robot's own torque (torque mode, once)."""
+        self._handover = False
+        if self.settings.mode != 'torque' or effort is None:
+            return
+        effort = np.asarray(effort, float)
+        if effort.shape != (6,) or not np.all(np.isfinite(effort)) or not np.any(effort) or \
+                q.shape != (6,) or not np.all(np.isfinite(q)):
+            return  # a robot that reports no torque: nothing to take over
+        bound = self.settings.hold_max_torque
+        self.load = np.clip(effort - self.model.gravity(q), -bound, bound)
 
     def overspeed(self, dq):
         """Return the fault text if a joint of ``dq`` is beyond ``speed_envelope``, else ''."""

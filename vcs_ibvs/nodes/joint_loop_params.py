@@ -10,13 +10,13 @@ EFFORT_TOPIC = '/forward_effort_controller/commands'
 COMMAND_TOPICS = (REFERENCE_TOPIC, VELOCITY_TOPIC, EFFORT_TOPIC)
 
 
-def commander_guard(node, on_violation):
-    """Declare ``commander`` on a robot driver; return its CommanderGuard of COMMAND_TOPICS."""
+def declare_commander(node):
+    """Declare a robot driver's ``commander``; return a factory of its CommanderGuard."""
     commander = declare(node, 'commander', 'visual_servo_controller', 'the one node allowed to '
                         f'publish {", ".join(COMMAND_TOPICS)} (its name, or /namespace/name); '
                         "'': any one node. Another publisher stops the arm and latches a "
                         'fault until ~/recover', True)
-    return CommanderGuard(node, COMMAND_TOPICS, commander, on_violation)
+    return lambda on_violation: CommanderGuard(node, COMMAND_TOPICS, commander, on_violation)
 
 
 def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensation,

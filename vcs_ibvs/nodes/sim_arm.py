@@ -27,7 +27,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import commander_guard, declare_joint_loop, \
+from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, \
     EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
 
 
@@ -63,6 +63,7 @@ class SimArmNode(Node):
         joint_rate = declare(self, 'joint_loop_rate', 500.0, 'joint loop steps per second '
                              '(a UR: 500)', True, low=10.0, high=rate)
         settings, theta0 = declare_joint_loop(self, limits, self.stop_deceleration, gravity)
+        commander_guard = declare_commander(self)
         self.joint_loop = JointLoop(limits, settings, theta0)  # the nominal model: no payload
         self.joint_every = max(1, int(round(rate / joint_rate)))
         self.steps = 0
@@ -73,7 +74,7 @@ class SimArmNode(Node):
                                            friction_compensation=tuple(friction)))
         self.pub = self.create_publisher(JointState, '/joint_states', 10)
         self.fault = None
-        self.guard = commander_guard(self, self._latch)
+        self.guard = commander_guard(self._latch)
         events = self.guard.events
         self.create_subscription(Float64MultiArray, EFFORT_TOPIC,
                                  lambda m: self._command(m, self.sim.set_torque), 10,
@@ -158,7 +159,7 @@ class SimArmNode(Node):
 
     def _joint_step(self):
         """One step of the joint loop on the current state; stop and latch on its fault."""
-        cmd = self.joint_loop.step(self.sim.t, self.sim.q, self.sim.dq)
+        cmd = self.joint_loop.step(self.sim.t, self.sim.q, self.sim.dq, self.sim.tau)
         self.joint_timing.mark(self.sim.t)
         self.last_joint = cmd
         if cmd.state == 'fault':

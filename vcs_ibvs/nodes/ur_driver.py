@@ -35,7 +35,7 @@ from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import commander_guard, declare_joint_loop, \
+from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, \
     EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
 from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess, CommandRefused, Limits, resolve_host
 
@@ -101,6 +101,7 @@ class URDriverNode(Node):
         config.joint_loop, config.theta0 = declare_joint_loop(
             self, model, config.stop_deceleration, robot_gravity_compensation=True,
             friction=(0.5, 0.8), hold_w_t=0.06)
+        commander_guard = declare_commander(self)
         prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
         self.publish_rate = declare(self, 'publish_rate', 0.0, '/joint_states rate (Hz); 0: '
                                     'every RTDE sample', True, low=0.0, high=500.0)
@@ -112,7 +113,7 @@ class URDriverNode(Node):
         self._last_published = None
         self.bridge = BridgeProcess(config, Limits.of(model), on_state=self._on_state,
                                     on_event=self._publish_status, log=self._log)
-        self.guard = commander_guard(self, self.bridge.halt)
+        self.guard = commander_guard(self.bridge.halt)
         events = self.guard.events
         self.create_subscription(Float64MultiArray, VELOCITY_TOPIC,
                                  lambda m: self._command('velocity', m), 10,

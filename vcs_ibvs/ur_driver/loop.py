@@ -167,7 +167,7 @@ class RtdeLoop:
     def _joint_step(self, cx, now, period):
         """Run the joint loop on the newest sample; return True if it sent a command."""
         loop = self.joint_loop
-        cmd = loop.step(now, self.sample.q, self.sample.qd)
+        cmd = loop.step(now, self.sample.q, self.sample.qd, self.sample.effort)
         self._joint_timing.mark(now)
         self.last_joint = cmd
         if cmd.state == 'fault':
