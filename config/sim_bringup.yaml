@@ -29,6 +29,7 @@ virtual_composite:
 visual_servo_controller:
   ros__parameters:
     scene_config: ''
+    start_enabled: true         # the simulation servos from the start (the node's default: false)
     control_rate: 100.0
     desired_offset_px: [118.0, 20.0, -100.0]
     stale_timeout: 0.1

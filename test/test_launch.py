@@ -5,6 +5,7 @@ import glob
 import os
 import re
 
+import pytest
 from vcs_ibvs.nodes.sim_bringup import load_parameters, NODES
 from vcs_ibvs.resources import config_path
 
@@ -95,3 +96,15 @@ def test_the_real_robot_launch_takes_the_cell_files_and_starts_safe():
         assert not set(driver) - known, set(driver) - known
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.unit
+def test_the_controller_starts_disabled_unless_its_parameters_say_otherwise():
+    from vcs_ibvs.nodes.common import declarations
+    from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+    defaults = {p[0]: p[1] for p in declarations(VisualServoControllerNode)[1]}
+    assert defaults['start_enabled'] is False
+    # the simulated loop (vcs_ibvs_sim, sim.launch.py) servos from the start: its file says so
+    sim = {p.name: p.value for p in
+           load_parameters(config_path('sim_bringup.yaml'))['visual_servo_controller']}
+    assert sim['start_enabled'] is True

@@ -242,7 +242,8 @@ def test_the_controller_node_survives_time_going_backwards(scene):
     rclpy.init(context=ctx)
     node = VisualServoControllerNode(  # the test ticks itself, after all the inputs
         context=ctx, start_parameter_services=False,
-        parameter_overrides=[Parameter('tick_on_visual_pose', value=False)])
+        parameter_overrides=[Parameter('tick_on_visual_pose', value=False),
+                             Parameter('start_enabled', value=True)])
     clock = Lockstep([node], ctx, start_ns=100_000_000_000)
     try:
         def tick():

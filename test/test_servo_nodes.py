@@ -115,6 +115,7 @@ class ControllerRig:
     """The controller alone, fed by a probe with exact visual data of the scene."""
 
     def __init__(self, context, **params):
+        params.setdefault('start_enabled', True)  # the node's default is to wait for ~/enable
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         self.node = VisualServoControllerNode(context=context, parameter_overrides=overrides)
         self.probe = Probe(context)

@@ -114,7 +114,7 @@ class VisualServoControllerNode(Node):
                     '[0, 0, 0]: the constant K_p', True, low=0.0, high=1000.0, length=3,
                     check=adaptive_gain))))
         self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
-        enabled = declare(self, 'start_enabled', True, 'servo from the start (else wait for '
+        enabled = declare(self, 'start_enabled', False, 'servo from the start (else wait for '
                           '~/enable)', True)
         self.servo = VisualServo(robot, scene.base_R, settings)
         self.names = [self.prefix + n for n in JOINT_NAMES]
