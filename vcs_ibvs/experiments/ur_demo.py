@@ -5,7 +5,8 @@ Starts the UR controller stand-in (``ur_controller_sim``, its own process, at th
 initial joint positions), then ``ur_driver`` (ur_rtde to the stand-in), ``stereo_camera_sim``
 (rendering the cell from the driver's joint states), ``stereo_tracker``, ``virtual_composite``
 and ``visual_servo_controller`` as separate processes in real time, each with its block of
-``config/sim_bringup.yaml``, as ``launch/ur.launch.py`` does on a real install. This process
+``config/sim_bringup.yaml`` (``ur_driver``: its overrides), as ``launch/ur.launch.py`` does on
+a real install. This process
 prints progress once a second, records the run into ``<out>/bag``, stops everything after
 ``--seconds`` (the controller first: its zero reference reaches the robot) and prints the
 summary table and plots like ``make demo`` (default ``<out>``: a new
@@ -50,7 +51,7 @@ NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite'
 def node_process(name, params_file, executor, *overrides):
     """Start ``python -m vcs_ibvs.nodes.<name>`` with its executor, parameter file, overrides."""
     args = [sys.executable, '-m', f'vcs_ibvs.nodes.{name}', '--executor', executor,
-            '--ros-args', '--params-file', params_file]
+            '--ros-args'] + (['--params-file', params_file] if params_file else [])
     for override in overrides:
         args += ['-p', override]
     return subprocess.Popen(args)
@@ -261,8 +262,9 @@ def run(args, out, executor='events'):
         # it shares two cores with the nodes, behind them
         os.setpriority(os.PRIO_PROCESS, standin.pid, STANDIN_NICENESS)
         print(f'ur_controller_sim on {args.host} (PolyScope {args.version}) ready', flush=True)
-        procs['ur_driver'] = node_process('ur_driver', args.config, executor,
-                                          *overrides['ur_driver'])
+        # the file has no ur_driver block (a node refuses a file without its block): the
+        # driver's settings are its overrides
+        procs['ur_driver'] = node_process('ur_driver', None, executor, *overrides['ur_driver'])
         wait_for(spinner, lambda: driver.get('state') in ('running', 'program_stopped'), 60.0,
                  'ur_driver did not connect', procs)
         if driver['state'] != 'running':

@@ -31,6 +31,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from vcs_ibvs.cli import ArgumentParser, EXIT_USAGE
+from vcs_ibvs.nodes import params_files
 
 LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
           'error': DiagnosticStatus.ERROR, 'stale': DiagnosticStatus.STALE}
@@ -531,6 +532,7 @@ def run(node_class, args=None):
     node = refused = None
     try:
         try:
+            params_files.check_node_class(node_class, ros_args)  # a file without its block
             node = node_class()
         except (ValueError, ParameterException) as exc:  # only the constructor's: one raised
             refused = exc                                 # while spinning is a bug
