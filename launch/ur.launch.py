@@ -9,19 +9,40 @@ stereo_camera_sim, which renders the cell from the robot's joint states (the sta
 parameters come from ``config/ur_cell.yaml`` by default: servoing starts disabled and at
 0.2 rad/s (enable: ``ros2 service call /visual_servo_controller/enable
 std_srvs/srv/SetBool "{data: true}"``). ``rig`` and ``scene`` (the files vcs_ibvs_calibrate
-writes; empty: the shipped simulation cell) are given to every node that reads them.
+writes) are given to every node that reads them; without both the launch refuses to start
+(a real robot would servo on the simulation's calibration). With the stand-in, give the
+shipped cell: ``rig:=<share>/config/stereo_paper.yaml scene:=<share>/config/sim_scene.yaml``.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.conditions import LaunchConfigurationEquals
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 PERCEPTION = ('stereo_tracker', 'virtual_composite')
+REQUIRED = ('rig', 'scene')
+
+
+def missing_arguments(values):
+    """Return the line that refuses a launch without ``rig:=`` or ``scene:=`` ('' if both)."""
+    missing = [name for name in REQUIRED if not values.get(name)]
+    if not missing:
+        return ''
+    given = ' and '.join(f'{name}:={name.upper()}.yaml' for name in missing)
+    return (f'ur.launch.py: give {given}, the calibration of this cell that '
+            "vcs_ibvs_calibrate writes (no default: not the simulation's)")
+
+
+def _refuse_without_cell_files(context):
+    """Stop the launch before any node starts if ``rig`` or ``scene`` is not given."""
+    line = missing_arguments(context.launch_configurations)
+    if line:
+        raise RuntimeError(line)  # ros2 launch prints it on one line and exits 1
+    return []
 
 
 def generate_launch_description():
@@ -33,11 +54,10 @@ def generate_launch_description():
     extra = {'stereo_tracker': {}, 'virtual_composite': rig}
     return LaunchDescription([
         DeclareLaunchArgument('robot_ip', description='address of the UR controller'),
-        DeclareLaunchArgument('rig', default_value='',
-                              description='rig file (vcs_ibvs_calibrate stereo / from-ros)'),
-        DeclareLaunchArgument('scene', default_value='',
-                              description='scene file: robot base and tool marker '
-                              '(vcs_ibvs_calibrate hand-eye)'),
+        DeclareLaunchArgument('rig', default_value='', description='rig file, required '
+                              '(vcs_ibvs_calibrate stereo / from-ros)'),
+        DeclareLaunchArgument('scene', default_value='', description='scene file, required: '
+                              'robot base and tool marker (vcs_ibvs_calibrate hand-eye)'),
         DeclareLaunchArgument('mode', default_value='velocity',
                               description="ur_driver's joint loop: velocity or torque "
                               '(PolyScope >= 5.26)'),
@@ -45,6 +65,7 @@ def generate_launch_description():
                               description='none: real cameras; sim: render the cell'),
         DeclareLaunchArgument('params', default_value=os.path.join(
             share, 'config', 'ur_cell.yaml'), description='parameter file'),
+        OpaqueFunction(function=_refuse_without_cell_files),
         Node(package='vcs_ibvs', executable='ur_driver', name='ur_driver', output='screen',
              parameters=[params, {'robot_ip': LaunchConfiguration('robot_ip'),
                                   'joint_loop_mode': LaunchConfiguration('mode')}]),

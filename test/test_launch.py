@@ -13,16 +13,22 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def executables(path):
-    """Return the node names a launch file starts (literal or from its name tuples)."""
+    """Return the node names a launch file starts (literal or from the name tuples it loops)."""
     with open(path, encoding='utf-8') as f:
         tree = ast.parse(f.read(), path)
-    names = set()
+    names, tuples = set(), {}
     for node in ast.walk(tree):
         if isinstance(node, ast.keyword) and node.arg == 'executable' and \
                 isinstance(node.value, ast.Constant):
             names.add(node.value.value)
         if isinstance(node, ast.Assign) and isinstance(node.value, ast.Tuple):
-            names.update(e.value for e in node.value.elts if isinstance(e, ast.Constant))
+            tuples[node.targets[0].id] = [e.value for e in node.value.elts]
+    for node in ast.walk(tree):  # [Node(..., executable=name, ...) for name in NODES]
+        if isinstance(node, ast.ListComp) and isinstance(node.generators[0].iter, ast.Name):
+            var = node.generators[0].target.id
+            if any(isinstance(k, ast.keyword) and k.arg == 'executable' and
+                   getattr(k.value, 'id', '') == var for k in ast.walk(node.elt)):
+                names.update(tuples[node.generators[0].iter.id])
     return names
 
 
@@ -96,6 +102,46 @@ def test_the_real_robot_launch_takes_the_cell_files_and_starts_safe():
         assert not set(driver) - known, set(driver) - known
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def _launch_tree(name):
+    path = os.path.join(ROOT, 'launch', name)
+    with open(path, encoding='utf-8') as f:
+        return ast.parse(f.read(), path)
+
+
+@pytest.mark.unit
+def test_the_real_robot_launch_refuses_to_start_without_rig_and_scene():
+    tree = _launch_tree('ur.launch.py')
+    # its check runs without launch: the module's REQUIRED and missing_arguments alone
+    defs = [n for n in tree.body if isinstance(n, ast.FunctionDef) and
+            n.name == 'missing_arguments' or isinstance(n, ast.Assign) and
+            any(getattr(t, 'id', '') == 'REQUIRED' for t in n.targets)]
+    namespace = {}
+    exec(compile(ast.Module(body=defs, type_ignores=[]), 'ur.launch.py', 'exec'), namespace)
+    missing = namespace['missing_arguments']
+    line = missing({'robot_ip': '192.168.1.10', 'rig': '', 'scene': ''})
+    assert '\n' not in line and line.startswith('ur.launch.py: give rig:=RIG.yaml and '
+                                                'scene:=SCENE.yaml'), line
+    assert 'scene:=' in missing({'rig': 'my_rig.yaml'}) and 'rig:=' not in \
+        missing({'rig': 'my_rig.yaml'})
+    assert missing({'rig': 'my_rig.yaml', 'scene': 'my_cell.yaml'}) == ''
+    # and it comes first: after the arguments, before any node is started
+    generate = next(n for n in tree.body if isinstance(n, ast.FunctionDef) and
+                    n.name == 'generate_launch_description')
+    call = next(n for n in ast.walk(generate) if isinstance(n, ast.Call) and
+                getattr(n.func, 'id', '') == 'LaunchDescription')
+    kinds = []
+    for entity in call.args[0].elts:
+        inner = entity.value if isinstance(entity, ast.Starred) else entity
+        text = ast.unparse(inner)
+        kinds.append('check' if text == 'OpaqueFunction(function=_refuse_without_cell_files)'
+                     else 'argument' if text.startswith('DeclareLaunchArgument(') else 'node')
+    assert kinds.index('check') == kinds.count('argument') and 'check' not in \
+        kinds[kinds.index('check') + 1:], kinds
+    assert 'def _refuse_without_cell_files(context):' in ast.unparse(tree)
+    args = launch_arguments(os.path.join(ROOT, 'launch', 'ur.launch.py'))
+    assert args['rig'] == args['scene'] == "''"  # no default cell
 
 
 @pytest.mark.unit
