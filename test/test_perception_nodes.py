@@ -198,26 +198,57 @@ def test_mono16_images_are_tracked(harness, model, renderer):
     assert not harness.nodes[0].errors
 
 
-def test_composite_reports_camera_info_that_differs_from_the_rig_file(model):
+@pytest.mark.ros
+@pytest.mark.parametrize('policy', ['refuse', 'warn'])
+def test_composite_refuses_camera_info_whose_K_differs_from_the_rig_file(model, policy):
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    h = Harness(node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1))
+    from vcs_ibvs.nodes.virtual_composite import K_TOLERANCE_PX
+    h = Harness(node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1,
+                     rig_mismatch=policy))
     h.listen(DiagnosticArray, '/vcs/composite/status')
+    h.listen(PoseStamped, '/vcs/visual_pose/target')
     add_stereo_publishers(h, ('camera_info',))  # the composite takes no images
+    features = h.publisher(PolygonStamped, '/vcs/features/target')
+    h.wait_for_subscribers(features)
+    statuses, poses = h.received['/vcs/composite/status'], h.received['/vcs/visual_pose/target']
+    corners = scene(model)[1].corners()
+    msg = ros.features_msg(1, 'left', *model.rig.project(corners))
+
+    def after(infos):
+        """Publish the infos, then features; return the status and the poses that follow."""
+        for side, info in infos.items():
+            h.pubs[f'{side}/camera_info'].publish(info)
+        count, seen = len(statuses), len(poses)
+        assert h.spin_until(lambda: len(statuses) > count + 1, 5.0)  # the infos are in
+        features.publish(msg)
+        h.spin_until(lambda: len(poses) > seen, 1.0)
+        h.spin_until(lambda: len(statuses) > count + 3, 5.0)
+        return statuses[-1], len(poses) - seen
     try:
         info = {s: ros.camera_info_msg(c, 0, s) for s, c in
                 (('left', model.rig.left), ('right', model.rig.right))}
+        near = ros.camera_info_msg(model.rig.left, 0, 'left')
+        near.k[2] += 0.2 * K_TOLERANCE_PX  # the driver's rounding: within the bound
+        last, published = after({'left': near, 'right': info['right']})
+        status = last.status[0]
+        assert status.level == DiagnosticStatus.OK and published == 1, status.message
         wrong = ros.camera_info_msg(model.rig.left, 0, 'left')
         wrong.k[0] *= 1.01  # a recalibrated focal length the rig file does not have
-        h.pubs['left/camera_info'].publish(wrong)
-        h.pubs['right/camera_info'].publish(info['right'])
-        h.spin_for(0.4)
-        values = ros.diagnostic_values(h.received['/vcs/composite/status'][-1])
-        level = h.received['/vcs/composite/status'][-1].status[0].level
-        assert values['intrinsics_mismatch'] == 'left' and level == DiagnosticStatus.WARN
-        h.pubs['left/camera_info'].publish(info['left'])
-        h.spin_for(0.4)
-        values = ros.diagnostic_values(h.received['/vcs/composite/status'][-1])
-        assert values['intrinsics_mismatch'] == ''
+        last, published = after({'left': wrong})
+        status, values = last.status[0], ros.diagnostic_values(last)
+        assert values['intrinsics_mismatch'] == 'left'
+        assert 'left camera_info K differs from the rig file' in status.message
+        assert f'fx {wrong.k[0]:.6g} (rig file {model.rig.left.K[0, 0]:.6g})' in status.message
+        assert f'beyond {K_TOLERANCE_PX:g} px' in status.message
+        if policy == 'refuse':
+            assert status.level == DiagnosticStatus.ERROR and published == 0
+            assert 'features refused' in status.message
+        else:
+            assert status.level == DiagnosticStatus.WARN and published == 1
+        last, published = after({'left': info['left']})
+        status = last.status[0]
+        assert ros.diagnostic_values(last)['intrinsics_mismatch'] == ''
+        assert status.level in (DiagnosticStatus.OK, DiagnosticStatus.WARN) and published == 1
     finally:
         h.close()
 

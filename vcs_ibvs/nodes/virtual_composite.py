@@ -5,7 +5,9 @@ Subscribes ``/vcs/features/<role>``; publishes ``/vcs/visual_pose/<role>`` (Pose
 in pixels, R_s as a quaternion, the features' stamp) and ``/vcs/jacobian/<role>`` (6x6
 row-major Float64MultiArray), with the core :class:`VirtualCompositeCamera`. The rig file
 gives the extrinsics and 0_w; with ``intrinsics_from_camera_info`` the cameras' K and
-distortion come from camera_info instead. Diagnostics on ``/vcs/composite/status``.
+distortion come from camera_info instead; without, a camera_info K that moves a pixel more
+than ``K_TOLERANCE_PX`` from the rig file's refuses the features (``rig_mismatch``, as a
+bag's other rig does). Diagnostics on ``/vcs/composite/status``.
 """
 
 import math
@@ -25,6 +27,12 @@ from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, frame_nam
     Latencies, RecentCounts, run, topic_names, topic_prefix
 from vcs_ibvs.resources import config_path
 
+# a camera_info K that moves no pixel of the image by more than this from where the rig file's
+# K puts it is the rig file's K (a driver's rounding); beyond it the features are refused,
+# unless rig_mismatch is 'warn'. The tracker's corners are good to about 0.1 px.
+K_TOLERANCE_PX = 0.5
+_K_ENTRIES = (('fx', 0, 0), ('skew', 0, 1), ('cx', 0, 2), ('fy', 1, 1), ('cy', 1, 2))
+
 
 def origin_choice(text):
     """Return ``from_yaml``'s origin for the parameter ``origin``; ValueError if none."""
@@ -37,6 +45,25 @@ def origin_choice(text):
     if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
         raise ValueError("'config', 'paper', 'workspace_center' or 'x,y,z' (m)")
     return xyz
+
+
+def intrinsics_shift_px(K, K_rig, width, height):
+    """
+    Return how far apart (px) two intrinsic matrices put the same ray, at most over the image.
+
+    A pixel p of K (the tracker's, camera_info's) is K_rig K^-1 p for the rig file's model;
+    the shift is largest at a corner of the image (an affine map). ValueError if K is singular.
+    """
+    corners = np.array([[0.0, 0.0, 1.0], [width, 0.0, 1.0], [0.0, height, 1.0],
+                        [width, height, 1.0]])
+    try:
+        moved = corners @ (np.asarray(K_rig, float) @ np.linalg.inv(K)).T
+    except np.linalg.LinAlgError:
+        raise ValueError('singular K') from None
+    shift = np.linalg.norm(moved[:, :2] / moved[:, 2:] - corners[:, :2], axis=1).max()
+    if not math.isfinite(shift):
+        raise ValueError('K is not finite')
+    return float(shift)
 
 
 def composite_model(rig_file, origin='config', virtual_rotation_deg=math.nan):
@@ -77,13 +104,27 @@ class Composite:
             self.model.origin_in_left, self.model.virtual_rotation_deg)
         self.infos[side] = key
 
-    def intrinsics_differ(self, side, msg):
-        """Return whether a camera_info's K differs from the model's (None if malformed)."""
+    def intrinsics_difference(self, side, msg):
+        """
+        Return what differs between a camera_info's K and the model's ('' within the bound).
+
+        The bound is K_TOLERANCE_PX: how far apart the two put a pixel anywhere in the image.
+        None if the K is malformed (not 9 finite values, singular): nothing to compare.
+        """
         if len(msg.k) != 9:
             return None
         cam = self.model.rig.left if side == 'left' else self.model.rig.right
         K = np.asarray(msg.k, float).reshape(3, 3)
-        return bool(np.abs(K - cam.K).max() > 1e-6 * max(1.0, np.abs(cam.K).max()))
+        try:
+            shift = intrinsics_shift_px(K, cam.K, cam.width, cam.height)
+        except ValueError:
+            return None
+        if shift <= K_TOLERANCE_PX:
+            return ''
+        differ = [f'{name} {K[i, j]:.6g} (rig file {cam.K[i, j]:.6g})'
+                  for name, i, j in _K_ENTRIES if K[i, j] != cam.K[i, j]]
+        return (f"{', '.join(differ)}: a pixel up to {shift:.3g} px from where the rig file "
+                f'puts it, beyond {K_TOLERANCE_PX:g} px')
 
     def messages(self, features):
         """Return (visual pose, Jacobian) messages of a feature message; ValueError if refused."""
@@ -122,7 +163,8 @@ class VirtualCompositeNode(Node):
                          high=60.0)
         self.on_rig_mismatch = declare(
             self, 'rig_mismatch', 'refuse', 'when the images were recorded with another rig '
-            f"(a bag's, on {recorded_rig.TOPIC}): 'refuse' the features (ERROR) or 'warn' and "
+            f"(a bag's, on {recorded_rig.TOPIC}) or a camera_info K differs from the rig file's "
+            f"by more than {K_TOLERANCE_PX:g} px: 'refuse' the features (ERROR) or 'warn' and "
             'go on', True, choices=('refuse', 'warn'))
         self.rig_file = rig_file
         self.rig_mismatch = ''
@@ -143,9 +185,9 @@ class VirtualCompositeNode(Node):
             self.create_subscription(PolygonStamped, f'/vcs/features/{r}',
                                      lambda m, role=r: self._on_features(role, m), 10)
         # camera_info is always heard: with intrinsics_from_camera_info it replaces the rig
-        # file's K and distortion; without, a K that differs from the rig file's is reported
+        # file's K and distortion; without, a K that differs from the rig file's is refused
         # (the tracker undistorts with camera_info's K, this node would use the rig file's)
-        self.mismatch = {}
+        self.mismatch = {}  # side -> what differs ('' nothing)
         for side in ('left', 'right'):
             self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
                                      lambda m, s=side: self._on_info(s, m),
@@ -199,20 +241,33 @@ class VirtualCompositeNode(Node):
             self._refuse('refused/camera_info', f'{side} camera_info: {exc}')
 
     def _check_intrinsics(self, side, msg):
-        differs = self.composite.intrinsics_differ(side, msg)
+        differs = self.composite.intrinsics_difference(side, msg)
         if differs is None:
             return  # malformed: nothing to compare (the tracker refuses such infos itself)
-        if differs and not self.mismatch.get(side):
-            cam = self.model.rig.left if side == 'left' else self.model.rig.right
-            self.get_logger().warn(
-                f'{side} camera_info K differs from the rig file: {list(msg.k)} vs '
-                f'{cam.K.ravel().tolist()}; the visual poses use the rig file '
-                '(set intrinsics_from_camera_info to use camera_info)')
+        refuse = self.on_rig_mismatch == 'refuse'
+        if differs and refuse:
+            self.refused.add('refused/camera_info', self._now())
+        if differs and differs != self.mismatch.get(side):
+            text = (f'{side} camera_info K differs from the rig file {self.rig_file}: {differs}; '
+                    + ('features refused (calibrate the rig again, or set '
+                       'intrinsics_from_camera_info to use camera_info, or rig_mismatch:=warn)'
+                       if refuse else 'the visual poses use the rig file (rig_mismatch: warn)'))
+            (self.get_logger().error if refuse else self.get_logger().warning)(text)
+        elif not differs and self.mismatch.get(side):
+            self.get_logger().info(f'{side} camera_info K agrees with the rig file again')
         self.mismatch[side] = differs
 
+    def _intrinsics_mismatch(self):
+        """Return the status text of the camera_infos that differ from the rig file ('')."""
+        text = '; '.join(f'{side} camera_info K differs from the rig file: {differs}'
+                         for side, differs in sorted(self.mismatch.items()) if differs)
+        return text + ' (features refused)' if text and self.on_rig_mismatch == 'refuse' \
+            else text
+
     def _on_features(self, role, msg):
-        if self.rig_mismatch and self.on_rig_mismatch == 'refuse':
-            self._refuse('refused/features', f'{role}: {self.rig_mismatch}')
+        why = self.rig_mismatch or self._intrinsics_mismatch()
+        if why and self.on_rig_mismatch == 'refuse':
+            self._refuse('refused/features', f'{role}: {why}')
             return
         try:
             pose, jacobian = self.composite.messages(msg)
@@ -235,7 +290,9 @@ class VirtualCompositeNode(Node):
     def _publish_status(self):
         mismatch = sorted(s for s, bad in self.mismatch.items() if bad)
         recent = sum(self.refused.recent(self._now()).values())
-        level = 'error' if self.rig_mismatch else 'warn' if recent or mismatch else 'ok'
+        refusing = bool(mismatch) and self.on_rig_mismatch == 'refuse'
+        level = 'error' if self.rig_mismatch or refusing else 'warn' if recent or mismatch \
+            else 'ok'
         values = {'poses': self.poses, **self.refused, 'refused_recent': recent,
                   'recent_window_s': f'{self.refused.window_s:g}', 'angular_jacobian': self.mode,
                   'intrinsics_mismatch': ','.join(mismatch),
@@ -244,8 +301,8 @@ class VirtualCompositeNode(Node):
                   'rig': self.model.rig.name, 'rig_mismatch': self.rig_mismatch,
                   'last_error': self.last_error, **self.latency_s.values('pose_latency_ms')}
         # an old refusal stays in last_error, but is not the message of an OK status
-        message = (self.rig_mismatch if self.rig_mismatch else self.last_error if recent else
-                   f'camera_info K differs from the rig file ({mismatch})' if mismatch else 'ok')
+        message = (self.rig_mismatch or self._intrinsics_mismatch() or
+                   (self.last_error if recent else 'ok'))
         self.status_pub.publish(diagnostics(self, 'virtual_composite', level, message, values))
 
 
