@@ -27,6 +27,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         (share, ['package.xml']),
         (os.path.join(share, 'config'), glob('config/*.yaml')),
+        (os.path.join(share, 'config', 'sros2'), glob('config/sros2/*.xml')),
         (os.path.join(share, 'launch'), glob('launch/*.launch.py')),
     ] + bag_data_files(),
     install_requires=['setuptools'],

@@ -12,6 +12,8 @@ std_srvs/srv/SetBool "{data: true}"``). ``rig`` and ``scene`` (the files vcs_ibv
 writes) are given to every node that reads them; without both the launch refuses to start
 (a real robot would servo on the simulation's calibration). With the stand-in, give the
 shipped cell: ``rig:=<share>/config/stereo_paper.yaml scene:=<share>/config/sim_scene.yaml``.
+Each node runs in its SROS2 enclave ``/vcs_ibvs/<node>`` (config/sros2/policy.xml; only with
+ROS_SECURITY_ENABLE=true).
 """
 
 import os
@@ -25,6 +27,8 @@ from launch_ros.actions import Node
 
 PERCEPTION = ('stereo_tracker', 'virtual_composite')
 REQUIRED = ('rig', 'scene')
+# each node's SROS2 enclave, config/sros2/policy.xml (used only with ROS_SECURITY_ENABLE=true)
+ENCLAVE = '/vcs_ibvs/'
 
 
 def missing_arguments(values):
@@ -68,12 +72,15 @@ def generate_launch_description():
         OpaqueFunction(function=_refuse_without_cell_files),
         Node(package='vcs_ibvs', executable='ur_driver', name='ur_driver', output='screen',
              parameters=[params, {'robot_ip': LaunchConfiguration('robot_ip'),
-                                  'joint_loop_mode': LaunchConfiguration('mode')}]),
+                                  'joint_loop_mode': LaunchConfiguration('mode')}],
+             ros_arguments=['--enclave', ENCLAVE + 'ur_driver']),
         Node(package='vcs_ibvs', executable='stereo_camera_sim', name='stereo_camera_sim',
              output='screen', parameters=[scene],
              condition=LaunchConfigurationEquals('camera', 'sim')),
         *[Node(package='vcs_ibvs', executable=name, name=name, output='screen',
-               parameters=[params, extra[name]]) for name in PERCEPTION],
+               parameters=[params, extra[name]], ros_arguments=['--enclave', ENCLAVE + name])
+          for name in PERCEPTION],
         Node(package='vcs_ibvs', executable='visual_servo_controller',
-             name='visual_servo_controller', output='screen', parameters=[params, scene]),
+             name='visual_servo_controller', output='screen', parameters=[params, scene],
+             ros_arguments=['--enclave', ENCLAVE + 'visual_servo_controller']),
     ])
