@@ -123,7 +123,7 @@ class VisualServoControllerNode(Node):
                     '[0, 0, 0]: the constant K_p', True, low=0.0, high=1000.0, length=3,
                     check=adaptive_gain))))
         self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
-        enabled = declare(self, 'start_enabled', True, 'servo from the start (else wait for '
+        enabled = declare(self, 'start_enabled', False, 'servo from the start (else wait for '
                           '~/enable)', True)
         self.future_tolerance = settings.future_tolerance_s
         self.servo = VisualServo(robot, scene.base_R, settings)
