@@ -188,6 +188,38 @@ class Cell:
         rclpy.try_shutdown(context=self.context)
 
 
+# the occlusion below on the code before the position hold (commit 8da68cb)
+OLD_OCCLUSION = {'sag_mm': 117.0, 'error_px': 9.68, 'error_deg': 1.055}
+
+
+def occlusion(start=3.0, seconds=1.0, payload=1.5):
+    """
+    Hide the tool marker for ``seconds`` in the lockstep loop (torque mode, exact corners).
+
+    Return the marker's largest displacement while hidden (and 0.2 s after), and the visual
+    error 2 s after it is seen again (px, deg).
+    """
+    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig
+    loop = ClosedLoop(LoopConfig(mode='torque', seconds=start + seconds + 3.0, render=False,
+                                 payload=(payload, [0.0, 0.0, 0.05])))
+    corners, step, model, marks = loop._corners, loop.sim.step, loop.sim.arm, []
+    loop._corners = lambda markers: {
+        role: uv for role, uv in corners(markers).items()
+        if not (role == 'end_effector' and start <= loop.sim.t < start + seconds)}
+
+    def stepped():
+        step()
+        if start <= loop.sim.t < start + seconds + 0.2:
+            marks.append(model.marker_pose(loop.sim.q)[1])
+    loop.sim.step = stepped
+    log = loop.run()
+    i = int(np.searchsorted(log.frame_t, start + seconds + 2.0))
+    error = np.asarray(log.visual_error[i])
+    return {'sag_mm': float(np.linalg.norm(np.array(marks) - marks[0], axis=1).max() * 1e3),
+            'error_px': float(np.linalg.norm(error[:3])),
+            'error_deg': float(np.degrees(np.linalg.norm(error[3:])))}
+
+
 def holding_controller(c):
     """Start the controller disabled: it publishes hold references at its rate."""
     return c.node('nodes.visual_servo_controller', 'start_enabled:=false')
@@ -294,6 +326,11 @@ def main(argv=None):
                 row.append(f'{drift:.2f}' + (f' ({j.fault.split(":")[0]} at {times[-1]:.2f} s)'
                                              if j.fault else ''))
             print(f'{payload:>8g} {mode:>9} {row[0]:>27} {row[1]:>27} {row[2]:>27}')
+    hidden = occlusion()
+    print('\nthe tool marker hidden 1 s in the lockstep loop (torque, 1.5 kg unknown): sag '
+          f"{hidden['sag_mm']:.1f} mm, 2 s after: {hidden['error_px']:.2f} px, "
+          f"{hidden['error_deg']:.3f} deg (old code: {OLD_OCCLUSION['sag_mm']} mm, "
+          f"{OLD_OCCLUSION['error_px']} px, {OLD_OCCLUSION['error_deg']} deg)")
     if args.in_process_only:
         return 0
     with tempfile.TemporaryDirectory() as tmp:
