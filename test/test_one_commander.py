@@ -35,7 +35,8 @@ def test_ur_driver_holds_an_unknown_payload_in_torque_mode(tmp_path):
 def test_a_second_publisher_stops_the_arm_and_is_named(tmp_path, arm):
     """Defect: a second node's 0.3 rad/s moved wrist 3 by 0.695 rad, and nobody warned."""
     run = second_commander(str(tmp_path), arm)
-    assert run['state'] == ('fault' if arm == 'sim_arm' else 'commander'), run
+    assert run['state'] == ('fault' if arm == 'sim_arm' else 'commander'), run  # ur_driver:
+    # its status's 'commander' key holds the verdict, the state the fault
     assert run['fault'].startswith('commander: 2 publishers on /vcs/joint_reference'), run
     assert '/visual_servo_controller (gid ' in run['fault'] and '/stranger (gid ' in run['fault']
     assert run['moved_rad'] < 0.3 * 0.3, run  # stopped within 0.3 s of 0.3 rad/s, if it moved

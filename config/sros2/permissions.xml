@@ -233,6 +233,8 @@
             <topic>rt/vcs/visual_pose/target</topic>
             <topic>rt/vcs/jacobian/end_effector</topic>
             <topic>rt/joint_states</topic>
+            <topic>rt/sim_arm/status</topic>
+            <topic>rt/ur_driver/status</topic>
           </topics>
         </subscribe>
       </allow_rule>

@@ -121,6 +121,8 @@
             <topic>/vcs/visual_pose/target</topic>
             <topic>/vcs/jacobian/end_effector</topic>
             <topic>/joint_states</topic>
+            <topic>/sim_arm/status</topic>
+            <topic>/ur_driver/status</topic>
           </topics>
           <services reply="ALLOW">
             <service>~/enable</service>

@@ -35,6 +35,9 @@ START = [0.9077, -0.8465, 1.0484, -3.3055, -1.8368, 3.6499]   # the demo's start
 START_ARG = '[' + ','.join(map(str, START)) + ']'
 WRIST_3 = 5
 STANDIN_HOST = '127.0.0.61'
+# the RTDE watchdog at 4 Hz, as the driver's tests have it: a loaded machine (a CI run) can
+# starve the driver's process for 0.1 s, and the (correct) watchdog stop would end the run
+QUIET_WATCHDOG = ('watchdog_frequency:=4.0',)
 
 
 def hold_on_arm(mode, payload_kg, seconds=3.0, servo_before=0.0, old=False, model=None,
@@ -153,6 +156,15 @@ class Cell:
         """Return ``key`` of the last status (None before one, or without it)."""
         return self.status[-1].get(key) if self.status else None
 
+    def sag_to_bound(self, since, bound=4.9e-3, start=1e-4):
+        """Return the seconds from tool0's first move (0.1 mm) to ``bound`` (NaN if never)."""
+        kept = [(t, q) for t, q in self.states if t >= since]
+        p0 = self.model.tool_position(kept[0][1])
+        drift = [(t, np.linalg.norm(self.model.tool_position(q) - p0)) for t, q in kept]
+        began = next((t for t, d in drift if d > start), None)
+        reached = next((t for t, d in drift if d >= bound), None)
+        return reached - began if began is not None and reached is not None else float('nan')
+
     def tool_drift(self, since):
         """Return the largest tool0 displacement (m) over joint states after ``since``."""
         kept = [q for t, q in self.states if t >= since]
@@ -235,7 +247,7 @@ def sim_arm_hold(tmp, mode, payload, seconds=3.0):
         c.spin_for(seconds)
         # from the first joint state: before the hold the arm's own velocity loop held it
         return {'drift_mm': c.tool_drift(c.states[0][0]) * 1e3, 'state': c.state(),
-                'fault': c.status[-1]['fault']}
+                'fault': c.status[-1]['fault'], 'to_bound_s': c.sag_to_bound(c.states[0][0])}
 
 
 def ur_driver_hold(tmp, payload, seconds=3.0):
@@ -244,7 +256,8 @@ def ur_driver_hold(tmp, payload, seconds=3.0):
                     '--payload-mass', str(payload), stderr=subprocess.DEVNULL)
     try:
         with Cell('/ur_driver/status', tmp) as c:
-            c.node('nodes.ur_driver', f'robot_ip:={STANDIN_HOST}', 'joint_loop_mode:=torque')
+            c.node('nodes.ur_driver', f'robot_ip:={STANDIN_HOST}', 'joint_loop_mode:=torque',
+                   *QUIET_WATCHDOG)
             holding_controller(c)
             c.spin_until(lambda: c.state('joint_state') == 'position_hold' or
                          c.state() not in (None, 'connecting', 'running'), 30.0, 'the hold')
@@ -252,7 +265,8 @@ def ur_driver_hold(tmp, payload, seconds=3.0):
             last = c.status[-1]
             return {'drift_mm': c.tool_drift(c.states[0][0]) * 1e3, 'state': last['state'],
                     'fault': last['state_reason'], 'joint_state': last.get('joint_state'),
-                    'joint_loop_rate': last.get('joint_loop_rate')}
+                    'joint_loop_rate': last.get('joint_loop_rate'),
+                    'to_bound_s': c.sag_to_bound(c.states[0][0])}
     finally:
         standin.terminate()
         standin.wait(5)
@@ -270,13 +284,13 @@ def second_commander(tmp, arm):
     if arm == 'ur_driver':
         standin = spawn(STANDIN_HOST, '--version', '5.26.0', '--q0',
                         ','.join(map(str, START)), stderr=subprocess.DEVNULL)
-    key = 'fault' if arm == 'sim_arm' else 'state_reason'
+    key = 'fault' if arm == 'sim_arm' else 'commander'
     try:
         with Cell(f'/{arm}/status', tmp) as c:
             if arm == 'sim_arm':
                 c.node('nodes.sim_arm', f'initial_positions:={START_ARG}')
             else:
-                c.node('nodes.ur_driver', f'robot_ip:={STANDIN_HOST}')
+                c.node('nodes.ur_driver', f'robot_ip:={STANDIN_HOST}', *QUIET_WATCHDOG)
             holding_controller(c)
             c.spin_until(lambda: 'position_hold' in (c.state(), c.state('joint_state')), 30.0,
                          'the hold')
@@ -343,8 +357,10 @@ def main(argv=None):
                           ('ur_driver torque 5 kg', lambda: ur_driver_hold(tmp, 5.0))):
             results = [run() for _ in range(args.runs)]
             faults = sorted({r['fault'].split(':')[0] or r['state'] for r in results})
+            sag = [r['to_bound_s'] for r in results if np.isfinite(r['to_bound_s'])]
             print(f"{name:>24}: {spread([r['drift_mm'] for r in results])}; "
-                  f"ends {', '.join(faults)}")
+                  f"ends {', '.join(faults)}" +
+                  (f'; first move to 5 mm in {spread(sag)} s' if sag else ''))
         print(f'\na second node on /vcs/joint_reference (0.3 rad/s on wrist 3), {args.runs} '
               'runs each:')
         for arm in ('sim_arm', 'ur_driver'):

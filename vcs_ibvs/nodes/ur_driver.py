@@ -171,6 +171,8 @@ class URDriverNode(Node):
         self.joint_pub.publish(msg)
 
     def _publish_status(self, status):
+        # the guard's verdict, also while a more severe fault (a watchdog stop) is latched
+        status = dict(status, commander=self.guard.fault)
         state = status['state']
         self.status_pub.publish(diagnostics(self, 'ur_driver', LEVEL_OF_STATE.get(state, 'error'),
                                             status_message(status), status))
