@@ -233,7 +233,13 @@ def occlusion(start=3.0, seconds=1.0, payload=1.5):
 
 
 def holding_controller(c):
-    """Start the controller disabled: it publishes hold references at its rate."""
+    """
+    Start the controller disabled (it publishes hold references at its rate).
+
+    Only once the probe has the arm's joint states: the drift is measured from the first one,
+    which must come before the hold begins.
+    """
+    c.spin_until(lambda: c.states, 30.0, 'the joint states')
     return c.node('nodes.visual_servo_controller', 'start_enabled:=false')
 
 
