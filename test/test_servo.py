@@ -348,3 +348,24 @@ def test_visual_poses_from_the_future_are_refused(scene):
     assert servo.tick(4.0, q, np.zeros(6)).state == 'servoing'
     cmd = servo.tick(stamp + servo.settings.stale_s + 0.01, q, np.zeros(6))
     assert cmd.state == 'hold' and 'stale' in cmd.reason
+
+
+@pytest.mark.unit
+def test_a_hold_leaves_no_integral_wound_for_the_resume(scene):
+    """Servo, hold (disabled), resume: eq. 19's integrals start again from zero."""
+    loop = make(scene)
+    servo, q = loop.servo, loop.sim.q
+    for t in np.arange(0.0, 0.5, 0.01):
+        feed(loop, t)
+        assert servo.tick(t, q, np.zeros(6)).state == 'servoing'
+    assert np.linalg.norm(servo.law.state.int_S) > 0   # the arm never moved: it grew
+    servo.set_enabled(False)
+    for t in np.arange(0.5, 1.0, 0.01):
+        feed(loop, t)
+        assert servo.tick(t, q, np.zeros(6)).state == 'disabled'
+    servo.set_enabled(True)
+    feed(loop, 1.0)
+    first = servo.tick(1.0, q, np.zeros(6))
+    assert first.state == 'servoing'
+    assert np.linalg.norm(servo.law.state.int_S) < 0.02 * 1.0   # one tick's worth at most
+    assert np.all(np.abs(first.values) <= servo.settings.max_acceleration * 0.01 + 1e-12)
