@@ -9,7 +9,6 @@ import gc
 import math
 import os
 import re
-import signal
 import sys
 import tempfile
 import textwrap
@@ -30,6 +29,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.validate_full_topic_name import validate_full_topic_name
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser, EXIT_USAGE
 
 LEVELS = {'ok': DiagnosticStatus.OK, 'warn': DiagnosticStatus.WARN,
@@ -494,6 +494,7 @@ def make_executor(kind='events', context=None, sim_time=False):
     return SingleThreadedExecutor(context=context)
 
 
+@stopping.claimed()
 def run(node_class, args=None):
     """
     Init rclpy, spin one node of ``node_class`` until SIGINT/SIGTERM, then clean up.
@@ -506,9 +507,11 @@ def run(node_class, args=None):
     8-10 ms, a stall of the node at a random moment.
     rclpy's own signal handlers are off: they would shut the context down before the node
     could send its last messages (a zero command, a stop to the robot) in ``destroy_node``.
-    The signals only set a flag that the spin loop checks every 0.1 s: an exception raised
-    from a signal handler inside rclpy's C++ (a message being taken) ended a node with
-    ``RuntimeError: Unable to convert call argument`` instead of a clean stop.
+    The signals only set a flag (:func:`vcs_ibvs.stopping.claimed`) that the spin loop checks
+    every 0.1 s: an exception raised from a signal handler inside rclpy's C++ (a message being
+    taken) ended a node with ``RuntimeError: Unable to convert call argument`` instead of a
+    clean stop. A signal since the program's first instruction counts (one during the imports
+    was lost): the node is still built, then destroyed at once, the path of a later one.
     A setting refused (by the constructor: ParameterError or any ValueError; by rclpy: a
     malformed ``-p``, a parameter file it cannot read, a value of the wrong type for one of
     its own parameters) is one line on stderr, ``<node>: <message>``, and exit code 2: no
@@ -525,9 +528,6 @@ def run(node_class, args=None):
         print(parameter_help(node_class, parser.prog))
         return
     init(parser.prog, ros_args)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     node = refused = None
     try:
         try:
@@ -540,7 +540,7 @@ def run(node_class, args=None):
                                      sim_time=node.get_parameter('use_sim_time').value)
             gc.freeze()
             executor.add_node(node)
-            while not stop.is_set():
+            while not stopping.requested.is_set():
                 executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
