@@ -32,7 +32,6 @@ each pose, the images and camera_info of ``<ns>/{left,right}``.
 from collections import deque
 from dataclasses import dataclass
 import os
-import signal
 import sys
 import time
 
@@ -45,6 +44,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs import stopping
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.calibration import hand_eye as he
@@ -489,8 +489,9 @@ class PoseCollector(Node):
             self.writer.close()
 
 
+@stopping.claimed()
 def run(opts):
-    """Collect the poses on ROS (ROS_DOMAIN_ID as set); return 0, or 1 with a message."""
+    """Collect the poses on ROS (ROS_DOMAIN_ID as set) until done or Ctrl-C; 0, or 1."""
     fields = PosesConfig.__dataclass_fields__
     config = PosesConfig(**{k: getattr(opts, k) for k in fields if hasattr(opts, k)})
     try:
@@ -500,17 +501,15 @@ def run(opts):
         return 1
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     rclpy.init(args=['vcs_ibvs_calibrate_poses'], signal_handler_options=SignalHandlerOptions.NO)
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
+    stop = stopping.requested
     node = None
     try:
         node = PoseCollector(config)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not node.finished and not stop:
+        while not node.finished and not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
-        if stop and not node.finished:
+        if stop.is_set() and not node.finished:
             node._stop('interrupted')
         for _ in range(5):   # let the hold reach the driver
             executor.spin_once(timeout_sec=0.01)

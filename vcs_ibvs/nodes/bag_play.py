@@ -22,10 +22,11 @@ import sys
 import time
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagReader, message_class
@@ -252,21 +253,25 @@ def parse(argv):
     return opts, ros_args
 
 
+@stopping.claimed()
 def main(argv=None):
-    """Play a bag until its end (or until Ctrl-C with --loop); return the exit code."""
+    """Play a bag until its end or Ctrl-C (one while it starts too); return the exit code."""
     opts, ros_args = parse(argv)
-    rclpy.init(args=['bag_play'] + ros_args)
+    rclpy.init(args=['bag_play'] + ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = stopping.requested
     node = None
     try:
         node = BagPlayer(opts.bag, opts.rate, opts.loop, opts.start_offset, opts.remap,
                          opts.topics, opts.wait_for, opts.wait_timeout, opts.catch_up)
-        while rclpy.ok() and not node.done:
+        while rclpy.ok() and not node.done and not stop.is_set():
             rclpy.spin_once(node, timeout_sec=0.05)
+        if stop.is_set():
+            return 0
         if node.error:
             print(f'bag_play: {node.error}', file=sys.stderr)
             return 1
         linger = time.monotonic() + LINGER_S
-        while rclpy.ok() and time.monotonic() < linger:
+        while rclpy.ok() and time.monotonic() < linger and not stop.is_set():
             rclpy.spin_once(node, timeout_sec=0.05)
         late = f', {node.shifted_s:.3f} s later than recorded (a loaded machine)' \
             if node.shifted_s else ''
@@ -275,8 +280,6 @@ def main(argv=None):
     except (ValueError, FileNotFoundError) as exc:
         print(f'bag_play: {exc}', file=sys.stderr)
         return 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        return 0
     finally:
         if node is not None:
             node.destroy_node()

@@ -10,7 +10,6 @@ to the file every S seconds (default 0.5) or BYTES bytes, whichever comes first,
 """
 
 import math
-import signal
 import sys
 
 import rclpy
@@ -18,6 +17,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagWriter, DEFAULT_CHUNK_SIZE, message_class
@@ -67,8 +67,9 @@ class BagRecorder(Node):
         self.writer.close()
 
 
+@stopping.claimed()
 def main(argv=None):
-    """Record until Ctrl-C or SIGTERM, then close the bag; return the exit code."""
+    """Record until Ctrl-C or SIGTERM (one while it starts too), then close the bag."""
     argv, ros_args = split_ros_args(argv)
     parser = ArgumentParser(prog='bag_record', description=__doc__.splitlines()[1])
     parser.add_argument('bag', help='output bag folder (must not exist)')
@@ -87,16 +88,13 @@ def main(argv=None):
                         ('--max-chunk-size', opts.max_chunk_size)):
         if not (value > 0 and math.isfinite(value)):
             parser.exit(2, f'bag_record: error: {name} must be positive, got {value}\n')
-    stop = []
     rclpy.init(args=['bag_record'] + ros_args,
                signal_handler_options=SignalHandlerOptions.NO)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
     node = None
     try:
         node = BagRecorder(opts.bag, opts.topics, opts.max_chunk_interval, opts.max_chunk_size,
                            opts.rig)
-        while not stop and rclpy.ok():
+        while not stopping.requested.is_set() and rclpy.ok():
             rclpy.spin_once(node, timeout_sec=0.05)
         return 0
     except (ValueError, FileExistsError, FileNotFoundError) as exc:

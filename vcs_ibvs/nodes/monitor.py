@@ -18,7 +18,6 @@ tests.
 from fnmatch import fnmatch
 import os
 import shutil
-import signal
 import sys
 import time
 
@@ -27,6 +26,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser, number
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import message_class
@@ -226,7 +226,7 @@ def _topic_type(node, topic, wait_s, spin, stop):
         types = dict(node.get_topic_names_and_types())
         if topic in types:
             return message_class(types[topic][0])
-        if time.monotonic() > deadline or stop:
+        if time.monotonic() > deadline or stop.is_set():
             known = ', '.join(sorted(types)) or 'none'
             raise ValueError(f'no topic {topic} in the graph after {wait_s:g} s (topics: '
                              f'{known})')
@@ -244,7 +244,7 @@ def echo(node, topic, args, spin, stop):
         print(to_yaml(msg, None if args.all else LONGEST) + '---', flush=True)
     node.create_subscription(cls, topic, on_message, _qos(node, topic))
     deadline = time.monotonic() + args.wait
-    while not stop and not (args.once and got):
+    while not stop.is_set() and not (args.once and got):
         if args.once and time.monotonic() > deadline:
             raise ValueError(f'no message on {topic} within {args.wait:g} s')
         spin()
@@ -257,7 +257,7 @@ def watch(node, args, spin, stop):
     start, next_screen, next_discovery = time.monotonic(), 1.0, 0.25
     if args.once:
         next_screen = args.wait
-    while not stop:
+    while not stop.is_set():
         spin()
         elapsed = time.monotonic() - start
         if elapsed >= next_discovery:  # publishers come and go
@@ -272,8 +272,9 @@ def watch(node, args, spin, stop):
     return 0
 
 
+@stopping.claimed()
 def main(argv=None):
-    """Show the screen or echo a topic; return the exit code."""
+    """Show the screen or echo a topic until Ctrl-C (one while it starts too); return the code."""
     own, ros_args = split_ros_args(argv)
     parser = ArgumentParser(prog='vcs_ibvs_monitor', description=__doc__.strip().splitlines()[0])
     parser.add_argument('--echo', metavar='TOPIC', help="print the topic's messages as YAML "
@@ -290,9 +291,7 @@ def main(argv=None):
     args.wait = args.wait or (10.0 if args.echo else 5.0)
     context = rclpy.Context()
     init(parser.prog, ros_args, context)
-    stop = []  # signals only set it: an exception inside rclpy's C++ ends in a traceback
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
+    stop = stopping.requested  # signals only set it: one inside rclpy's C++ ends in a traceback
     node = Node(f'vcs_ibvs_monitor_{os.getpid()}', context=context,
                 start_parameter_services=False) if args.echo else Monitor(args.all,
                                                                           context=context)

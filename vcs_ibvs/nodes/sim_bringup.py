@@ -17,7 +17,6 @@ bag closed).
 """
 
 import os
-import signal
 import sys
 import time
 
@@ -32,6 +31,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
+from vcs_ibvs import stopping
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.rig import load_yaml
@@ -236,8 +236,9 @@ def build(parameters, context, record=None, record_images=False):
     return nodes, recorder, progress
 
 
+@stopping.claimed()
 def main(argv=None):
-    """Run the simulated loop; return the exit code."""
+    """Run the simulated loop until its end or Ctrl-C (one while it starts too); return 0."""
     parser = ArgumentParser(prog='vcs_ibvs_sim', description=__doc__.splitlines()[1])
     parser.add_argument('--config', default=None, help='parameter file (default: shipped '
                         'config/sim_bringup.yaml)')
@@ -266,9 +267,6 @@ def main(argv=None):
                                                 args.target_motion)
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    stop = []
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.append(True))
     try:
         nodes, recorder, progress = build(params, context, args.record, args.record_images)
     except (ValueError, ParameterException) as exc:  # a setting of the file refused
@@ -278,7 +276,8 @@ def main(argv=None):
     loop = Lockstep(everyone, context)
     wall0, next_print = time.monotonic(), 1.0
     try:
-        while not stop and not (args.seconds and loop.elapsed >= args.seconds):
+        while not stopping.requested.is_set() and not (args.seconds and
+                                                       loop.elapsed >= args.seconds):
             loop.step()
             if loop.elapsed >= next_print and not args.quiet:
                 print(progress.line(loop.elapsed), flush=True)

@@ -82,7 +82,6 @@ import ipaddress
 import json
 import math
 import select
-import signal
 import socket
 import subprocess
 import sys
@@ -90,6 +89,7 @@ import threading
 import time
 
 import numpy as np
+from vcs_ibvs import stopping
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, UR5Model
 from vcs_ibvs.cli import ArgumentParser
@@ -941,8 +941,9 @@ def build_parser():
     return p
 
 
+@stopping.claimed()
 def main(argv=None):
-    """Run the stand-in until SIGTERM or SIGINT."""
+    """Run the stand-in until SIGTERM or SIGINT (one while it starts too)."""
     args = build_parser().parse_args(argv)
     if not 0 < args.control_port < 65536 or args.control_port in (RTDE_PORT, DASHBOARD_PORT,
                                                                   SCRIPT_PORT):
@@ -959,7 +960,7 @@ def main(argv=None):
                                 speed_slider=args.speed_slider)
     except ValueError as error:
         build_parser().error(str(error))
-    stop = threading.Event()
+    stop = stopping.requested
     servers = []
     try:
         for port in (RTDE_PORT, DASHBOARD_PORT, SCRIPT_PORT, args.control_port):
@@ -967,8 +968,6 @@ def main(argv=None):
     except OSError as error:
         print(f'ur_controller_sim: cannot listen on {args.host}: {error}', file=sys.stderr)
         return 1
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(signum, lambda *_: stop.set())
     controller.started = time.monotonic()
     threads = [threading.Thread(target=tick_loop, args=(controller, stop), daemon=True)]
     for server, handler, track in zip(servers, (serve_rtde, serve_dashboard, serve_script,
