@@ -9,6 +9,7 @@ written). Modules are imported only when their subcommand runs, so ``--help`` is
 import importlib
 import sys
 
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
 
 SUBCOMMANDS = {
@@ -37,6 +38,8 @@ def main(argv=None):
             mod.configure(p)
             p.set_defaults(run=mod.run)
     opts = parser.parse_args(argv)
+    if opts.command != 'poses':  # poses stops on stopping.requested (holding the arm), the
+        stopping.release()       # others on KeyboardInterrupt: a held Ctrl-C is raised here
     return opts.run(opts)
 
 

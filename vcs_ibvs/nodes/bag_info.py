@@ -2,6 +2,7 @@
 
 import sys
 
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagReader
@@ -14,6 +15,7 @@ def main(argv=None):
     A bag that was not closed (or was truncated) is summarised as far as it is intact; its
     warnings (messages recovered, where reading stopped, how to repair) also go to stderr.
     """
+    stopping.release()  # Python's Ctrl-C (KeyboardInterrupt), one while it started too
     parser = ArgumentParser(prog='bag_info', description=__doc__.splitlines()[0])
     parser.add_argument('bag', help='bag folder (with metadata.yaml) or .mcap file')
     opts = parser.parse_args(argv)

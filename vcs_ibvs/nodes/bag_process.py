@@ -28,6 +28,7 @@ import time
 
 import cv2
 from rclpy.serialization import deserialize_message, serialize_message
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.composite import ANGULAR_MODES
 from vcs_ibvs.io import recorded_rig, ros
@@ -400,6 +401,7 @@ def main(argv=None):
     """Process the bag; return the exit code."""
     opts = parse(argv)
     try:
+        stopping.release()  # a Ctrl-C while it started is the KeyboardInterrupt below
         summary = process_bag(opts)
     except (BagProblem, ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f'bag_process: {" ".join(str(exc).split())}', file=sys.stderr)

@@ -10,12 +10,14 @@ gets its metadata.yaml rewritten.
 
 import sys
 
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io.bag import reindex
 
 
 def main(argv=None):
     """Repair the bag and print what was done; return 1 with a clear message on failure."""
+    stopping.release()  # Python's Ctrl-C (KeyboardInterrupt), one while it started too
     parser = ArgumentParser(prog='bag_reindex', description=__doc__.splitlines()[1])
     parser.add_argument('bag', help='bag folder (or .mcap file) to repair')
     opts = parser.parse_args(argv)
