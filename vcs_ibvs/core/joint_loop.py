@@ -461,11 +461,12 @@ class LoopTiming:
         self.last = t
 
     def figures(self):
-        """Return {'rate_hz', 'period_ms_median', 'period_ms_p99'} (NaN with no data)."""
+        """Return {'rate_hz', 'period_ms_median', 'period_ms_p99', 'period_ms_max'} (NaN: none)."""
         if not self.periods:
-            return {'rate_hz': float('nan'), 'period_ms_median': float('nan'),
-                    'period_ms_p99': float('nan')}
+            return dict.fromkeys(('rate_hz', 'period_ms_median', 'period_ms_p99',
+                                  'period_ms_max'), float('nan'))
         p = np.asarray(self.periods)
         return {'rate_hz': float(1.0 / p.mean()),
                 'period_ms_median': float(np.median(p) * 1e3),
-                'period_ms_p99': float(np.percentile(p, 99) * 1e3)}
+                'period_ms_p99': float(np.percentile(p, 99) * 1e3),
+                'period_ms_max': float(p.max() * 1e3)}

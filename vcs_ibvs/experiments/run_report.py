@@ -162,7 +162,16 @@ def log_from_bag(path, scene=None):
               'visual_latency_ms_p99': last(status, 'visual_latency_ms_p99'),
               'joint_loop_rate_hz': last(arm, 'joint_loop_rate'),
               'joint_loop_period_ms_median': last(arm, 'joint_loop_period_ms_median'),
-              'joint_loop_period_ms_p99': last(arm, 'joint_loop_period_ms_p99')}
+              'joint_loop_period_ms_p99': last(arm, 'joint_loop_period_ms_p99'),
+              'joint_loop_period_ms_max': last(arm, 'joint_loop_period_ms_max'),
+              'joint_loop_fallback': next((r['joint_loop_fallback'] for r in arm
+                                           if r.get('joint_loop_fallback')), ''),
+              'driver_fault': next((r.get('state_reason') or r['fault'] for r in arm
+                                    if r.get('fault')), '')}
+    for key in ('state_age_ms', 'reference_age_ms', 'torque_step_max', 'compute_ms',
+                'compute_cpu_ms'):
+        for end in ('p99', 'max'):
+            extras[f'step_{key}_{end}'] = last(arm, f'step_{key}_{end}')
     for topic, key, figure in STAGES:
         for end in ('median', 'p99'):
             extras[f'latency_{figure}_ms_{end}'] = last(stages.get(topic, []), f'{key}_{end}')
@@ -175,9 +184,17 @@ UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - d
          'mode': 'none (the joint loop mode)',
          'executor': "none (the nodes' rclpy executor)",
          'cpu_percent': "% of one core (the cell's processes while servoing)",
-         'load_average': "none (the machine's 1-minute load average before servoing)"}
+         'load_average': "none (the machine's 1-minute load average before servoing)",
+         'load_cpu_percent': '% of one core (the --load processes while servoing)',
+         'joint_loop_fallback': "none (why the driver left torque mode, '' if it did not)",
+         'driver_fault': "none (the driver's first latched fault and why, '' if none)",
+         'step_torque_step_max_p99': 'N m (largest |tau - tau_prev| of a joint-loop step)',
+         'step_torque_step_max_max': 'N m (largest |tau - tau_prev| of a joint-loop step)',
+         'standin_torque_holds_over_4ms': '1 (torque commands the stand-in applied > 4 ms)',
+         'standin_torque_commands': '1 (torque commands the stand-in applied)',
+         'standin_late_ticks': "1 (the stand-in's 2 ms ticks run late, catching up)"}
 SUFFIXES = (('_px', 'px'), ('_deg', 'deg'), ('_mm', 'mm'), ('_hz', 'Hz'), ('_s', 's'),
-            ('_ms_median', 'ms'), ('_ms_p99', 'ms'))
+            ('_ms_median', 'ms'), ('_ms_p99', 'ms'), ('_ms_max', 'ms'))
 LEGEND = ("true: the camera simulator's ground truth (exact marker corners through the "
           'composite camera);\n'
           "measured: the controller's own error from the tracked images (its last status). "

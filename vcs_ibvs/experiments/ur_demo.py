@@ -31,12 +31,14 @@ from std_srvs.srv import SetBool, Trigger
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.experiments import run_report
+from vcs_ibvs.experiments.cpu_load import start_load, stop_load
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.common import make_executor
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, spawn
+from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, control, \
+    spawn
 
 NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
           '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',
@@ -158,6 +160,10 @@ def build_parser():
                         default='events', help="the nodes' rclpy executor (events: the nodes' "
                         'default; alternate: events in odd runs, single in even ones, to '
                         'compare them in one command)')
+    parser.add_argument('--load', type=number(low=0.0), default=0.0,
+                        metavar='FRACTION', help='a calibrated CPU load beside the cell for '
+                        'the whole run: busy FRACTION of every 10 ms (of one core; above 1, '
+                        'ceil(FRACTION) processes, up to 2); 0: none')
     parser.add_argument('--runs', type=number(low=1, integer=True), default=1,
                         help='repeat the run this many times (outputs in <out>/run_N) and '
                         'print a table of the figures of all')
@@ -168,6 +174,8 @@ def main(argv=None):
     """Run the demo ``--runs`` times; return the figures of each run."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.load > 2:
+        parser.error(f'argument --load: must be a number <= 2 (two cores), got {args.load:g}')
     # the stand-in's own parser refuses a host or version it would refuse after start-up
     standin = standin_parser()
     standin.prog = parser.prog
@@ -203,17 +211,30 @@ RUN_COLUMNS = (('executor', 'executor', ''), ('converged_s', 'converged (s)', '.
                ('joint_loop_rate_hz', 'joint loop (Hz)', '.1f'),
                ('joint_loop_period_ms_median', 'period median (ms)', '.2f'),
                ('joint_loop_period_ms_p99', 'period p99 (ms)', '.2f'),
+               ('joint_loop_period_ms_max', 'period max (ms)', '.1f'),
+               ('step_reference_age_ms_max', 'reference age max (ms)', '.0f'),
+               ('step_torque_step_max_max', 'torque step max (N m)', '.1f'),
+               ('step_state_age_ms_p99', 'joint state age p99 (ms)', '.1f'),
+               ('step_state_age_ms_max', 'joint state age max (ms)', '.1f'),
+               ('step_compute_ms_p99', 'step wall p99 (ms)', '.2f'),
+               ('step_compute_cpu_ms_p99', 'step CPU p99 (ms)', '.2f'),
+               ('standin_torque_hold_ms_max', 'stand-in torque hold max (ms)', '.0f'),
+               ('standin_late_ticks', 'stand-in late ticks', ''),
                ('visual_latency_ms_median', 'image to command median (ms)', '.0f'),
                ('visual_latency_ms_p99', 'image to command p99 (ms)', '.0f'),
                ('visual_age_ms_p99', 'image age p99 (ms)', '.0f'),
                ('detection_rate', 'frames measured', '.3f'),
                ('cpu_percent', 'CPU (% of a core)', '.0f'),
+               ('load_cpu_percent', 'load (% of a core)', '.0f'),
+               ('joint_loop_fallback', 'fallback', ''),
+               ('driver_fault', 'driver fault', ''),
                ('load_average', 'load before', '.2f'))
 
 
 def runs_table(results, args):
     """Return a Markdown table of the runs' figures."""
-    lines = [f'\n{len(results)} runs: --mode {args.mode} --version {args.version}',
+    lines = [f'\n{len(results)} runs: --mode {args.mode} --version {args.version} --load '
+             f'{args.load:g}',
              '| run | ' + ' | '.join(h for _, h, _ in RUN_COLUMNS) + ' |',
              '|---' * (len(RUN_COLUMNS) + 1) + '|']
     for i, r in enumerate(results):
@@ -228,11 +249,13 @@ def run(args, out, executor='events'):
     Run the demo once into ``out`` (bag and processes; the report is the caller's).
 
     Returns the figures the bag cannot hold: ``executor``, ``cpu_percent`` (of one core: every
-    process of the cell, this one included, over the servoing) and ``load_average`` (the
-    machine's, 1 minute, just before servoing: what else was running).
+    process of the cell, this one included, over the servoing), ``load_cpu_percent`` (that of
+    ``--load``'s processes, nan without) and ``load_average`` (the machine's, 1 minute, just
+    before servoing: what else was running).
     """
     bag = run_report.prepare(out)
     overrides = {'ur_driver': [f'robot_ip:={args.host}', f'joint_loop_mode:={args.mode}',
+                               f'step_log:={os.path.abspath(os.path.join(out, "joint_steps.csv"))}',
                                *args.driver],
                  'stereo_tracker': [f'image_transport:={args.transport}'],
                  'visual_servo_controller': ['start_enabled:=false', *args.controller],
@@ -249,6 +272,7 @@ def run(args, out, executor='events'):
     spinner.add_node(recorder)
     spinner.add_node(progress)
     procs, standin = {}, None
+    load = start_load(args.load)  # before the nodes: the whole run is under it
     try:
         # the heavy start-up of the Python nodes first, so that the driver's watchdog (which
         # a starved driver lets expire, as it should) does not fire while they import
@@ -279,17 +303,23 @@ def run(args, out, executor='events'):
         # recording and progress are not in the loop: leave the CPU to the nodes first (the
         # nodes, started before, keep their priority)
         os.nice(RECORDER_NICENESS)
-        load = os.getloadavg()[0]
+        load_average = os.getloadavg()[0]
         pids = [os.getpid(), standin.pid, *(p.pid for p in procs.values())]
-        cpu0 = cpu_seconds(pids)
+        cpu0, load0 = cpu_seconds(pids), cpu_seconds([p.pid for p in load])
         start = time.monotonic()
         next_print = start + 1.0
         while time.monotonic() - start < args.seconds:
             wait_for(spinner, lambda: time.monotonic() >= next_print, 5.0, 'clock', procs)
             print(progress.line(time.monotonic() - start), flush=True)
             next_print += 1.0
-        cpu = (cpu_seconds(pids) - cpu0) / (time.monotonic() - start) * 100.0
+        elapsed = time.monotonic() - start
+        load_cpu = (cpu_seconds([p.pid for p in load]) - load0) / elapsed * 100.0 if load \
+            else math.nan
+        # the load's processes are this one's children: not the cell's
+        cpu = (cpu_seconds(pids) - cpu0) / elapsed * 100.0 - (load_cpu if load else 0.0)
+        standin_state = control(args.host, 'state')
     finally:
+        stop_load(load)
         if 'visual_servo_controller' in procs:  # its zero reference reaches the robot first
             stop(procs.pop('visual_servo_controller'))
         end = time.monotonic() + 0.3
@@ -304,7 +334,13 @@ def run(args, out, executor='events'):
         for node in (recorder, progress):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
-    return {'executor': executor, 'cpu_percent': cpu, 'load_average': load}
+    hold = standin_state['torque_hold']
+    return {'executor': executor, 'cpu_percent': cpu, 'load_cpu_percent': load_cpu,
+            'load_average': load_average,
+            'standin_torque_hold_ms_max': hold['max_ticks'] * hold['tick_ms'],
+            'standin_torque_holds_over_4ms': hold['over_2_ticks'],
+            'standin_torque_commands': hold['commands'],
+            'standin_late_ticks': standin_state['late_ticks']}
 
 
 if __name__ == '__main__':

@@ -80,6 +80,8 @@ BRIDGE_PARAMETERS = (
      'hold (state reconnected) until ~/recover', {}),
     ('rt_priority', 0, 'SCHED_FIFO priority of the RTDE client process, whose loop closes the '
      'joint loop (0: normal; needs root or CAP_SYS_NICE)', {'low': 0, 'high': 99}),
+    ('step_log', '', 'a CSV file of every joint-loop step (period, reference age, torque, '
+     'joint speed, compute time); empty: none', {}),
 )
 # what a running driver does, by the bridge's motion
 DOING = {'idle': 'idle', 'stopping': 'stopping the arm', 'velocity': 'sending velocity commands',

@@ -11,7 +11,7 @@ from vcs_ibvs.ur_driver.commands import CommandIntake, Limits, refusal_age, REFU
 from vcs_ibvs.ur_driver.connection import RtdeConnection, RtdeFactory
 from vcs_ibvs.ur_driver.controller import format_version, generation
 from vcs_ibvs.ur_driver.health import FAULTS, HealthWatch
-from vcs_ibvs.ur_driver.loop import RtdeLoop
+from vcs_ibvs.ur_driver.loop import RtdeLoop, StepRecord
 
 
 class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
@@ -69,6 +69,7 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
         self._pending_reference = None
         self.last_joint = None
         self._joint_timing = LoopTiming()
+        self._steps = StepRecord(config.step_log if self.joint_loop is not None else '')
 
     def start(self):
         """Start the I/O thread."""
@@ -141,6 +142,8 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
                 'joint_loop_rate': round(timing['rate_hz'], 1),
                 'joint_loop_period_ms_median': round(timing['period_ms_median'], 3),
                 'joint_loop_period_ms_p99': round(timing['period_ms_p99'], 3),
+                'joint_loop_period_ms_max': round(timing['period_ms_max'], 3),
+                **self._steps.figures(),
                 'S_q': round(float(np.abs(cmd.S_q).max()), 4) if cmd else 0.0,
                 'reference_age_ms': round(cmd.reference_age * 1e3, 1) if cmd else float('nan')}
 

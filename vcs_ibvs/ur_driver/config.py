@@ -25,6 +25,7 @@ class BridgeConfig:
     joint_limit_margin: float = 0.05
     resume_after_reconnect: bool = False
     rt_priority: int = 0           # SCHED_FIFO priority of the RTDE client process (0: normal)
+    step_log: str = ''             # a CSV file of every joint-loop step (loop.StepRecord)
     joint_loop: object = None      # JointLoopSettings (or its dict): track joint references
     theta0: object = None          # the joint loop's initial dynamic parameters
 

@@ -7,6 +7,7 @@ ramp to rest (``speedJ(0)``, then ``speedStop`` at rest) or a watchdog kick. In 
 fault only the ramp and the kick, and only while the script runs (``HOLDS``).
 """
 
+from collections import deque
 import queue
 import time
 
@@ -20,6 +21,67 @@ from vcs_ibvs.ur_driver.health import AT_REST, HOLDS
 # ramped from 0 after a pause (as UR's ROS 2 driver does). Whether the controller also
 # slows streamed speedJ by the slider, UR's documents do not agree; scaling here can at worst
 # slow the arm twice, never speed it up.
+
+
+class StepRecord:
+    """
+    What each joint-loop step met, for the status and ``step_log``: the evidence of a cause.
+
+    Per step: the period since the last step, the age of the joint state it acts on (since
+    the bridge read it) and its controller time stamp, the reference's age, the largest |tau|
+    and |tau - tau_prev| (torque mode), the fastest joint, and the wall and thread CPU time
+    of the step (wall much above CPU: the thread waited, for the CPU or for the GIL).
+    ``step_log``: a CSV file of every step (empty: none).
+    """
+
+    COLUMNS = ('t', 'period_ms', 'state_age_ms', 'sample_t', 'reference_age_ms', 'torque_max',
+               'torque_step_max', 'joint_speed_max', 'compute_ms', 'compute_cpu_ms', 'mode',
+               'state')
+
+    def __init__(self, path=''):
+        self.rows = deque(maxlen=5000)
+        self.file = open(path, 'w', encoding='ascii') if path else None  # noqa: SIM115
+        if self.file:
+            self.file.write(','.join(self.COLUMNS) + '\n')
+        self._last_t = self._last_torque = None
+
+    def add(self, t, cmd, sample, compute, compute_cpu):
+        """Record the step at ``t`` that sent ``cmd`` (a JointCommand) on ``sample``."""
+        period = t - self._last_t if self._last_t is not None else float('nan')
+        self._last_t = t
+        torque = cmd.values if cmd.mode == 'torque' else None
+        step = float(np.abs(torque - self._last_torque).max()) if torque is not None and \
+            self._last_torque is not None else float('nan')
+        self._last_torque = torque
+        row = (t, period * 1e3, (t - sample.received) * 1e3, sample.timestamp,
+               cmd.reference_age * 1e3,
+               float(np.abs(torque).max()) if torque is not None else float('nan'), step,
+               float(np.abs(sample.qd).max()), compute * 1e3, compute_cpu * 1e3)
+        self.rows.append(row)
+        if self.file:
+            self.file.write(','.join(f'{v:.6g}' for v in row) + f',{cmd.mode},{cmd.state}\n')
+
+    def figures(self):
+        """Return the status figures of the steps kept (NaN with none)."""
+        names = ('state_age_ms', 'reference_age_ms', 'torque_step_max', 'compute_ms',
+                 'compute_cpu_ms')
+        if not self.rows:
+            return {f'step_{n}_{end}': float('nan') for n in names for end in ('p99', 'max')}
+        rows = np.asarray(self.rows)
+        out = {}
+        for n in names:
+            column = rows[:, self.COLUMNS.index(n)]
+            column = column[np.isfinite(column)]
+            for end, value in (('p99', lambda c: np.percentile(c, 99)), ('max', np.max)):
+                out[f'step_{n}_{end}'] = round(float(value(column)), 3) if column.size \
+                    else float('nan')
+        return out
+
+    def close(self):
+        """Close the step log."""
+        if self.file:
+            self.file.close()
+            self.file = None
 
 
 class RtdeLoop:
@@ -55,6 +117,7 @@ class RtdeLoop:
                     self._wait_for_sample(start + 1.5 * period)
         finally:
             self._shutdown()
+            self._steps.close()
 
     def _wait_for_sample(self, until):
         """Sleep until the next RTDE sample arrives (the loop runs in step with the stream)."""
@@ -166,10 +229,16 @@ class RtdeLoop:
 
     def _joint_step(self, cx, now, period):
         """Run the joint loop on the newest sample; return True if it sent a command."""
-        loop = self.joint_loop
-        cmd = loop.step(now, self.sample.q, self.sample.qd, self.sample.effort)
+        loop, sample, cpu = self.joint_loop, self.sample, time.thread_time()
+        cmd = loop.step(now, sample.q, sample.qd, sample.effort)
         self._joint_timing.mark(now)
         self.last_joint = cmd
+        sent = self._joint_send(cx, loop, cmd, period)
+        self._steps.add(now, cmd, sample, time.monotonic() - now, time.thread_time() - cpu)
+        return sent
+
+    def _joint_send(self, cx, loop, cmd, period):
+        """Act on the joint loop's command: latch, stop, or send it."""
         if cmd.state == 'fault':
             self._runaway(loop.fault)
             return False

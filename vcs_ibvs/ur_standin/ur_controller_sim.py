@@ -318,6 +318,11 @@ class Controller:
         self._prev = (self.sim.dq.copy(), self.driver.ref.copy())
         self._exec_time = 0.0
         self.motion = Motion()
+        # how long one torque command stays applied, in controller time (ticks), and the
+        # ticks run late (the tick loop catching up on a busy machine)
+        self.torque_hold = {'ticks': 0, 'max_ticks': 0, 'over_2_ticks': 0, 'commands': 0}
+        self._torque_inputs = -1
+        self.late_ticks = 0
 
     @property
     def now(self):
@@ -335,6 +340,7 @@ class Controller:
             self.motion = self._motion()
             dt = 1.0 / TICK_HZ
             self.driver.apply(self.motion, dt)
+            self._count_torque_hold()
             self.sim.step()
             self.sim.step()
             self.ticks += 1
@@ -345,6 +351,20 @@ class Controller:
         for connection in connections:
             connection.offer(snapshot)
         self._exec_time = time.perf_counter() - start
+
+    def _count_torque_hold(self):
+        """Count the ticks the current torque command has been applied (a new input: 1)."""
+        hold = self.torque_hold
+        if self.motion.kind != 'torque':
+            self._torque_inputs = -1
+            return
+        if self.inputs_received != self._torque_inputs:
+            if hold['ticks'] > 2:
+                hold['over_2_ticks'] += 1
+            self._torque_inputs, hold['ticks'] = self.inputs_received, 0
+            hold['commands'] += 1
+        hold['ticks'] += 1
+        hold['max_ticks'] = max(hold['max_ticks'], hold['ticks'])
 
     def _check_limits(self, twist):
         """Protective-stop on a joint or tool speed beyond its limit (once: braking is below)."""
@@ -531,6 +551,8 @@ class Controller:
                 'speed_scaling': self.driver.scaling, 'target_speed_fraction': self.driver.slider,
                 'last_safety_violation': self.last_safety_violation,
                 'safety_violations': self.safety_violations,
+                'torque_hold': dict(self.torque_hold, tick_ms=1e3 / TICK_HZ),
+                'late_ticks': self.late_ticks,
                 'safety_limits': dict(asdict(self.limits),
                                       trajectory_limiter=self.trajectory_limiter),
             }
@@ -788,7 +810,10 @@ def tick_loop(controller, stop):
         delay = deadline - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        elif delay < -0.05:
+            continue
+        if delay < -period:
+            controller.late_ticks += 1  # the next tick runs at once, late: catching up
+        if delay < -0.05:
             deadline = time.monotonic()  # far behind (machine busy): drop ticks, keep pace
 
 
