@@ -5,9 +5,9 @@ A calibrated CPU load beside the cell: busy ``fraction`` of every 10 ms, for the
 10 ms window (by its thread's CPU time, within the window) and sleeps the rest, as another
 process on a control PC would: what it takes from the cell is a share of one core,
 arriving in bursts of up to ``fraction`` x 10 ms. A fraction above 1 runs ceil(fraction)
-such processes, each ``fraction / n``. ``start_load`` runs it from a demo as children that die with it (SIGKILL,
-PR_SET_PDEATHSIG), ``stop_load`` ends them (the demo measures the share of a core they
-really had: lower than asked where the machine had no idle core to give).
+such processes, each ``fraction / n``. ``start_load`` runs it from a demo as children that
+die with it (SIGKILL, PR_SET_PDEATHSIG), ``stop_load`` ends them (the demo measures the
+share of a core they really had: lower than asked where the machine had no idle core).
 """
 
 import argparse
