@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from vcs_ibvs.arm.ur5 import UR5Model
-from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings, LoopTiming
+from vcs_ibvs.core.joint_loop import fallback_reason, JointLoop, JointLoopSettings, LoopTiming
 from vcs_ibvs.experiments.hold_figures import hold_on_arm, START
 from vcs_ibvs.experiments.supervisor_figures import theta_drift
 
@@ -256,3 +256,89 @@ def test_the_hold_takes_the_load_over_from_the_arms_own_hold(ur5):
     silent.set_reference(0.0, ZERO, ZERO, adapt=False)
     silent.step(0.0, START, ZERO, effort=ZERO)
     assert not np.any(silent.load)
+
+
+# -- under CPU load (issue 27): the rate limit, the damping, the predictive guard, the fallback
+
+
+def test_one_late_period_cannot_kick_the_torque(ur5):
+    def torque_step(**settings):
+        j = loop(ur5, mode='torque', **settings)
+        j.set_reference(0.0, ZERO, ZERO)
+        t, dq = 0.0, ZERO
+        for _ in range(50):  # a steady loop at 500 Hz on a still arm
+            before = j.step(t, Q0, dq).values
+            t += 0.002
+        dq = np.array([0, 0, 0.5, 0, 0, 0])  # 30 ms late: the arm moved meanwhile
+        cmd = j.step(t + 0.03, Q0, dq)
+        return np.abs(cmd.values - before).max(), j, cmd
+    free, _, cmd = torque_step()
+    assert free > 10.0 and not cmd.limited  # K_d 30 x 0.5 rad/s at once
+    limited, j, cmd = torque_step(max_torque_rate=1000.0)
+    assert limited <= 1000.0 * j.period + 1e-9 and limited < 3.0
+    assert 'torque' in cmd.limited  # reported as a limited command (and Theta not adapted)
+
+
+def test_the_damping_is_bounded_by_the_measured_worst_period(ur5):
+    def damping(period, **settings):
+        j = loop(ur5, mode='torque', robot_gravity_compensation=False, **settings)
+        j.set_reference(0.0, ZERO, ZERO)
+        for k in range(20):
+            j.step(k * period, Q0, ZERO)
+        still = j.step(20 * period, Q0, ZERO).values
+        j.set_reference(20 * period, ZERO, ZERO)
+        return (still - j.step(21 * period, Q0, [0, 0, 0, 0, 0, 0.1]).values)[5] / 0.1
+    assert damping(0.002, damping_k_t=0.3) == pytest.approx(1.0)  # K_d as set at 500 Hz
+    M66 = np.diag(ur5.mass_matrix(Q0))[5]
+    assert damping(0.02, damping_k_t=0.3) == pytest.approx(0.3 * M66 / 0.02, rel=1e-6)
+    assert damping(0.02) == pytest.approx(1.0)  # off by default
+
+
+def test_overspeed_is_caught_on_the_speed_the_next_period_will_reach(ur5):
+    j = loop(ur5, mode='velocity', speed_envelope=1.5, max_velocity=1.5)
+    j.set_reference(0.0, [0, 0, 1.4, 0, 0, 0], ZERO)
+    t, speed = 0.0, 1.3
+    cmd = j.step(t, Q0, [0, 0, speed, 0, 0, 0])
+    while cmd.state != 'fault' and speed < 2.0:  # 20 ms periods, accelerating at 3.5 rad/s^2
+        t, speed = t + 0.02, speed + 0.07
+        cmd = j.step(t, Q0, [0, 0, speed, 0, 0, 0])
+    assert cmd.state == 'fault' and 'would reach' in cmd.reason
+    assert speed < 1.5  # latched before the envelope was passed
+    j = loop(ur5, speed_envelope=1.5)
+    j.step(0.0, Q0, ZERO)
+    j.step(0.02, Q0, ZERO)
+    assert j.overspeed([0, 0, 1.45, 0, 0, 0], [0, 0, 5.0, 0, 0, 0]) != ''
+    assert j.overspeed([0, 0, 1.45, 0, 0, 0], [0, 0, -5.0, 0, 0, 0]) == ''  # slowing down
+    assert j.overspeed([0, 0, 1.45, 0, 0, 0]) == ''  # without acceleration: as before
+
+
+def test_fallback_reason_names_the_bound_passed():
+    s = JointLoopSettings(fallback_period=0.025, fallback_reference_age=0.08)
+    assert fallback_reason(s, 0.004, 0.002, 0.03) == ''
+    assert 'period 30.0 ms beyond 25 ms' in fallback_reason(s, 0.03, 0.0)
+    assert 'joint state 40.0 ms old' in fallback_reason(s, 0.002, 0.04)
+    assert 'reference 90.0 ms old' in fallback_reason(s, 0.002, 0.0, 0.09)
+    assert fallback_reason(JointLoopSettings(), 1.0, 1.0, 1.0) == ''  # off by default
+
+
+def test_torque_mode_falls_back_to_velocity_mode_for_good(ur5):
+    j = loop(ur5, mode='torque', fallback_period=0.025, max_velocity=1.0)
+    dq_r = np.array([0, 0, 0.3, 0, 0, 0])
+    t = 0.0
+    for _ in range(10):
+        j.set_reference(t, dq_r, ZERO)
+        cmd = j.step(t, Q0, dq_r)
+        t += 0.002
+    assert cmd.mode == 'torque' and not j.fallback
+    j.set_reference(t, dq_r, ZERO)
+    cmd = j.step(t, Q0, dq_r, state_age=0.03)  # a joint state 30 ms old
+    assert j.fallback.startswith('joint state 30.0 ms old') and j.mode == 'velocity'
+    assert cmd.mode == 'velocity' and np.allclose(cmd.values, dq_r)  # speedJ of the reference
+    for _ in range(10):  # for good: fresh states do not bring torque mode back
+        t += 0.002
+        j.set_reference(t, dq_r, ZERO)
+        assert j.step(t, Q0, dq_r).mode == 'velocity'
+    j = loop(ur5, mode='velocity', fallback_period=0.025)
+    j.step(0.0, Q0, ZERO)
+    j.step(1.0, Q0, ZERO)
+    assert not j.fallback  # velocity mode has nothing to fall back from

@@ -62,6 +62,7 @@ from vcs_ibvs.core.validation import as_array
 
 MODES = ('torque', 'velocity')
 PERIOD_BLEND = 0.02  # weight of a new period in the loop's running mean period
+WORST_WINDOW = 1.0   # s: the worst delay is the largest of this long
 STATES = ('idle', 'tracking', 'position_hold', 'stopping', 'holding', 'fault')
 
 
@@ -110,6 +111,15 @@ class JointLoopSettings:
     # the next step (sim_arm); through RTDE a command acts a period later, and on the UR
     # stand-in 50 rad/s at 500 Hz (0.1) oscillated up while 35 held: ur_driver uses 0.06
     hold_w_t: float = 0.1
+    # degrading under CPU load, torque mode (module docstring, "Jitter"): the torque moves at
+    # most max_torque_rate times the measured mean period a step; K_d T / M_ii(q) is kept
+    # within damping_k_t (T the measured worst delay); beyond fallback_period (a step's
+    # period or the age of the joint state it acts on) or fallback_reference_age the loop
+    # falls back to velocity mode. inf: off
+    max_torque_rate: object = np.inf      # N m/s per joint
+    damping_k_t: float = np.inf
+    fallback_period: float = np.inf       # s
+    fallback_reference_age: float = np.inf    # s
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -124,6 +134,14 @@ class JointLoopSettings:
                      'hold_drift_joint', 'hold_drift_tool', 'hold_w_t'):
             if not np.isfinite(getattr(self, name)) or not getattr(self, name) > 0:
                 raise ValueError(f'{name} must be positive, got {getattr(self, name)!r}')
+        self.max_torque_rate = np.broadcast_to(np.asarray(self.max_torque_rate, float),
+                                               (6,)).copy()
+        for name, value in (('max_torque_rate', self.max_torque_rate),
+                            ('damping_k_t', self.damping_k_t),
+                            ('fallback_period', self.fallback_period),
+                            ('fallback_reference_age', self.fallback_reference_age)):
+            if np.any(np.isnan(value)) or not np.all(np.asarray(value) > 0):
+                raise ValueError(f'{name} must be positive (inf: off), got {value!r}')
         if not 0 <= self.extrapolation_s <= self.reference_timeout:
             raise ValueError('extrapolation_s must be in [0, reference_timeout]')
         if np.any(self.speed_envelope < self.max_velocity):
@@ -181,6 +199,42 @@ class _PositionHold:
     integral: np.ndarray       # N m: the integral term, K_h,i int (q_h - q) dt
 
 
+def fallback_reason(settings, period, state_age, reference_age=float('nan')):
+    """
+    Return why torque mode must give way to velocity mode at this step ('' if it need not).
+
+    ``period``: s since the last step; ``state_age``: s since the joint state the step acts on
+    was read; ``reference_age``: s since the reference in force arrived (NaN: none). Bounds:
+    ``fallback_period`` for the first two, ``fallback_reference_age`` for the last.
+    """
+    s = settings
+    if period > s.fallback_period:
+        return (f'joint loop period {period * 1e3:.1f} ms beyond {s.fallback_period * 1e3:g} ms')
+    if state_age > s.fallback_period:
+        return (f'joint state {state_age * 1e3:.1f} ms old, beyond {s.fallback_period * 1e3:g}'
+                ' ms')
+    if reference_age > s.fallback_reference_age:
+        return (f'joint reference {reference_age * 1e3:.1f} ms old, beyond '
+                f'{s.fallback_reference_age * 1e3:g} ms')
+    return ''
+
+
+class _WindowMax:
+    """The largest value of the last ``window`` s (a monotonic deque: O(1) a step)."""
+
+    def __init__(self, window):
+        self.window, self.items = window, deque()
+
+    def add(self, t, value):
+        items = self.items
+        while items and items[-1][1] <= value:
+            items.pop()
+        items.append((t, value))
+        while items[0][0] < t - self.window:
+            items.popleft()
+        return items[0][1]
+
+
 class JointLoop:
     """
     Eq. (17) on a joint reference, with the checks of the module docstring.
@@ -211,6 +265,17 @@ class JointLoop:
         self.period = None         # s: the running mean of the loop's periods
         self.load = np.zeros(6)    # N m: the hold's estimate of the unmodelled load
         self._handover = True      # the robot holds the arm: take the load from its effort
+        self.worst_period = None   # s: the longest of period and state age, last WORST_WINDOW
+        self._worst = _WindowMax(WORST_WINDOW)
+        self.ddq = np.zeros(6)     # rad/s^2: the joints' acceleration between fresh states
+        self._moved = None         # (t, dq) of the last joint state that differed
+        self._tau = None           # the last torque sent (the rate limit's start)
+        self.fallback = ''         # why torque mode fell back to velocity ('' if it did not)
+
+    @property
+    def mode(self):
+        """Return the mode in force: the settings' one, or velocity after a fallback."""
+        return 'velocity' if self.fallback else self.settings.mode
 
     def set_reference(self, received, dq_r, ddq_r, stamp=float('nan'), adapt=True):
         """
@@ -226,7 +291,7 @@ class JointLoop:
     def clear_reference(self):
         """Forget the reference (the driver stops the arm itself, the loop hands over)."""
         self.reference = None
-        self._handover = True
+        self._handover, self._tau = True, None
 
     def clear_fault(self):
         """Clear a latched fault; the loop then holds until a new reference arrives."""
@@ -234,13 +299,18 @@ class JointLoop:
         self.reference = None
         self._watch = _Watch()
         self._held, self.load, self._handover = None, np.zeros(6), True
+        self._tau = None
 
-    def step(self, t, q, dq, effort=None):
+    def step(self, t, q, dq, effort=None, state_age=0.0, state_time=None):
         """
         Return the :class:`JointCommand` at time ``t`` (s) for the joint state (q, dq).
 
         ``effort``: the joint torques the robot applies (N m, gravity included), if it tells;
         read on the first step after the robot held the arm itself (module docstring).
+        ``state_age``: s since the joint state was read (a stale one delays the damping);
+        ``state_time``: its own time stamp (s, the robot's clock; default ``t - state_age``),
+        on which the joints' acceleration is estimated (states read in bursts keep their
+        spacing there).
         """
         s = self.settings
         q, dq = np.asarray(q, float), np.asarray(dq, float)
@@ -256,6 +326,11 @@ class JointLoop:
         if dt > 0:
             self.period = dt if self.period is None else \
                 (1 - PERIOD_BLEND) * self.period + PERIOD_BLEND * dt
+            self.worst_period = self._worst.add(t, max(dt, state_age))
+            self._estimate_acceleration(t - state_age if state_time is None else state_time,
+                                        dq)
+            if s.mode == 'torque' and not self.fallback:
+                self._fall_back(fallback_reason(s, dt, state_age))
         if back > 0:
             # the reference's arrival time and the divergence window belong to the old time
             # line: a reference kept would never go stale
@@ -272,6 +347,8 @@ class JointLoop:
         if ref is None:
             return self._hold(t, q, dq, dt, 'idle', 'no joint reference yet')
         age = max(0.0, t - ref.received)
+        if s.mode == 'torque' and not self.fallback:
+            self._fall_back(fallback_reason(s, 0.0, 0.0, age))
         if age > s.reference_timeout:
             return self._hold(t, q, dq, dt, 'stopping', f'joint reference is stale ('
                               f'{age * 1e3:.0f} ms > {s.reference_timeout * 1e3:.0f} ms)',
@@ -293,6 +370,19 @@ class JointLoop:
 
     # -- below the step ------------------------------------------------------------------
 
+    def _fall_back(self, reason):
+        """Leave torque mode for velocity mode for good (until a new loop), if ``reason``."""
+        if reason:
+            self.fallback = f'{reason}: torque mode fell back to velocity mode (speedJ)'
+            self._tau = None
+
+    def _estimate_acceleration(self, t, dq):
+        """Estimate ddq between the last two joint states that differ (a stale one repeats)."""
+        if self._moved is not None and np.any(dq != self._moved[1]) and t > self._moved[0]:
+            self.ddq = (dq - self._moved[1]) / (t - self._moved[0])
+        if self._moved is None or np.any(dq != self._moved[1]):
+            self._moved = (t, dq.copy())
+
     def _take_over(self, q, effort):
         """Start the load estimate from the robot's own torque (torque mode, once)."""
         self._handover = False
@@ -305,19 +395,30 @@ class JointLoop:
         bound = self.settings.hold_max_torque
         self.load = np.clip(effort - self.model.gravity(q), -bound, bound)
 
-    def overspeed(self, dq):
-        """Return the fault text if a joint of ``dq`` is beyond ``speed_envelope``, else ''."""
-        envelope = self.settings.speed_envelope
-        over = np.flatnonzero(np.abs(np.asarray(dq, float)) > envelope)
+    def overspeed(self, dq, ddq=None):
+        """
+        Return the fault text if a joint is or will be beyond ``speed_envelope``, else ''.
+
+        With ``ddq`` (rad/s^2) the speed the joint reaches within the measured worst period,
+        dq + ddq T: a fault before the envelope is passed, not after.
+        """
+        envelope, dq = self.settings.speed_envelope, np.asarray(dq, float)
+        horizon = 0.0 if ddq is None or self.worst_period is None else self.worst_period
+        ahead = dq + (0.0 if ddq is None else np.asarray(ddq, float)) * horizon
+        over = np.flatnonzero(np.maximum(np.abs(dq), np.abs(ahead)) > envelope)
         if not over.size:
             return ''
         i = int(over[0])
-        return (f'overspeed: joint {i + 1} at {dq[i]:.3g} rad/s beyond the envelope '
+        if abs(dq[i]) > envelope[i]:
+            return (f'overspeed: joint {i + 1} at {dq[i]:.3g} rad/s beyond the envelope '
+                    f'{envelope[i]:.3g} rad/s')
+        return (f'overspeed: joint {i + 1} at {dq[i]:.3g} rad/s would reach {ahead[i]:.3g} '
+                f'rad/s within the worst period {horizon * 1e3:.1f} ms, beyond the envelope '
                 f'{envelope[i]:.3g} rad/s')
 
     def _watch_motion(self, t, dq, dt):
         s = self.settings
-        fast = self.overspeed(dq)
+        fast = self.overspeed(dq, self.ddq)
         if fast:
             self.fault = fast
             return
@@ -345,7 +446,7 @@ class JointLoop:
             return self._hold(t, q, dq, dt, 'fault', f'fault: {drift}', age=age, stamp=stamp)
         self._dq_r = zero
         limited = ()
-        if s.mode == 'velocity':
+        if self.mode == 'velocity':
             values = zero.copy()
         else:
             w = s.hold_bandwidth if self.period is None else \
@@ -362,7 +463,7 @@ class JointLoop:
                                              damping=np.maximum(s.K_d, 3 * w * held.inertia))
             if saturated:
                 limited += ('torque',)
-        return JointCommand(s.mode, values, 'position_hold', 'holding the joints where the '
+        return JointCommand(self.mode, values, 'position_hold', 'holding the joints where the '
                             "visual loop's hold began", zero, dq.copy(), limited, age, stamp)
 
     def _begin_hold(self, q):
@@ -402,21 +503,21 @@ class JointLoop:
         if self.fault is None:
             self.fault = f'{kind}: {reason}'
         zero = np.zeros(6)
-        values = zero if q is None or self.settings.mode == 'velocity' else \
+        values = zero if q is None or self.mode == 'velocity' else \
             self._torque(q, zero, zero, zero, 0.0, adapt=False)[0]
-        return JointCommand(self.settings.mode, values, 'fault', f'fault: {self.fault}', zero,
+        return JointCommand(self.mode, values, 'fault', f'fault: {self.fault}', zero,
                             zero)
 
     def _command(self, q, dq, dq_r, ddq_r, dt, state, reason, limited, adapt, age, stamp):
         self._dq_r = dq_r
         S_q = dq - dq_r
-        if self.settings.mode == 'velocity':
+        if self.mode == 'velocity':
             values = dq_r.copy()
         else:
             values, saturated = self._torque(q, dq, dq_r, ddq_r, dt, adapt)
             if saturated:
                 limited += ('torque',)
-        return JointCommand(self.settings.mode, values, state, reason, dq_r.copy(), S_q,
+        return JointCommand(self.mode, values, state, reason, dq_r.copy(), S_q,
                             limited, age, stamp)
 
     def _torque(self, q, dq, dq_r, ddq_r, dt, adapt, damping=None):
@@ -430,20 +531,31 @@ class JointLoop:
         S_q = dq - dq_r
         Y = self.model.regressor(q, dq, dq_r, ddq_r)
         K_d = s.K_d if damping is None else damping
+        if np.isfinite(s.damping_k_t) and self.worst_period:
+            # a damping that acts on a state T old: K_d T / M_ii within damping_k_t
+            K_d = np.minimum(K_d, s.damping_k_t * np.diag(self.model.mass_matrix(q)) /
+                             self.worst_period)
         tau = -K_d * S_q + Y @ self.theta + self.load                              # (17)
         tau = tau + s.friction_viscous * dq_r + \
             s.friction_coulomb * np.tanh(dq_r / s.friction_speed)
         if s.robot_gravity_compensation:
             tau = tau - self.model.gravity(q)
         saturated = bool(np.any(np.abs(tau) > s.max_torque))
+        values = np.clip(tau, -s.max_torque, s.max_torque)
+        if self._tau is not None and self.period and np.all(np.isfinite(values)):
+            # one late period cannot kick the arm: the step is bounded by the mean period's
+            step = s.max_torque_rate * self.period
+            limited = np.clip(values, self._tau - step, self._tau + step)
+            saturated |= bool(np.any(limited != values))
+            values = limited
         if adapt and not saturated and dt > 0:
             # eq. 17 projected onto the box around theta0 (for a diagonal Gamma the projection
             # of the gradient law is the clip)
             self.theta = np.clip(self.theta - self.gamma * (Y.T @ S_q) * dt,          # (17)
                                  self.theta_low, self.theta_high)
-        values = np.clip(tau, -s.max_torque, s.max_torque)
         if not np.all(np.isfinite(values)):
             values = np.zeros(6)
+        self._tau = values
         return values, saturated
 
 

@@ -254,9 +254,9 @@ def run(args, out, executor='events'):
     before servoing: what else was running).
     """
     bag = run_report.prepare(out)
+    steps = os.path.abspath(os.path.join(out, 'joint_steps.csv'))
     overrides = {'ur_driver': [f'robot_ip:={args.host}', f'joint_loop_mode:={args.mode}',
-                               f'step_log:={os.path.abspath(os.path.join(out, "joint_steps.csv"))}',
-                               *args.driver],
+                               f'step_log:={steps}', *args.driver],
                  'stereo_tracker': [f'image_transport:={args.transport}'],
                  'visual_servo_controller': ['start_enabled:=false', *args.controller],
                  'stereo_camera_sim': [f'image_transport:={args.transport}', 'jpeg_quality:=90',

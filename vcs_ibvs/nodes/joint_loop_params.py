@@ -19,8 +19,22 @@ def declare_commander(node):
     return lambda on_violation: CommanderGuard(node, COMMAND_TOPICS, commander, on_violation)
 
 
+# ur_driver's defaults for a loop that meets CPU load (JointLoopSettings; issue 27, docs/ur.md)
+DEGRADE = {'max_torque_rate': [2000.0, 2000.0, 2000.0, 500.0, 500.0, 500.0],
+           'damping_k_t': 0.3, 'fallback_period': 0.025, 'fallback_reference_age': 0.08}
+OFF = {'max_torque_rate': [0.0] * 6, 'damping_k_t': 0.0, 'fallback_period': 0.0,
+       'fallback_reference_age': 0.0}
+
+
+def _off(value):
+    """Return a bound's parameter value (0: off) as JointLoopSettings takes it (inf: off)."""
+    if isinstance(value, list):
+        return [_off(v) for v in value]
+    return value if value > 0 else float('inf')
+
+
 def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensation,
-                       friction=(0.0, 0.0), hold_w_t=0.1):
+                       friction=(0.0, 0.0), hold_w_t=0.1, degrade=None):
     """
     Declare the joint loop's parameters on ``node``; return (JointLoopSettings, theta0).
 
@@ -28,8 +42,10 @@ def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensatio
     the velocity and torque parameters; the stop ramp is the node's own ``stop_deceleration``;
     ``friction`` the default (viscous, Coulomb) friction fed forward, the same on every joint;
     ``hold_w_t`` the hold's bandwidth times the loop period at most, which the robot's
-    transport delay sets (JointLoopSettings).
+    transport delay sets (JointLoopSettings); ``degrade`` the defaults of the torque loop's
+    bounds under CPU load (``DEGRADE``; None: ``OFF``, where the loop's clock is simulated).
     """
+    degrade = degrade or OFF
     fastest = float(min(robot.velocity_limit))
     mode = declare(node, 'joint_loop_mode', 'velocity', f'how the joint reference on '
                    f'{REFERENCE_TOPIC} is applied: velocity (the reference itself) or torque '
@@ -88,7 +104,23 @@ def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensatio
         hold_drift_tool=declare(node, 'hold_drift_tool', 0.005, 'a held tool0 further than '
                                 'this (m) from where the hold began latches hold_drift', True,
                                 above=0.0, high=0.1),
-        hold_w_t=hold_w_t)
+        hold_w_t=hold_w_t,
+        max_torque_rate=_off(declare(
+            node, 'max_torque_rate', degrade['max_torque_rate'], 'torque mode: the command '
+            'changes by at most this times the mean period a step (N m/s per joint; 0: no '
+            'limit)', True, low=0.0, length=6)),
+        damping_k_t=_off(declare(
+            node, 'damping_k_t', degrade['damping_k_t'], 'torque mode: K_d T / M_ii(q) at most '
+            'this, T the worst period or joint-state age of the last second (0: K_d as set)',
+            True, low=0.0)),
+        fallback_period=_off(declare(
+            node, 'fallback_period', degrade['fallback_period'], 'torque mode: a joint loop '
+            'period or joint-state age beyond this (s) falls back to velocity mode for good, '
+            'with a warning (0: never)', True, low=0.0, high=1.0)),
+        fallback_reference_age=_off(declare(
+            node, 'fallback_reference_age', degrade['fallback_reference_age'], 'torque mode: a '
+            'joint reference older than this (s) falls back to velocity mode (0: never)', True,
+            low=0.0, high=1.0)))
     scale = declare(node, 'model_parameter_scale', 1.0, "eq. 17's initial dynamic parameters: "
                     'the URDF ones times this', True, low=0.0, high=10.0)
     return settings, robot.parameters * scale

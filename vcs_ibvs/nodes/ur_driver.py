@@ -35,7 +35,7 @@ from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, \
+from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, DEGRADE, \
     EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
 from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess, CommandRefused, Limits, resolve_host
 
@@ -102,7 +102,7 @@ class URDriverNode(Node):
         # uncompensated under directTorque; identify a real robot's
         config.joint_loop, config.theta0 = declare_joint_loop(
             self, model, config.stop_deceleration, robot_gravity_compensation=True,
-            friction=(0.5, 0.8), hold_w_t=0.06)
+            friction=(0.5, 0.8), hold_w_t=0.06, degrade=DEGRADE)
         commander_guard = declare_commander(self)
         prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
         self.publish_rate = declare(self, 'publish_rate', 0.0, '/joint_states rate (Hz); 0: '

@@ -53,7 +53,7 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
         self.refused = dict.fromkeys(REFUSAL_REASONS, 0)
         self.counts = {'commands_sent': 0, 'timeouts': 0, 'speed_stops': 0, 'connects': 0,
                        'connect_attempts': 0, 'disconnects': 0, 'recoveries': 0,
-                       'overruns': 0, 'cycles': 0, 'reference_timeouts': 0}
+                       'overruns': 0, 'cycles': 0, 'reference_timeouts': 0, 'fallbacks': 0}
         self._delay = config.reconnect_min_delay
         self._next_attempt = 0.0
         self._cycle_times = deque(maxlen=500)
@@ -136,7 +136,8 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
         if self.joint_loop is None:
             return {}
         timing, cmd = self._joint_timing.figures(), self.last_joint
-        return {'joint_loop_mode': self.joint_loop.settings.mode,
+        return {'joint_loop_mode': self.joint_loop.mode,
+                'joint_loop_fallback': self.joint_loop.fallback,
                 'tracking': self._tracking,
                 'joint_state': cmd.state if cmd and self._tracking else '',
                 'joint_loop_rate': round(timing['rate_hz'], 1),

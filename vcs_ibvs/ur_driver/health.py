@@ -95,10 +95,11 @@ class HealthWatch:
         return self.fault is None
 
     def _watch_speed(self):
-        """Latch 'runaway' when a joint leaves the joint loop's speed envelope (any command)."""
+        """Latch 'runaway' when a joint leaves, or will leave, the joint loop's speed envelope."""
         if self.joint_loop is None or self.fault is not None:
             return
-        fast = self.joint_loop.overspeed(self.sample.qd)
+        loop = self.joint_loop  # predictive while it tracks (its acceleration is fresh)
+        fast = loop.overspeed(self.sample.qd, loop.ddq if self._tracking else None)
         if fast:
             self._runaway(fast)
 

@@ -230,11 +230,19 @@ class RtdeLoop:
     def _joint_step(self, cx, now, period):
         """Run the joint loop on the newest sample; return True if it sent a command."""
         loop, sample, cpu = self.joint_loop, self.sample, time.thread_time()
-        cmd = loop.step(now, sample.q, sample.qd, sample.effort)
+        fallback = loop.fallback
+        cmd = loop.step(now, sample.q, sample.qd, sample.effort, now - sample.received,
+                        sample.timestamp)
+        if loop.fallback and not fallback:
+            with self._lock:
+                self.counts['fallbacks'] += 1
+            self.log('warn', f'{loop.fallback}: the CPU cannot keep the torque loop in time')
+            self._emit(self.on_event, self.status())
         self._joint_timing.mark(now)
         self.last_joint = cmd
         sent = self._joint_send(cx, loop, cmd, period)
-        self._steps.add(now, cmd, sample, time.monotonic() - now, time.thread_time() - cpu)
+        with self._lock:  # status() reads the records from another thread
+            self._steps.add(now, cmd, sample, time.monotonic() - now, time.thread_time() - cpu)
         return sent
 
     def _joint_send(self, cx, loop, cmd, period):
@@ -249,5 +257,5 @@ class RtdeLoop:
                 self.counts['reference_timeouts'] += 1
             self.log('warn', f'{cmd.reason}: arm stopped')
             return False
-        self._send(cx, loop.settings.mode, cmd.values, period)
+        self._send(cx, cmd.mode, cmd.values, period)
         return True
