@@ -28,6 +28,7 @@ class FakeRobot:
         self.unlock_error = None
         self.register = (0, None)  # the command register: (id, speedJ qd), kept across scripts
         self.speed_scaling = 1.0
+        self.frozen = None  # a time stamp: the stream stalls there (no new sample)
         self.lock = threading.Lock()
 
     def log(self, name, *args):
@@ -58,6 +59,8 @@ class FakeRx:
         self.connected = 0
 
     def getTimestamp(self):
+        if self.robot.frozen is not None:
+            return self.robot.frozen
         return round(time.monotonic() / 0.002) * 0.002  # a 500 Hz stream
 
     def getActualQ(self):
@@ -437,6 +440,33 @@ def test_overspeed_stops_the_arm_and_latches_runaway_until_recover(bridge):
     assert b.recover()[0] and b.state == 'running'
     b.submit_reference([0.1] * 6, [0.0] * 6)
     assert wait_for(lambda: robot.qd == [0.1] * 6)
+
+
+def test_a_stalled_stream_makes_torque_mode_fall_back_to_speedj(bridge):
+    b, robot = joint_loop_bridge(bridge, 'torque', version=(5, 26, 0, 0),
+                                 fallback_period=0.025, divergence_bound=5.0)
+    assert wait_for(lambda: b.state == 'running')
+    dq_r = [0.0, 0.0, 0.0, 0.0, 0.0, 0.2]
+
+    def stream_until(condition, seconds=2.0):
+        deadline = time.monotonic() + seconds
+        while not condition() and time.monotonic() < deadline:
+            b.submit_reference(dq_r, [0.0] * 6)
+            time.sleep(0.005)
+        return condition()
+    assert stream_until(lambda: 'directTorque' in robot.names())
+    assert b.status()['joint_loop_fallback'] == '' and b.status()['fallbacks'] == 0
+    robot.frozen = round(time.monotonic() / 0.002) * 0.002  # no new joint state from here
+    assert stream_until(lambda: b.status()['joint_loop_fallback'] != '')
+    robot.frozen = None
+    robot.calls.clear()
+    assert stream_until(lambda: 'speedJ' in robot.names())
+    st = b.status()
+    assert st['state'] == 'running' and st['joint_loop_mode'] == 'velocity'
+    assert 'joint state' in st['joint_loop_fallback'] and st['fallbacks'] == 1
+    assert 'directTorque' not in robot.names()  # for good: the stream is back, speedJ stays
+    speeds = [args[0] for name, args in robot.calls if name == 'speedJ']
+    assert speeds[-1] == pytest.approx(dq_r)  # velocity servoing on the reference
 
 
 def test_a_diverging_torque_loop_latches_runaway(bridge):

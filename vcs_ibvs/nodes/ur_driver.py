@@ -80,6 +80,10 @@ BRIDGE_PARAMETERS = (
      'hold (state reconnected) until ~/recover', {}),
     ('rt_priority', 0, 'SCHED_FIFO priority of the RTDE client process, whose loop closes the '
      'joint loop (0: normal; needs root or CAP_SYS_NICE)', {'low': 0, 'high': 99}),
+    ('lock_memory', False, 'mlockall in the RTDE client process (no page faults in the joint '
+     'loop; needs root or CAP_IPC_LOCK and RLIMIT_MEMLOCK)', {}),
+    ('cpu_core', -1, 'run the RTDE client process on this core only (-1: any); a real cell '
+     'keeps a core for it (isolcpus)', {'low': -1, 'high': 1023}),
     ('step_log', '', 'a CSV file of every joint-loop step (period, reference age, torque, '
      'joint speed, compute time); empty: none', {}),
 )

@@ -7,6 +7,7 @@ inherited socket (pickled tuples) until the parent says close or goes away.
 """
 
 import argparse
+import ctypes
 from multiprocessing.connection import Connection
 import os
 import signal
@@ -16,6 +17,37 @@ import threading
 from vcs_ibvs.ur_driver.bridge import URBridge
 from vcs_ibvs.ur_driver.commands import CommandRefused, Limits
 from vcs_ibvs.ur_driver.config import BridgeConfig
+
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+def real_time(config):
+    """
+    Give this process what ``config`` asks where the host permits it; return the warnings.
+
+    ``rt_priority``: SCHED_FIFO at that priority (the threads started later, the RTDE loop
+    and ur_rtde's, inherit it); ``lock_memory``: mlockall (no page fault in the loop);
+    ``cpu_core`` >= 0: run on that core only.
+    """
+    warnings = []
+    if config.cpu_core >= 0:
+        try:
+            os.sched_setaffinity(0, {config.cpu_core})
+        except (OSError, ValueError) as error:
+            warnings.append(f'cpu_core {config.cpu_core} not applied ({error})')
+    if config.lock_memory:
+        libc = ctypes.CDLL('libc.so.6', use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            warnings.append(f'lock_memory not applied ({os.strerror(ctypes.get_errno())}): '
+                            'the RTDE loop may page-fault')
+    if config.rt_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
+        except OSError as error:
+            warnings.append(f'rt_priority {config.rt_priority} not applied ({error}): the '
+                            'RTDE loop runs at normal priority')
+    return warnings
 
 
 def serve(conn):
@@ -31,12 +63,8 @@ def serve(conn):
 
     _, config, limits, reconnected = conn.recv()
     config = BridgeConfig(**config)
-    if config.rt_priority:
-        try:  # the threads started below (the RTDE loop, ur_rtde's) inherit it
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.rt_priority))
-        except OSError as error:
-            send(('log', 'warn', f'rt_priority {config.rt_priority} not applied ({error}): '
-                  'the RTDE loop runs at normal priority'))
+    for warning in real_time(config):
+        send(('log', 'warn', warning))
     bridge = URBridge(config, Limits(**limits),
                       on_state=lambda sample: send(('state', sample)),
                       on_event=lambda status: send(('event', status)),

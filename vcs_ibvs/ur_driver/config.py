@@ -25,6 +25,8 @@ class BridgeConfig:
     joint_limit_margin: float = 0.05
     resume_after_reconnect: bool = False
     rt_priority: int = 0           # SCHED_FIFO priority of the RTDE client process (0: normal)
+    lock_memory: bool = False      # mlockall in the RTDE client process
+    cpu_core: int = -1             # the one core of the RTDE client process (-1: any)
     step_log: str = ''             # a CSV file of every joint-loop step (loop.StepRecord)
     joint_loop: object = None      # JointLoopSettings (or its dict): track joint references
     theta0: object = None          # the joint loop's initial dynamic parameters
@@ -61,6 +63,7 @@ class BridgeConfig:
             ('joint_limit_margin', self.joint_limit_margin,
              0.0 <= self.joint_limit_margin <= 0.5, 'in [0, 0.5] rad'),
             ('rt_priority', self.rt_priority, 0 <= self.rt_priority <= 99, '0 to 99'),
+            ('cpu_core', self.cpu_core, -1 <= self.cpu_core <= 1023, '-1 (any) or a core'),
         ]
         for name, value, ok, allowed in checks:
             if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
