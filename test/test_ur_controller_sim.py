@@ -416,3 +416,15 @@ out(pose=r.getActualTCPPose())
     assert np.allclose(pose[:3], BASE_IN_BASE_LINK.T @ p, atol=1e-9)
     assert np.allclose(exp_so3(pose[3:]), BASE_IN_BASE_LINK.T @ R, atol=1e-9)
     assert not np.allclose(pose[:3], p, atol=1e-3)  # the frames really differ here
+
+
+def test_the_torque_hold_counts_the_ticks_one_torque_stays_applied():
+    controller = ucs.Controller((5, 26, 0, 0))
+    controller.motion = Motion('torque', torque=(0.0,) * 6)
+    for ticks in (1, 1, 5, 2):  # a new torque command, then held for this many ticks
+        controller.inputs_received += 1
+        for _ in range(ticks):
+            controller._count_torque_hold()
+    hold = controller.state()['torque_hold']
+    assert hold['commands'] == 4 and hold['max_ticks'] == 5 and hold['over_2_ticks'] == 1
+    assert controller.state()['late_ticks'] == 0

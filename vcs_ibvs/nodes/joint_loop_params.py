@@ -26,6 +26,19 @@ OFF = {'max_torque_rate': [0.0] * 6, 'damping_k_t': 0.0, 'fallback_period': 0.0,
        'fallback_reference_age': 0.0}
 
 
+DEGRADE_PARAMETERS = (
+    ('max_torque_rate', 'torque mode: the command changes by at most this times the mean '
+     'period a step (N m/s per joint; 0: no limit)', {'low': 0.0, 'length': 6}),
+    ('damping_k_t', 'torque mode: K_d T / M_ii(q) at most this, T the worst period or '
+     'joint-state age of the last second (0: K_d as set)', {'low': 0.0}),
+    ('fallback_period', 'torque mode: a joint loop period or joint-state age beyond this (s) '
+     'falls back to velocity mode for good, with a warning (0: never)',
+     {'low': 0.0, 'high': 1.0}),
+    ('fallback_reference_age', 'torque mode: a joint reference older than this (s) falls '
+     'back to velocity mode (0: never)', {'low': 0.0, 'high': 1.0}),
+)
+
+
 def _off(value):
     """Return a bound's parameter value (0: off) as JointLoopSettings takes it (inf: off)."""
     if isinstance(value, list):
@@ -105,22 +118,8 @@ def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensatio
                                 'this (m) from where the hold began latches hold_drift', True,
                                 above=0.0, high=0.1),
         hold_w_t=hold_w_t,
-        max_torque_rate=_off(declare(
-            node, 'max_torque_rate', degrade['max_torque_rate'], 'torque mode: the command '
-            'changes by at most this times the mean period a step (N m/s per joint; 0: no '
-            'limit)', True, low=0.0, length=6)),
-        damping_k_t=_off(declare(
-            node, 'damping_k_t', degrade['damping_k_t'], 'torque mode: K_d T / M_ii(q) at most '
-            'this, T the worst period or joint-state age of the last second (0: K_d as set)',
-            True, low=0.0)),
-        fallback_period=_off(declare(
-            node, 'fallback_period', degrade['fallback_period'], 'torque mode: a joint loop '
-            'period or joint-state age beyond this (s) falls back to velocity mode for good, '
-            'with a warning (0: never)', True, low=0.0, high=1.0)),
-        fallback_reference_age=_off(declare(
-            node, 'fallback_reference_age', degrade['fallback_reference_age'], 'torque mode: a '
-            'joint reference older than this (s) falls back to velocity mode (0: never)', True,
-            low=0.0, high=1.0)))
+        **{name: _off(declare(node, name, degrade[name], text, True, **bounds))
+           for name, text, bounds in DEGRADE_PARAMETERS})
     scale = declare(node, 'model_parameter_scale', 1.0, "eq. 17's initial dynamic parameters: "
                     'the URDF ones times this', True, low=0.0, high=10.0)
     return settings, robot.parameters * scale
