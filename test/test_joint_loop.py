@@ -295,7 +295,7 @@ def test_the_damping_is_bounded_by_the_measured_worst_period(ur5):
 
 
 def test_overspeed_is_caught_on_the_speed_the_next_period_will_reach(ur5):
-    j = loop(ur5, mode='velocity', speed_envelope=1.5, max_velocity=1.5)
+    j = loop(ur5, mode='torque', speed_envelope=1.5, max_velocity=1.5)
     j.set_reference(0.0, [0, 0, 1.4, 0, 0, 0], ZERO)
     t, speed = 0.0, 1.3
     cmd = j.step(t, Q0, [0, 0, speed, 0, 0, 0])
@@ -304,6 +304,10 @@ def test_overspeed_is_caught_on_the_speed_the_next_period_will_reach(ur5):
         cmd = j.step(t, Q0, [0, 0, speed, 0, 0, 0])
     assert cmd.state == 'fault' and 'would reach' in cmd.reason
     assert speed < 1.5  # latched before the envelope was passed
+    j = loop(ur5, mode='velocity', speed_envelope=1.5, max_velocity=1.5)
+    j.step(0.0, Q0, [0, 0, 1.3, 0, 0, 0])
+    cmd = j.step(0.02, Q0, [0, 0, 1.44, 0, 0, 0])  # the robot holds speedJ's speed itself
+    assert cmd.state != 'fault'
     j = loop(ur5, speed_envelope=1.5)
     j.step(0.0, Q0, ZERO)
     j.step(0.02, Q0, ZERO)

@@ -418,7 +418,9 @@ class JointLoop:
 
     def _watch_motion(self, t, dq, dt):
         s = self.settings
-        fast = self.overspeed(dq, self.ddq)
+        # predictive in torque mode, where a torque held too long keeps accelerating; in velocity
+        # mode the robot's own loop holds the commanded speed (within max_velocity)
+        fast = self.overspeed(dq, self.ddq if self.mode == 'torque' else None)
         if fast:
             self.fault = fast
             return

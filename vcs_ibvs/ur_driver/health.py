@@ -98,8 +98,9 @@ class HealthWatch:
         """Latch 'runaway' when a joint leaves, or will leave, the joint loop's speed envelope."""
         if self.joint_loop is None or self.fault is not None:
             return
-        loop = self.joint_loop  # predictive while it tracks (its acceleration is fresh)
-        fast = loop.overspeed(self.sample.qd, loop.ddq if self._tracking else None)
+        loop = self.joint_loop  # predictive while it tracks in torque mode (JointLoop)
+        torque = self._tracking and loop.mode == 'torque'
+        fast = loop.overspeed(self.sample.qd, loop.ddq if torque else None)
         if fast:
             self._runaway(fast)
 
