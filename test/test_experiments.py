@@ -125,3 +125,23 @@ def test_ctrl_c_keeps_the_trials_done(tmp_path):
     assert report['partial'] is True
     done = report['summary']['nominal']['paper']['classical_mean']['trials']
     assert 0 < done < 400 and '(partial)' in stdout and 'trials/s' in stderr
+
+
+def test_the_demo_load_uses_its_share_of_a_core_and_ends_with_stop_load():
+    from vcs_ibvs.experiments.cpu_load import busy, start_load, stop_load
+    from vcs_ibvs.experiments.ur_demo import cpu_seconds
+    cpu, t0 = time.thread_time(), time.monotonic()
+    busy(0.3, seconds=0.2)
+    used, elapsed = time.thread_time() - cpu, time.monotonic() - t0
+    assert used <= 0.3 * elapsed + 0.01  # never more than its share (less on a busy machine)
+    procs = start_load(1.5)  # above one core: two processes of 0.75
+    try:
+        assert len(procs) == 2
+        deadline = time.monotonic() + 10.0
+        while cpu_seconds([p.pid for p in procs]) < 0.05 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert cpu_seconds([p.pid for p in procs]) >= 0.05  # they spin
+    finally:
+        stop_load(procs)
+    assert all(p.poll() is not None for p in procs)
+    assert start_load(0) == []
