@@ -462,11 +462,14 @@ def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, dr
     The wrist's torque is clipped to 6 N m, so the oscillation grows by at most 0.7 rad/s a
     cycle; the divergence watch (here 0.3 rad/s RMS over 0.1 s) and the speed envelope
     (1.5 rad/s) must catch it before the robot's own limit (3.14 rad/s, a protective stop).
+    The bounds that would keep it stable (damping_k_t, max_torque_rate) or fall back to
+    speedJ (fallback_period) are off: the guard is what is tested.
     """
     s = standin('127.0.0.43', '--version', '5.26.0', '--q0', ','.join(map(str, Q0)))
     d = driver(s.host, joint_loop_mode='torque', K_d=[30.0, 60.0, 30.0, 8.0, 8.0, 40.0],
                max_joint_torque=[150.0, 150.0, 150.0, 28.0, 28.0, 6.0],
-               divergence_bound=0.3, divergence_time=0.1)
+               divergence_bound=0.3, divergence_time=0.1, damping_k_t=0.0,
+               max_torque_rate=[0.0] * 6, fallback_period=0.0, fallback_reference_age=0.0)
     assert d.wait_state('running')
     pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
     assert d.h.wait_for_subscribers(pub)
