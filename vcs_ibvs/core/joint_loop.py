@@ -50,6 +50,19 @@ held the arm itself before the loop took over (at the start, after the driver's 
 fault's clearing), the first torque step starts the estimate from the torque the robot applied
 then, ``effort`` - g(q) (a bumpless transfer: the robot's own hold knew the payload).
 
+Jitter (torque mode; every bound off by default, ur_driver sets them). Eq. (17)'s damping
+-K_d S_q acts on a joint state some time T old, and the robot applies each torque until the
+next: stable while K_d T / M_ii stays well below 1, so K_d is bounded by ``damping_k_t``
+M_ii(q) / T, T the worst of the periods and joint-state ages (``state_age`` of
+:meth:`JointLoop.step`) of the last second (``worst_period``). The torque moves by at most
+``max_torque_rate`` times the mean period a step (one late period cannot kick the arm). The
+speed watch is predictive (in torque mode): a joint whose dq + ddq T passes ``speed_envelope``
+latches the overspeed before it happens (ddq between the last two joint states that differ, on
+their own time stamps). A period or a joint-state age beyond ``fallback_period``, or a
+reference older than ``fallback_reference_age``, makes the loop fall back to velocity mode for
+good (``fallback`` says why; :attr:`JointLoop.mode` is then velocity): the robot's own velocity
+loop does not depend on the driver's timing. :func:`fallback_reason` is that decision.
+
 The robot model is duck-typed: ``regressor(q, dq, dq_r, ddq_r)``, ``gravity(q)``,
 ``mass_matrix(q)``, ``tool_position(q)``, ``parameters``.
 """
@@ -111,7 +124,7 @@ class JointLoopSettings:
     # the next step (sim_arm); through RTDE a command acts a period later, and on the UR
     # stand-in 50 rad/s at 500 Hz (0.1) oscillated up while 35 held: ur_driver uses 0.06
     hold_w_t: float = 0.1
-    # degrading under CPU load, torque mode (module docstring, "Jitter"): the torque moves at
+    # degrading under CPU load, torque mode (the module docstring's "Jitter"): the torque moves at
     # most max_torque_rate times the measured mean period a step; K_d T / M_ii(q) is kept
     # within damping_k_t (T the measured worst delay); beyond fallback_period (a step's
     # period or the age of the joint state it acts on) or fallback_reference_age the loop
