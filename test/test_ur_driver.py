@@ -494,6 +494,43 @@ def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, dr
     assert d.counts()['refused_runaway'] > 0
 
 
+def test_a_stalled_state_stream_makes_the_torque_loop_fall_back_to_speedj(standin, driver):
+    """
+    The stand-in stops streaming for 0.15 s (mute): the torque loop would damp on an old state.
+
+    The driver falls back to velocity mode (speedJ of the reference), says so in its status,
+    and goes on servoing there when the stream is back; the arm never runs away.
+    """
+    s = standin('127.0.0.44', '--version', '5.26.0', '--q0', ','.join(map(str, Q0)))
+    d = driver(s.host, joint_loop_mode='torque')
+    assert d.wait_state('running')
+    pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
+    assert d.h.wait_for_subscribers(pub)
+    fastest = 0.0
+
+    def stream_until(condition, seconds):
+        nonlocal fastest
+        deadline = time.monotonic() + seconds
+        while not condition() and time.monotonic() < deadline:
+            pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.2], [0.0] * 6))
+            d.h.spin_for(0.01)
+            fastest = max(fastest, float(np.abs(s.ctl('state')['dq']).max()))
+        return condition()
+    assert stream_until(lambda: s.ctl('state')['motion'] == 'torque', 5.0)
+    if not d.node.bridge.status()['joint_loop_fallback']:  # a busy machine may fall back first
+        assert s.ctl('mute') == 'ok'
+        muted = time.monotonic()
+        assert stream_until(lambda: time.monotonic() - muted > 0.15, 1.0)
+        assert s.ctl('unmute') == 'ok'
+    assert stream_until(lambda: d.status().get('joint_loop_fallback'), 3.0)
+    assert stream_until(lambda: s.ctl('state')['motion'] == 'speed', 3.0)
+    st = d.status()
+    assert st['state'] == 'running' and st['joint_loop_mode'] == 'velocity'
+    assert 'fell back to velocity mode' in st['joint_loop_fallback']
+    assert stream_until(lambda: s.ctl('state')['dq'][5] == pytest.approx(0.2, abs=0.02), 3.0)
+    assert fastest < 0.5 and s.ctl('state')['safety_status'] == 'NORMAL'
+
+
 def test_a_joint_beyond_the_robots_speed_limit_gets_its_protective_stop(standin, driver):
     """The stand-in's limit lowered to 30 deg/s, the driver's envelope left at 1.5 rad/s."""
     s = standin('127.0.0.44', '--joint-speed-limit', '30')
