@@ -474,11 +474,13 @@ def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, dr
     pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
     assert d.h.wait_for_subscribers(pub)
     end = time.monotonic() + 5.0
-    fastest = 0.0
+    fastest = peak = 0.0
     while d.node.bridge.state == 'running' and time.monotonic() < end:
         pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.2], [0.0] * 6))
         d.h.spin_for(0.01)
+        peak = max(peak, float(np.abs(s.ctl('state')['dq']).max()))
     assert d.wait_state('runaway', 1.0), d.status().get('last_error')
+    print(f'latched: {d.status()["last_error"]}; fastest joint {peak:.3f} rad/s')
     assert 'overspeed' in d.status()['last_error'] or 'diverged' in d.status()['last_error']
     assert d.h.spin_until(lambda: np.abs(s.ctl('state')['dq']).max() < 1e-3, 3.0)
     st = s.ctl('state')
