@@ -462,20 +462,25 @@ def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, dr
     The wrist's torque is clipped to 6 N m, so the oscillation grows by at most 0.7 rad/s a
     cycle; the divergence watch (here 0.3 rad/s RMS over 0.1 s) and the speed envelope
     (1.5 rad/s) must catch it before the robot's own limit (3.14 rad/s, a protective stop).
+    The bounds that would keep it stable (damping_k_t, max_torque_rate) or fall back to
+    speedJ (fallback_period) are off: the guard is what is tested.
     """
     s = standin('127.0.0.43', '--version', '5.26.0', '--q0', ','.join(map(str, Q0)))
     d = driver(s.host, joint_loop_mode='torque', K_d=[30.0, 60.0, 30.0, 8.0, 8.0, 40.0],
                max_joint_torque=[150.0, 150.0, 150.0, 28.0, 28.0, 6.0],
-               divergence_bound=0.3, divergence_time=0.1)
+               divergence_bound=0.3, divergence_time=0.1, damping_k_t=0.0,
+               max_torque_rate=[0.0] * 6, fallback_period=0.0, fallback_reference_age=0.0)
     assert d.wait_state('running')
     pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
     assert d.h.wait_for_subscribers(pub)
     end = time.monotonic() + 5.0
-    fastest = 0.0
+    fastest = peak = 0.0
     while d.node.bridge.state == 'running' and time.monotonic() < end:
         pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.2], [0.0] * 6))
         d.h.spin_for(0.01)
+        peak = max(peak, float(np.abs(s.ctl('state')['dq']).max()))
     assert d.wait_state('runaway', 1.0), d.status().get('last_error')
+    print(f'latched: {d.status()["last_error"]}; fastest joint {peak:.3f} rad/s')
     assert 'overspeed' in d.status()['last_error'] or 'diverged' in d.status()['last_error']
     assert d.h.spin_until(lambda: np.abs(s.ctl('state')['dq']).max() < 1e-3, 3.0)
     st = s.ctl('state')
@@ -489,6 +494,43 @@ def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, dr
         d.h.spin_for(0.01)
     assert d.counts()['commands_sent'] == sent and fastest < 1e-3
     assert d.counts()['refused_runaway'] > 0
+
+
+def test_a_stalled_state_stream_makes_the_torque_loop_fall_back_to_speedj(standin, driver):
+    """
+    The stand-in stops streaming for 0.15 s (mute): the torque loop would damp on an old state.
+
+    The driver falls back to velocity mode (speedJ of the reference), says so in its status,
+    and goes on servoing there when the stream is back; the arm never runs away.
+    """
+    s = standin('127.0.0.44', '--version', '5.26.0', '--q0', ','.join(map(str, Q0)))
+    d = driver(s.host, joint_loop_mode='torque')
+    assert d.wait_state('running')
+    pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
+    assert d.h.wait_for_subscribers(pub)
+    fastest = 0.0
+
+    def stream_until(condition, seconds):
+        nonlocal fastest
+        deadline = time.monotonic() + seconds
+        while not condition() and time.monotonic() < deadline:
+            pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.2], [0.0] * 6))
+            d.h.spin_for(0.01)
+            fastest = max(fastest, float(np.abs(s.ctl('state')['dq']).max()))
+        return condition()
+    assert stream_until(lambda: s.ctl('state')['motion'] == 'torque', 5.0)
+    if not d.node.bridge.status()['joint_loop_fallback']:  # a busy machine may fall back first
+        assert s.ctl('mute') == 'ok'
+        muted = time.monotonic()
+        assert stream_until(lambda: time.monotonic() - muted > 0.15, 1.0)
+        assert s.ctl('unmute') == 'ok'
+    assert stream_until(lambda: d.status().get('joint_loop_fallback'), 3.0)
+    assert stream_until(lambda: s.ctl('state')['motion'] == 'speed', 3.0)
+    st = d.status()
+    assert st['state'] == 'running' and st['joint_loop_mode'] == 'velocity'
+    assert 'fell back to velocity mode' in st['joint_loop_fallback']
+    assert stream_until(lambda: s.ctl('state')['dq'][5] == pytest.approx(0.2, abs=0.02), 3.0)
+    assert fastest < 0.5 and s.ctl('state')['safety_status'] == 'NORMAL'
 
 
 def test_a_joint_beyond_the_robots_speed_limit_gets_its_protective_stop(standin, driver):

@@ -35,7 +35,7 @@ from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, \
+from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, DEGRADE, \
     EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
 from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess, CommandRefused, Limits, resolve_host
 
@@ -80,6 +80,12 @@ BRIDGE_PARAMETERS = (
      'hold (state reconnected) until ~/recover', {}),
     ('rt_priority', 0, 'SCHED_FIFO priority of the RTDE client process, whose loop closes the '
      'joint loop (0: normal; needs root or CAP_SYS_NICE)', {'low': 0, 'high': 99}),
+    ('lock_memory', False, 'mlockall in the RTDE client process (no page faults in the joint '
+     'loop; needs root or CAP_IPC_LOCK and RLIMIT_MEMLOCK)', {}),
+    ('cpu_core', -1, 'run the RTDE client process on this core only (-1: any); a real cell '
+     'keeps a core for it (isolcpus)', {'low': -1, 'high': 1023}),
+    ('step_log', '', 'a CSV file of every joint-loop step (period, reference age, torque, '
+     'joint speed, compute time); empty: none', {}),
 )
 # what a running driver does, by the bridge's motion
 DOING = {'idle': 'idle', 'stopping': 'stopping the arm', 'velocity': 'sending velocity commands',
@@ -100,7 +106,7 @@ class URDriverNode(Node):
         # uncompensated under directTorque; identify a real robot's
         config.joint_loop, config.theta0 = declare_joint_loop(
             self, model, config.stop_deceleration, robot_gravity_compensation=True,
-            friction=(0.5, 0.8), hold_w_t=0.06)
+            friction=(0.5, 0.8), hold_w_t=0.06, degrade=DEGRADE)
         commander_guard = declare_commander(self)
         prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
         self.publish_rate = declare(self, 'publish_rate', 0.0, '/joint_states rate (Hz); 0: '
