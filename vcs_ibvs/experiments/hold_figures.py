@@ -272,7 +272,8 @@ def ur_driver_hold(tmp, payload, seconds=3.0):
             return {'drift_mm': c.tool_drift(c.states[0][0]) * 1e3, 'state': last['state'],
                     'fault': last['state_reason'], 'joint_state': last.get('joint_state'),
                     'joint_loop_rate': last.get('joint_loop_rate'),
-                    'to_bound_s': c.sag_to_bound(c.states[0][0])}
+                    'to_bound_s': c.sag_to_bound(c.states[0][0]),
+                    'fell_back': last.get('joint_loop_fallback', '')}
     finally:
         standin.terminate()
         standin.wait(5)
@@ -364,9 +365,12 @@ def main(argv=None):
             results = [run() for _ in range(args.runs)]
             faults = sorted({r['fault'].split(':')[0] or r['state'] for r in results})
             sag = [r['to_bound_s'] for r in results if np.isfinite(r['to_bound_s'])]
+            fell = sum(bool(r.get('fell_back')) for r in results)
             print(f"{name:>24}: {spread([r['drift_mm'] for r in results])}; "
                   f"ends {', '.join(faults)}" +
-                  (f'; first move to 5 mm in {spread(sag)} s' if sag else ''))
+                  (f'; first move to 5 mm in {spread(sag)} s' if sag else '') +
+                  (f'; fell back to velocity mode in {fell}/{len(results)}'
+                   if 'ur_driver' in name else ''))
         print(f'\na second node on /vcs/joint_reference (0.3 rad/s on wrist 3), {args.runs} '
               'runs each:')
         for arm in ('sim_arm', 'ur_driver'):
