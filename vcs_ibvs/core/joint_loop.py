@@ -491,15 +491,14 @@ class JointLoop:
         s = self.settings
         joint = np.abs(q - held.q)
         i = int(np.argmax(joint))
+        why = ': the hold cannot carry the load (hold_max_torque) or something pushes the arm'
         if joint[i] > s.hold_drift_joint:
             return (f'hold_drift: joint {i + 1} {joint[i]:.3g} rad from where the hold began '
-                    f'(bound {s.hold_drift_joint:g} rad): the hold cannot carry the load '
-                    '(hold_max_torque) or something pushes the arm')
+                    f'(bound {s.hold_drift_joint:g} rad){why}')
         tool = float(np.linalg.norm(np.asarray(self.model.tool_position(q)) - held.tool))
         if tool > s.hold_drift_tool:
             return (f'hold_drift: tool0 {tool * 1e3:.1f} mm from where the hold began (bound '
-                    f'{s.hold_drift_tool * 1e3:g} mm): the hold cannot carry the load '
-                    '(hold_max_torque) or something pushes the arm')
+                    f'{s.hold_drift_tool * 1e3:g} mm){why}')
         return ''
 
     def _hold(self, t, q, dq, dt, state, reason, age=float('nan'), stamp=float('nan')):

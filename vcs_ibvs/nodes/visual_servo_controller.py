@@ -179,9 +179,10 @@ class VisualServoControllerNode(Node):
     def _stamp_lead(self, msg):
         """Record how far ahead of the clock a pose is stamped; warn once of a steady skew."""
         self.stamp_lead_s.add(ros.to_ns(msg.header.stamp) * 1e-9 - self._now())
+        if self.skew_warned or len(self.stamp_lead_s) < SKEW_MIN_SAMPLES:
+            return  # no median on every pose once warned (or before it can say anything)
         lead = self.stamp_lead_s.median()
-        if not self.skew_warned and len(self.stamp_lead_s) >= SKEW_MIN_SAMPLES and \
-                lead > 0.5 * self.future_tolerance:
+        if lead > 0.5 * self.future_tolerance:
             self.skew_warned = True
             self.get_logger().warning(
                 f'visual poses are stamped {lead * 1e3:.0f} ms (median) ahead of this '
