@@ -413,3 +413,17 @@ def test_a_new_visual_pose_is_acted_on_at_once(controller, on_pose):
         assert len(set(stamps)) == len(stamps)  # each image once
     else:  # the timer's first tick only (at t = 0, before any pose): nothing servoed yet
         assert len(refs) <= 1
+
+
+@pytest.mark.ros
+def test_a_steady_clock_skew_is_reported_and_warned_of(controller):
+    """Poses stamped 15 ms ahead (within the 20 ms tolerance): used, measured, warned once."""
+    rig = controller()
+    rig.run(1.0)   # no skew first: poses arrive after their stamp
+    assert float(rig.last_status()['stamp_lead_ms_max']) <= 0.0 and not rig.node.skew_warned
+    rig.now_ns = lambda: rig.loop.t_ns + 15_000_000
+    rig.run(4.0)   # the 200 poses of the window all skewed
+    status = rig.last_status()
+    assert 11.0 < float(status['stamp_lead_ms_median']) <= 15.0
+    assert float(status['stamp_lead_ms_max']) <= 15.0
+    assert rig.node.skew_warned and status['state'] == 'servoing'
