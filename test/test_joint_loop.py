@@ -316,6 +316,57 @@ def test_overspeed_is_caught_on_the_speed_the_next_period_will_reach(ur5):
     assert j.overspeed([0, 0, 1.45, 0, 0, 0]) == ''  # without acceleration: as before
 
 
+def wrist_oscillation(ur5, hold_ticks=1, **settings):
+    """
+    K_d 40 on the light wrist at 500 Hz (K_d T / M_66 = 4.7): an oscillation that grows.
+
+    The arm is the model itself (M(q) ddq = tau: gravity compensated, no friction), each
+    torque held ``hold_ticks`` steps of 2 ms (a late driver). Return (the loop's last
+    command, the fastest wrist speed the arm reached).
+    """
+    j = loop(ur5, mode='torque', K_d=[30, 60, 30, 8, 8, 40],
+             max_torque=[150, 150, 150, 28, 28, 6], divergence_bound=5.0, **settings)
+    q, dq, fastest = Q0.copy(), ZERO.copy(), 0.0
+    for k in range(400):
+        t = 0.002 * k
+        j.set_reference(t, [0, 0, 0, 0, 0, 0.02], ZERO)
+        cmd = j.step(t, q, dq)
+        if cmd.state == 'fault':
+            break
+        for _ in range(hold_ticks if k % 50 == 49 else 1):  # now and then a late step
+            dq = dq + np.linalg.solve(ur5.mass_matrix(q), cmd.values) * 0.002
+            q = q + dq * 0.002
+            fastest = max(fastest, abs(dq[5]))
+    return cmd, fastest
+
+
+def test_a_torque_that_would_pass_the_envelope_latches_before_it_is_sent(ur5):
+    """The measured ddq of a torque flipping each period points the wrong way; the command's
+    own acceleration does not (without the guard the wrist reaches the robot's limit)."""
+    cmd, fastest = wrist_oscillation(ur5, hold_ticks=5)
+    assert fastest > 3.0 and 'commanded' not in cmd.reason  # no guard on the command: the
+    # measured speed latches once the wrist is past the robot's limit (3.14 rad/s)
+    cmd, fastest = wrist_oscillation(ur5, hold_ticks=5, speed_guard_holds=3.0)
+    assert cmd.state == 'fault' and 'under the torque commanded' in cmd.reason
+    assert np.all(cmd.values == 0) and fastest < 1.5   # latched before the envelope
+
+
+def test_a_torque_held_for_a_late_step_stays_within_the_envelope(ur5):
+    """Near the envelope the command is scaled back so that speed_guard_holds worst periods
+    of it do not pass the envelope; reported as limited by 'speed'."""
+    j = loop(ur5, mode='torque', speed_envelope=1.5, max_velocity=1.5, speed_guard_holds=3.0)
+    dq = np.array([0, 0, 0, 0, 0, 1.45])
+    for k in range(600):  # 1.2 s of steps at 2 ms: the worst period is known
+        j.set_reference(0.002 * k, dq, ZERO)
+        cmd = j.step(0.002 * k, Q0, dq)
+    assert cmd.state == 'tracking' and not cmd.limited
+    j.set_reference(1.2, [0, 0, 0, 0, 0, 1.5], [0, 0, 0, 0, 0, 20.0])  # pushes to 1.5
+    cmd = j.step(1.2, Q0, dq)
+    accel = np.linalg.solve(ur5.mass_matrix(Q0), cmd.values)
+    assert cmd.state == 'tracking' and 'speed' in cmd.limited
+    assert dq[5] + accel[5] * 3 * 0.002 == pytest.approx(1.5)  # three periods of it: 1.5
+
+
 def test_fallback_reason_names_the_bound_passed():
     s = JointLoopSettings(fallback_period=0.025, fallback_reference_age=0.08)
     assert fallback_reason(s, 0.004, 0.002, 0.03) == ''

@@ -58,10 +58,13 @@ M_ii(q) / T, T the worst of the periods and joint-state ages (``state_age`` of
 ``max_torque_rate`` times the mean period a step (one late period cannot kick the arm). The
 speed watch is predictive (in torque mode): a joint whose dq + ddq T passes ``speed_envelope``
 latches the overspeed before it happens (ddq between the last two joint states that differ, on
-their own time stamps). A period or a joint-state age beyond ``fallback_period``, or a
-reference older than ``fallback_reference_age``, makes the loop fall back to velocity mode for
-good (``fallback`` says why; :attr:`JointLoop.mode` is then velocity): the robot's own velocity
-loop does not depend on the driver's timing. :func:`fallback_reason` is that decision.
+their own time stamps), and with ``speed_guard_holds`` so does a command whose own model
+acceleration would take a joint there within T; a command that would within
+``speed_guard_holds`` T is scaled back (``_guard_speed``). A period or a joint-state age
+beyond ``fallback_period``, or a reference older than ``fallback_reference_age``, makes the
+loop fall back to velocity mode for good (``fallback`` says why; :attr:`JointLoop.mode` is
+then velocity): the robot's own velocity loop does not depend on the driver's timing.
+:func:`fallback_reason` is that decision.
 
 The robot model is duck-typed: ``regressor(q, dq, dq_r, ddq_r)``, ``gravity(q)``,
 ``mass_matrix(q)``, ``tool_position(q)``, ``parameters``.
@@ -76,6 +79,7 @@ from vcs_ibvs.core.validation import as_array
 MODES = ('torque', 'velocity')
 PERIOD_BLEND = 0.02  # weight of a new period in the loop's running mean period
 WORST_WINDOW = 1.0   # s: the worst delay is the largest of this long
+SPEED_GUARD_START = 0.02  # s: the worst period assumed until WORST_WINDOW of steps is known
 STATES = ('idle', 'tracking', 'position_hold', 'stopping', 'holding', 'fault')
 
 
@@ -133,6 +137,11 @@ class JointLoopSettings:
     damping_k_t: float = np.inf
     fallback_period: float = np.inf       # s
     fallback_reference_age: float = np.inf    # s
+    # the speed guard on the command (torque mode): a torque that would take a joint past
+    # speed_envelope within the worst period latches 'overspeed' before it is sent; one that
+    # would within this many worst periods (a late step: the robot holds a torque until the
+    # next) is scaled back. 0: off
+    speed_guard_holds: float = 0.0
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -155,6 +164,9 @@ class JointLoopSettings:
                             ('fallback_reference_age', self.fallback_reference_age)):
             if np.any(np.isnan(value)) or not np.all(np.asarray(value) > 0):
                 raise ValueError(f'{name} must be positive (inf: off), got {value!r}')
+        if not (np.isfinite(self.speed_guard_holds) and self.speed_guard_holds >= 0):
+            raise ValueError('speed_guard_holds must be finite and >= 0 (0: off), got '
+                             f'{self.speed_guard_holds!r}')
         if not 0 <= self.extrapolation_s <= self.reference_timeout:
             raise ValueError('extrapolation_s must be in [0, reference_timeout]')
         if np.any(self.speed_envelope < self.max_velocity):
@@ -284,6 +296,9 @@ class JointLoop:
         self._moved = None         # (t, dq) of the last joint state that differed
         self._tau = None           # the last torque sent (the rate limit's start)
         self.fallback = ''         # why torque mode fell back to velocity ('' if it did not)
+        self._first_t = None       # the first step's time (the worst period is known after)
+        self._accel = np.zeros(6)  # rad/s^2: the model's acceleration under the last torque
+        self._cancelling = np.zeros(6)   # N m of that torque meant to cancel load, friction
 
     @property
     def mode(self):
@@ -325,6 +340,13 @@ class JointLoop:
         on which the joints' acceleration is estimated (states read in bursts keep their
         spacing there).
         """
+        cmd = self._step(t, q, dq, effort, state_age, state_time)
+        if cmd.mode != 'torque' or cmd.state == 'fault' or not self.settings.speed_guard_holds:
+            self._accel = np.zeros(6)
+            return cmd
+        return self._guard_speed(cmd, np.asarray(q, float), np.asarray(dq, float), state_age)
+
+    def _step(self, t, q, dq, effort, state_age, state_time):
         s = self.settings
         q, dq = np.asarray(q, float), np.asarray(dq, float)
         if self._handover:
@@ -336,6 +358,8 @@ class JointLoop:
         back = 0.0 if self._t is None else self._t - t
         dt = 0.0 if self._t is None or back > 0 else t - self._t
         self._t, self._q = t, q
+        if self._first_t is None or back > 0:
+            self._first_t = t
         if dt > 0:
             self.period = dt if self.period is None else \
                 (1 - PERIOD_BLEND) * self.period + PERIOD_BLEND * dt
@@ -428,6 +452,60 @@ class JointLoop:
         return (f'overspeed: joint {i + 1} at {dq[i]:.3g} rad/s would reach {ahead[i]:.3g} '
                 f'rad/s within the worst period {horizon * 1e3:.1f} ms, beyond the envelope '
                 f'{envelope[i]:.3g} rad/s')
+
+    def acceleration(self, q, tau):
+        """
+        Return the model's joint acceleration under the torque ``tau`` as sent (rad/s^2).
+
+        M(q)^-1 times the part of tau that is not the model's gravity, the hold's load
+        estimate or the friction feed-forward (each meant to cancel a torque the arm meets).
+        """
+        total = np.asarray(tau, float) - self._cancelling
+        if not self.settings.robot_gravity_compensation:
+            total = total - self.model.gravity(q)
+        return np.linalg.solve(self.model.mass_matrix(q), total)
+
+    def _guard_speed(self, cmd, q, dq, state_age):
+        """
+        Keep a torque command from taking a joint past ``speed_envelope`` (torque mode).
+
+        The speed now is dq + a_prev age (the last torque sent acts from the state's reading
+        until this one arrives). A command whose acceleration a would pass the envelope
+        within the worst period T latches the overspeed before it is sent; one that would
+        within ``speed_guard_holds`` T (the robot holds a torque until the next arrives: a
+        late step) is scaled back to an acceleration that does not. Until a second of steps
+        is known, T is at least ``SPEED_GUARD_START``. The measured ddq lags a
+        torque that flips each period (an oscillating loop); the command's own effect does
+        not.
+        """
+        envelope = self.settings.speed_envelope
+        horizon = self.worst_period or 0.0
+        if self._first_t is None or self._t - self._first_t < WORST_WINDOW:
+            horizon = max(horizon, SPEED_GUARD_START)  # no worst period known yet
+        accel = self.acceleration(q, cmd.values)
+        now = dq + self._accel * state_age
+        ahead = now + accel * horizon
+        over = np.flatnonzero(np.abs(ahead) > envelope)
+        if over.size:
+            i = int(over[0])
+            self.fault = (f'overspeed: joint {i + 1} at {now[i]:.3g} rad/s would reach '
+                          f'{ahead[i]:.3g} rad/s under the torque commanded within '
+                          f'{horizon * 1e3:.1f} ms, beyond the envelope {envelope[i]:.3g} rad/s')
+            self._accel = np.zeros(6)
+            return JointCommand(cmd.mode, np.zeros(6), 'fault', f'fault: {self.fault}',
+                                cmd.dq_r, cmd.S_q, cmd.limited, cmd.reference_age, cmd.stamp)
+        long = self.settings.speed_guard_holds * horizon
+        if long > 0:
+            allowed = np.clip(accel, (-envelope - now) / long, (envelope - now) / long)
+            if np.any(allowed != accel):
+                values = cmd.values + self.model.mass_matrix(q) @ (allowed - accel)
+                cmd.values = np.clip(values, -self.settings.max_torque,
+                                     self.settings.max_torque)
+                cmd.limited += ('speed',)
+                self._tau = cmd.values
+                accel = self.acceleration(q, cmd.values)
+        self._accel = accel
+        return cmd
 
     def _watch_motion(self, t, dq, dt):
         s = self.settings
@@ -550,8 +628,11 @@ class JointLoop:
             K_d = np.minimum(K_d, s.damping_k_t * np.diag(self.model.mass_matrix(q)) /
                              self.worst_period)
         tau = -K_d * S_q + Y @ self.theta + self.load                              # (17)
-        tau = tau + s.friction_viscous * dq_r + \
+        friction = s.friction_viscous * dq_r + \
             s.friction_coulomb * np.tanh(dq_r / s.friction_speed)
+        tau = tau + friction
+        # what cancels a torque the arm meets (speed_ahead leaves it out of the acceleration)
+        self._cancelling = self.load + friction
         if s.robot_gravity_compensation:
             tau = tau - self.model.gravity(q)
         saturated = bool(np.any(np.abs(tau) > s.max_torque))

@@ -21,9 +21,10 @@ def declare_commander(node):
 
 # ur_driver's defaults for a loop that meets CPU load (JointLoopSettings; issue 27, docs/ur.md)
 DEGRADE = {'max_torque_rate': [2000.0, 2000.0, 2000.0, 500.0, 500.0, 500.0],
-           'damping_k_t': 0.3, 'fallback_period': 0.025, 'fallback_reference_age': 0.08}
+           'damping_k_t': 0.3, 'fallback_period': 0.025, 'fallback_reference_age': 0.08,
+           'speed_guard_holds': 3.0}
 OFF = {'max_torque_rate': [0.0] * 6, 'damping_k_t': 0.0, 'fallback_period': 0.0,
-       'fallback_reference_age': 0.0}
+       'fallback_reference_age': 0.0, 'speed_guard_holds': 0.0}
 
 
 DEGRADE_PARAMETERS = (
@@ -36,7 +37,12 @@ DEGRADE_PARAMETERS = (
      {'low': 0.0, 'high': 1.0}),
     ('fallback_reference_age', 'torque mode: a joint reference older than this (s) falls '
      'back to velocity mode (0: never)', {'low': 0.0, 'high': 1.0}),
+    ('speed_guard_holds', 'torque mode: a torque command whose model acceleration would take '
+     'a joint past speed_envelope within the worst period of the last second latches '
+     'overspeed before it is sent; one that would within this many worst periods (a late '
+     'step) is scaled back (0: no guard on the command)', {'low': 0.0, 'high': 10.0}),
 )
+AS_SETTING = {'speed_guard_holds': float}   # the others: 0 is off, as inf in the settings
 
 
 def _off(value):
@@ -118,7 +124,8 @@ def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensatio
                                 'this (m) from where the hold began latches hold_drift', True,
                                 above=0.0, high=0.1),
         hold_w_t=hold_w_t,
-        **{name: _off(declare(node, name, degrade[name], text, True, **bounds))
+        **{name: AS_SETTING.get(name, _off)(
+            declare(node, name, degrade[name], text, True, **bounds))
            for name, text, bounds in DEGRADE_PARAMETERS})
     scale = declare(node, 'model_parameter_scale', 1.0, "eq. 17's initial dynamic parameters: "
                     'the URDF ones times this', True, low=0.0, high=10.0)

@@ -323,6 +323,7 @@ class Controller:
         self.torque_hold = {'ticks': 0, 'max_ticks': 0, 'over_2_ticks': 0, 'commands': 0}
         self._torque_inputs = -1
         self.late_ticks = 0
+        self.peak_dq = np.zeros(6)   # rad/s: the largest |dq| per joint since the start
 
     @property
     def now(self):
@@ -369,6 +370,7 @@ class Controller:
     def _check_limits(self, twist):
         """Protective-stop on a joint or tool speed beyond its limit (once: braking is below)."""
         self.tcp_speed = float(np.linalg.norm(twist[:3]))
+        self.peak_dq = np.maximum(self.peak_dq, np.abs(self.sim.dq))
         if self.status.safety != 'NORMAL':
             return
         violation = self.limits.violation(self.sim.dq, self.tcp_speed)
@@ -552,7 +554,7 @@ class Controller:
                 'last_safety_violation': self.last_safety_violation,
                 'safety_violations': self.safety_violations,
                 'torque_hold': dict(self.torque_hold, tick_ms=1e3 / TICK_HZ),
-                'late_ticks': self.late_ticks,
+                'late_ticks': self.late_ticks, 'peak_dq': self.peak_dq.tolist(),
                 'safety_limits': dict(asdict(self.limits),
                                       trajectory_limiter=self.trajectory_limiter),
             }
