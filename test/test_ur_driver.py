@@ -470,8 +470,7 @@ def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, dr
     d = driver(s.host, joint_loop_mode='torque', K_d=[30.0, 60.0, 30.0, 8.0, 8.0, 40.0],
                max_joint_torque=[150.0, 150.0, 150.0, 28.0, 28.0, 6.0],
                divergence_bound=0.3, divergence_time=0.1, damping_k_t=0.0,
-               max_torque_rate=[0.0] * 6, fallback_period=0.0, fallback_reference_age=0.0,
-               step_log=os.environ.get('STEPLOG', ''))
+               max_torque_rate=[0.0] * 6, fallback_period=0.0, fallback_reference_age=0.0)
     assert d.wait_state('running')
     pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
     assert d.h.wait_for_subscribers(pub)
