@@ -105,3 +105,22 @@ def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
     finally:
         os.killpg(parent.pid, signal.SIGKILL)  # the child too
         parent.wait()
+
+
+def test_the_ur_demo_spawns_every_runs_nodes_at_the_niceness_of_the_first():
+    """The recording nices the demo after start-up; the next run's nodes inherited it (10, 19)."""
+    snippet = ('import os, subprocess, sys\n'
+               'from vcs_ibvs.experiments.ur_demo import restore_niceness\n'
+               'base = os.getpriority(os.PRIO_PROCESS, 0)\n'
+               'os.nice(10)\n'
+               'restored = restore_niceness(base)\n'
+               'child = subprocess.run([sys.executable, "-c", "import os; print(os.getpriority('
+               'os.PRIO_PROCESS, 0))"], capture_output=True, text=True).stdout\n'
+               'print(base, restored, int(child))\n')
+    done = subprocess.run([sys.executable, '-c', snippet], capture_output=True, text=True,
+                          timeout=60, cwd=os.path.dirname(os.path.dirname(__file__)))
+    base, restored, child = done.stdout.split()
+    if restored == 'True':  # CAP_SYS_NICE (root, as here and in CI)
+        assert int(child) == int(base)
+    else:  # without it the next runs are niced, and the demo says so
+        assert 'cannot return to niceness' in done.stderr and int(child) == int(base) + 10

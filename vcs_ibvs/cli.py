@@ -14,9 +14,11 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: {' '.join(message.split())} (see --help)\n")
 
 
-def number(low=None, above=None, integer=False):
+def number(low=None, above=None, integer=False, high=None):
     """
     Return an argparse ``type``: a finite number, ``>= low`` or ``> above`` (None: unbounded).
+
+    ``high``: and at most this.
 
     With ``integer`` a whole number. A refusal names the value and what is allowed; argparse
     adds the option (``argument --seconds: must be a number > 0, got '-1'``).
@@ -24,6 +26,8 @@ def number(low=None, above=None, integer=False):
     kind = 'an integer' if integer else 'a number'
     rule = kind + (f' >= {low:g}' if low is not None else f' > {above:g}'
                    if above is not None else '')
+    if high is not None:
+        rule += (' and' if low is not None or above is not None else '') + f' <= {high:g}'
 
     def parse(text):
         try:
@@ -31,7 +35,7 @@ def number(low=None, above=None, integer=False):
         except ValueError:
             value = None
         if value is None or not math.isfinite(value) or (low is not None and value < low) or \
-                (above is not None and value <= above):
+                (above is not None and value <= above) or (high is not None and value > high):
             raise argparse.ArgumentTypeError(f'must be {rule}, got {text!r}')
         return value
     parse.__name__ = kind.split()[-1]  # argparse names the type by it in some messages

@@ -167,7 +167,9 @@ def log_from_bag(path, scene=None):
               'joint_loop_fallback': next((r['joint_loop_fallback'] for r in arm
                                            if r.get('joint_loop_fallback')), ''),
               'driver_fault': next((r.get('state_reason') or r['fault'] for r in arm
-                                    if r.get('fault')), '')}
+                                    if r.get('fault')), ''),
+              'controller_end': (f"{status[-1].get('state', '?')}: "
+                                 f"{status[-1].get('reason', '')}" if status else '')}
     for key in ('state_age_ms', 'reference_age_ms', 'torque_step_max', 'compute_ms',
                 'compute_cpu_ms'):
         for end in ('p99', 'max'):
@@ -188,6 +190,7 @@ UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - d
          'load_cpu_percent': '% of one core (the --load processes while servoing)',
          'joint_loop_fallback': "none (why the driver left torque mode, '' if it did not)",
          'driver_fault': "none (the driver's first latched fault and why, '' if none)",
+         'controller_end': "none (the controller's last state and why)",
          'step_torque_step_max_p99': 'N m (largest |tau - tau_prev| of a joint-loop step)',
          'step_torque_step_max_max': 'N m (largest |tau - tau_prev| of a joint-loop step)',
          'standin_torque_holds_over_4ms': '1 (torque commands the stand-in applied > 4 ms)',

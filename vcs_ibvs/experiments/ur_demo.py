@@ -164,6 +164,11 @@ def build_parser():
                         metavar='FRACTION', help='a calibrated CPU load beside the cell for '
                         'the whole run: busy FRACTION of every 10 ms (of one core; above 1, '
                         'ceil(FRACTION) processes, up to 2); 0: none')
+    parser.add_argument('--standin-nice', type=number(low=-20, high=19, integer=True),
+                        default=STANDIN_NICENESS, metavar='N', help="the stand-in's "
+                        'niceness: the robot controller is its own hardware on a real cell; '
+                        'here it shares the two cores, behind the nodes (5) or, to show what '
+                        'a robot of its own would do, ahead of them (< 0, as root)')
     parser.add_argument('--runs', type=number(low=1, integer=True), default=1,
                         help='repeat the run this many times (outputs in <out>/run_N) and '
                         'print a table of the figures of all')
@@ -228,13 +233,15 @@ RUN_COLUMNS = (('executor', 'executor', ''), ('converged_s', 'converged (s)', '.
                ('load_cpu_percent', 'load (% of a core)', '.0f'),
                ('joint_loop_fallback', 'fallback', ''),
                ('driver_fault', 'driver fault', ''),
+               ('servoing_fraction', 'servoing share', '.2f'),
+               ('controller_end', 'controller at the end', ''),
                ('load_average', 'load before', '.2f'))
 
 
 def runs_table(results, args):
     """Return a Markdown table of the runs' figures."""
     lines = [f'\n{len(results)} runs: --mode {args.mode} --version {args.version} --load '
-             f'{args.load:g}',
+             f'{args.load:g} --standin-nice {args.standin_nice}',
              '| run | ' + ' | '.join(h for _, h, _ in RUN_COLUMNS) + ' |',
              '|---' * (len(RUN_COLUMNS) + 1) + '|']
     for i, r in enumerate(results):
@@ -242,6 +249,24 @@ def runs_table(results, args):
                  for k, _, f in RUN_COLUMNS]
         lines.append(f'| {i + 1} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
+
+
+def restore_niceness(niceness):
+    """
+    Return this process to ``niceness`` after a run's recording (True if it could).
+
+    The next run's nodes are spawned from here and inherit it: without this a second run's
+    cell ran at niceness 10 and later ones at 19, behind everything else on the machine.
+    Lowering it needs CAP_SYS_NICE: without, a warning says the next runs are niced.
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        return True
+    except PermissionError:
+        print(f'ur_demo: warning: cannot return to niceness {niceness} (no CAP_SYS_NICE): the '
+              'next runs\' nodes run at niceness '
+              f'{os.getpriority(os.PRIO_PROCESS, 0)}', file=sys.stderr, flush=True)
+        return False
 
 
 def run(args, out, executor='events'):
@@ -272,6 +297,7 @@ def run(args, out, executor='events'):
     spinner.add_node(recorder)
     spinner.add_node(progress)
     procs, standin = {}, None
+    niceness = os.getpriority(os.PRIO_PROCESS, 0)  # the nodes' (inherited at their spawn)
     load = start_load(args.load)  # before the nodes: the whole run is under it
     try:
         # the heavy start-up of the Python nodes first, so that the driver's watchdog (which
@@ -284,7 +310,7 @@ def run(args, out, executor='events'):
         standin = spawn(args.host, '--version', args.version, '--q0', q0)
         # the stand-in is the robot's own controller (its own hardware on a real cell): here
         # it shares two cores with the nodes, behind them
-        os.setpriority(os.PRIO_PROCESS, standin.pid, STANDIN_NICENESS)
+        os.setpriority(os.PRIO_PROCESS, standin.pid, args.standin_nice)
         print(f'ur_controller_sim on {args.host} (PolyScope {args.version}) ready', flush=True)
         # the file has no ur_driver block (a node refuses a file without its block): the
         # driver's settings are its overrides
@@ -331,6 +357,7 @@ def run(args, out, executor='events'):
             stop(standin)
         recorder.close()
         spinner.shutdown()
+        restore_niceness(niceness)
         for node in (recorder, progress):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
