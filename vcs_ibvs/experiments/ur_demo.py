@@ -264,7 +264,7 @@ def restore_niceness(niceness):
         return True
     except PermissionError:
         print(f'ur_demo: warning: cannot return to niceness {niceness} (no CAP_SYS_NICE): the '
-              'next runs\' nodes run at niceness '
+              "next runs' nodes run at niceness "
               f'{os.getpriority(os.PRIO_PROCESS, 0)}', file=sys.stderr, flush=True)
         return False
 
