@@ -340,20 +340,41 @@ def wrist_oscillation(ur5, hold_ticks=1, **settings):
     return cmd, fastest
 
 
-def test_a_torque_that_would_pass_the_envelope_latches_before_it_is_sent(ur5):
-    """The measured ddq of a torque flipping each period points the wrong way; the command's
-    own acceleration does not (without the guard the wrist reaches the robot's limit)."""
+def test_a_late_step_cannot_take_an_oscillating_wrist_past_the_envelope(ur5):
+    """
+    Scale back a torque that a late step would hold too long: no speed past the envelope.
+
+    The measured ddq of a torque flipping each period points the wrong way; the command's
+    own acceleration does not (without the guard the wrist reaches the robot's limit).
+    """
     cmd, fastest = wrist_oscillation(ur5, hold_ticks=5)
     assert fastest > 3.0 and 'commanded' not in cmd.reason  # no guard on the command: the
     # measured speed latches once the wrist is past the robot's limit (3.14 rad/s)
     cmd, fastest = wrist_oscillation(ur5, hold_ticks=5, speed_guard_holds=3.0)
-    assert cmd.state == 'fault' and 'under the torque commanded' in cmd.reason
-    assert np.all(cmd.values == 0) and fastest < 1.5   # latched before the envelope
+    assert fastest < 1.5 and 'speed' in cmd.limited  # scaled back: never past the envelope
+
+
+def test_a_joint_the_torque_took_past_the_envelope_latches_before_the_next_is_sent(ur5):
+    """A joint state read long ago under a torque that accelerates: the speed now is beyond."""
+    j = loop(ur5, mode='torque', K_d=[30, 60, 30, 8, 8, 40], speed_guard_holds=3.0)
+    dq = np.array([0, 0, 0, 0, 0, 1.2])
+    for k in range(600):  # 1.2 s at 2 ms: the worst period is 2 ms
+        j.set_reference(0.002 * k, dq, ZERO)
+        j.step(0.002 * k, Q0, dq)
+    j.set_reference(1.2, [0, 0, 0, 0, 0, 1.5], ZERO)
+    cmd = j.step(1.2, Q0, dq)  # accelerates: at most to 1.5 in 3 periods
+    assert cmd.state == 'tracking' and 'speed' in cmd.limited
+    cmd = j.step(1.21, Q0, dq, state_age=0.01)  # 10 ms of that torque since: 1.2 -> 1.7
+    assert cmd.state == 'fault' and 'under the torque commanded' in j.fault
+    assert np.all(cmd.values == 0)
 
 
 def test_a_torque_held_for_a_late_step_stays_within_the_envelope(ur5):
-    """Near the envelope the command is scaled back so that speed_guard_holds worst periods
-    of it do not pass the envelope; reported as limited by 'speed'."""
+    """
+    Scale back a command near the envelope: three worst periods of it reach 1.5, no more.
+
+    Reported as limited by 'speed'.
+    """
     j = loop(ur5, mode='torque', speed_envelope=1.5, max_velocity=1.5, speed_guard_holds=3.0)
     dq = np.array([0, 0, 0, 0, 0, 1.45])
     for k in range(600):  # 1.2 s of steps at 2 ms: the worst period is known

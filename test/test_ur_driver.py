@@ -455,16 +455,18 @@ def test_killing_the_controller_mid_speedj_20_times_never_ends_the_driver(standi
     print(f'20 controller kills mid-speedJ: {c["client_restarts"]} client crashes contained')
 
 
-def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, driver):
+def test_an_unstable_joint_loop_never_takes_a_joint_past_the_envelope(standin, driver):
     """
     Torque mode with K_d far too high for the light wrist at 500 Hz: it oscillates up.
 
-    The wrist's torque is clipped to 6 N m, so the oscillation grows by at most 0.7 rad/s a
-    cycle; the divergence watch (here 0.3 rad/s RMS over 0.1 s) and the speed envelope
-    (1.5 rad/s) must catch it before the robot's own limit (3.14 rad/s, a protective stop),
-    and the envelope's guard before it is passed: no joint ever beyond 1.6 rad/s (the
-    stand-in's peak). The bounds that would keep it stable (damping_k_t, max_torque_rate) or
-    fall back to speedJ (fallback_period) are off: the guard is what is tested.
+    The wrist's torque is clipped to 6 N m: one 2 ms period of it adds 0.7 rad/s, a late one
+    more (before the speed guard on the command, the wrist reached 2.3 rad/s or the robot's
+    own limit, 3.14 rad/s, a protective stop). The guard scales each torque back so that
+    three worst periods of it stay within the envelope (1.5 rad/s): the oscillation is
+    either caught (the divergence watch, here 0.3 rad/s RMS over 0.1 s) or held within it,
+    as the machine's load decides; no joint ever passes 1.6 rad/s (the stand-in's peak).
+    The bounds that would keep it stable (damping_k_t, max_torque_rate) or fall back to
+    speedJ (fallback_period) are off: the guard is what is tested.
     """
     s = standin('127.0.0.43', '--version', '5.26.0', '--q0', ','.join(map(str, Q0)))
     d = driver(s.host, joint_loop_mode='torque', K_d=[30.0, 60.0, 30.0, 8.0, 8.0, 40.0],
@@ -474,23 +476,43 @@ def test_an_unstable_joint_loop_is_stopped_and_nothing_is_sent_after(standin, dr
     assert d.wait_state('running')
     pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
     assert d.h.wait_for_subscribers(pub)
-    end = time.monotonic() + 5.0
-    fastest = 0.0
+    end = time.monotonic() + 4.0
     while d.node.bridge.state == 'running' and time.monotonic() < end:
         pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.02], [0.0] * 6))
         d.h.spin_for(0.01)
-    assert d.wait_state('runaway', 1.0), d.status().get('last_error')
-    assert 'overspeed' in d.status()['last_error'] or 'diverged' in d.status()['last_error']
     assert d.h.spin_until(lambda: np.abs(s.ctl('state')['dq']).max() < 1e-3, 3.0)
     st = s.ctl('state')
-    print(f'latched: {d.status()["last_error"]}; fastest joint {max(st["peak_dq"]):.3f} rad/s')
+    print(f'{d.status()["state"]}: {d.status()["last_error"]}; fastest joint '
+          f'{max(st["peak_dq"]):.3f} rad/s')
     assert max(st['peak_dq']) <= 1.5 + 0.1, st['peak_dq']
+    assert st['safety_status'] == 'NORMAL' and st['safety_violations'] == 0
+    if d.status()['state'] == 'runaway':
+        assert 'overspeed' in d.status()['last_error'] or 'diverged' in d.status()['last_error']
+
+
+def test_a_diverged_joint_loop_is_stopped_and_nothing_is_sent_after(standin, driver):
+    """A wrist the loop cannot move (0.01 N m against its friction): |S_q| stays 0.5 rad/s."""
+    s = standin('127.0.0.43', '--version', '5.26.0', '--q0', ','.join(map(str, Q0)))
+    d = driver(s.host, joint_loop_mode='torque',
+               max_joint_torque=[150.0, 150.0, 150.0, 28.0, 28.0, 0.01],
+               divergence_bound=0.3, divergence_time=0.1)
+    assert d.wait_state('running')
+    pub = d.h.publisher(JointTrajectory, '/vcs/joint_reference')
+    assert d.h.wait_for_subscribers(pub)
+    end = time.monotonic() + 5.0
+    while d.node.bridge.state == 'running' and time.monotonic() < end:
+        pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.5], [0.0] * 6))
+        d.h.spin_for(0.01)
+    assert d.wait_state('runaway', 1.0), d.status().get('last_error')
+    assert 'diverged' in d.status()['last_error']
+    assert d.h.spin_until(lambda: np.abs(s.ctl('state')['dq']).max() < 1e-3, 3.0)
+    st = s.ctl('state')
     limits = UR5Model()
     assert np.all(np.array(st['q']) > limits.lower) and np.all(np.array(st['q']) < limits.upper)
     assert st['mode'] != 'torque' and st['safety_status'] == 'NORMAL'  # the driver stopped it
-    sent = d.counts()['commands_sent']
+    sent, fastest = d.counts()['commands_sent'], 0.0
     for _ in range(30):  # the reference keeps coming: refused, nothing sent
-        pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.02], [0.0] * 6))
+        pub.publish(ros.joint_reference_msg(JOINT_NAMES, 0, [0.0] * 5 + [0.5], [0.0] * 6))
         fastest = max(fastest, float(np.abs(s.ctl('state')['dq']).max()))
         d.h.spin_for(0.01)
     assert d.counts()['commands_sent'] == sent and fastest < 1e-3

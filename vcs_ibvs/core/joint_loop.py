@@ -58,9 +58,9 @@ M_ii(q) / T, T the worst of the periods and joint-state ages (``state_age`` of
 ``max_torque_rate`` times the mean period a step (one late period cannot kick the arm). The
 speed watch is predictive (in torque mode): a joint whose dq + ddq T passes ``speed_envelope``
 latches the overspeed before it happens (ddq between the last two joint states that differ, on
-their own time stamps), and with ``speed_guard_holds`` so does a command whose own model
-acceleration would take a joint there within T; a command that would within
-``speed_guard_holds`` T is scaled back (``_guard_speed``). A period or a joint-state age
+their own time stamps); with ``speed_guard_holds`` a command whose own model acceleration
+would take a joint there within ``speed_guard_holds`` T is scaled back, and one that still
+would within T latches it before it is sent (``_guard_speed``). A period or a joint-state age
 beyond ``fallback_period``, or a reference older than ``fallback_reference_age``, makes the
 loop fall back to velocity mode for good (``fallback`` says why; :attr:`JointLoop.mode` is
 then velocity): the robot's own velocity loop does not depend on the driver's timing.
@@ -138,9 +138,9 @@ class JointLoopSettings:
     fallback_period: float = np.inf       # s
     fallback_reference_age: float = np.inf    # s
     # the speed guard on the command (torque mode): a torque that would take a joint past
-    # speed_envelope within the worst period latches 'overspeed' before it is sent; one that
-    # would within this many worst periods (a late step: the robot holds a torque until the
-    # next) is scaled back. 0: off
+    # speed_envelope within this many worst periods (a late step: the robot holds a torque
+    # until the next) is scaled back; one that still would within one worst period latches
+    # 'overspeed' before it is sent. 0: off
     speed_guard_holds: float = 0.0
 
     def __post_init__(self):
@@ -298,7 +298,7 @@ class JointLoop:
         self.fallback = ''         # why torque mode fell back to velocity ('' if it did not)
         self._first_t = None       # the first step's time (the worst period is known after)
         self._accel = np.zeros(6)  # rad/s^2: the model's acceleration under the last torque
-        self._cancelling = np.zeros(6)   # N m of that torque meant to cancel load, friction
+        self._cancelling = (np.zeros(6), np.zeros(6))  # N m of it to cancel (load, friction)
 
     @property
     def mode(self):
@@ -458,34 +458,49 @@ class JointLoop:
         Return the model's joint acceleration under the torque ``tau`` as sent (rad/s^2).
 
         M(q)^-1 times the part of tau that is not the model's gravity, the hold's load
-        estimate or the friction feed-forward (each meant to cancel a torque the arm meets).
+        estimate or the friction feed-forward, each meant to cancel a torque the arm meets:
+        friction only opposes, so a clipped torque cancels at most itself of it (a joint at
+        rest against its friction stays there).
         """
-        total = np.asarray(tau, float) - self._cancelling
+        load, friction = self._cancelling
+        total = np.asarray(tau, float) - load
         if not self.settings.robot_gravity_compensation:
             total = total - self.model.gravity(q)
-        return np.linalg.solve(self.model.mass_matrix(q), total)
+        along = np.sign(friction) == np.sign(total)
+        friction = np.where(along, np.sign(friction) * np.minimum(np.abs(friction),
+                                                                  np.abs(total)), friction)
+        return np.linalg.solve(self.model.mass_matrix(q), total - friction)
 
     def _guard_speed(self, cmd, q, dq, state_age):
         """
         Keep a torque command from taking a joint past ``speed_envelope`` (torque mode).
 
         The speed now is dq + a_prev age (the last torque sent acts from the state's reading
-        until this one arrives). A command whose acceleration a would pass the envelope
-        within the worst period T latches the overspeed before it is sent; one that would
-        within ``speed_guard_holds`` T (the robot holds a torque until the next arrives: a
-        late step) is scaled back to an acceleration that does not. Until a second of steps
-        is known, T is at least ``SPEED_GUARD_START``. The measured ddq lags a
-        torque that flips each period (an oscillating loop); the command's own effect does
-        not.
+        until this one arrives). A command whose acceleration a would take a joint past the
+        envelope within ``speed_guard_holds`` worst periods T (the robot holds a torque until
+        the next arrives: a late step) is scaled back to one that would not (``limited``
+        'speed'); one that would still pass it within T (a joint beyond the envelope already)
+        latches the overspeed before it is sent. The measured ddq lags a torque that flips
+        each period (an oscillating loop); the command's own effect does not. Until a second
+        of steps is known, T is at least ``SPEED_GUARD_START``.
         """
-        envelope = self.settings.speed_envelope
+        s = self.settings
+        envelope = s.speed_envelope
         horizon = self.worst_period or 0.0
         if self._first_t is None or self._t - self._first_t < WORST_WINDOW:
             horizon = max(horizon, SPEED_GUARD_START)  # no worst period known yet
         accel = self.acceleration(q, cmd.values)
         now = dq + self._accel * state_age
+        long = s.speed_guard_holds * horizon
+        allowed = np.clip(accel, (-envelope - now) / long, (envelope - now) / long)
+        if np.any(allowed != accel):
+            values = cmd.values + self.model.mass_matrix(q) @ (allowed - accel)
+            cmd.values = np.clip(values, -s.max_torque, s.max_torque)
+            cmd.limited += ('speed',)
+            self._tau = cmd.values
+            accel = self.acceleration(q, cmd.values)
         ahead = now + accel * horizon
-        over = np.flatnonzero(np.abs(ahead) > envelope)
+        over = np.flatnonzero(np.abs(ahead) > envelope * (1 + 1e-9))
         if over.size:
             i = int(over[0])
             self.fault = (f'overspeed: joint {i + 1} at {now[i]:.3g} rad/s would reach '
@@ -494,16 +509,6 @@ class JointLoop:
             self._accel = np.zeros(6)
             return JointCommand(cmd.mode, np.zeros(6), 'fault', f'fault: {self.fault}',
                                 cmd.dq_r, cmd.S_q, cmd.limited, cmd.reference_age, cmd.stamp)
-        long = self.settings.speed_guard_holds * horizon
-        if long > 0:
-            allowed = np.clip(accel, (-envelope - now) / long, (envelope - now) / long)
-            if np.any(allowed != accel):
-                values = cmd.values + self.model.mass_matrix(q) @ (allowed - accel)
-                cmd.values = np.clip(values, -self.settings.max_torque,
-                                     self.settings.max_torque)
-                cmd.limited += ('speed',)
-                self._tau = cmd.values
-                accel = self.acceleration(q, cmd.values)
         self._accel = accel
         return cmd
 
@@ -632,7 +637,7 @@ class JointLoop:
             s.friction_coulomb * np.tanh(dq_r / s.friction_speed)
         tau = tau + friction
         # what cancels a torque the arm meets (speed_ahead leaves it out of the acceleration)
-        self._cancelling = self.load + friction
+        self._cancelling = (self.load.copy(), friction)
         if s.robot_gravity_compensation:
             tau = tau - self.model.gravity(q)
         saturated = bool(np.any(np.abs(tau) > s.max_torque))

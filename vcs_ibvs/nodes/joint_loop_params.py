@@ -38,9 +38,9 @@ DEGRADE_PARAMETERS = (
     ('fallback_reference_age', 'torque mode: a joint reference older than this (s) falls '
      'back to velocity mode (0: never)', {'low': 0.0, 'high': 1.0}),
     ('speed_guard_holds', 'torque mode: a torque command whose model acceleration would take '
-     'a joint past speed_envelope within the worst period of the last second latches '
-     'overspeed before it is sent; one that would within this many worst periods (a late '
-     'step) is scaled back (0: no guard on the command)', {'low': 0.0, 'high': 10.0}),
+     'a joint past speed_envelope within this many worst periods of the last second (a late '
+     'step) is scaled back; one that still would within one latches overspeed before it is '
+     'sent (0: no guard on the command)', {'low': 0.0, 'high': 10.0}),
 )
 AS_SETTING = {'speed_guard_holds': float}   # the others: 0 is off, as inf in the settings
 
