@@ -140,3 +140,16 @@ def test_theta_does_not_adapt_on_the_visual_loops_hold(scene):
     """
     assert hold_adaptation(True, scene) == 0.0
     assert hold_adaptation(False, scene) > 1e-3   # the old joint loop, every reference alike
+
+
+def test_the_friction_the_arm_leaves_is_fed_forward(scene):
+    """Wrist 3 (K_d = 1) against its 0.16 N m: fed forward, it stalls far less at the goal."""
+    runs = {}
+    for fed in (False, True):
+        loop = ClosedLoop(LoopConfig(mode='torque', seconds=6.0, render=False,
+                                     friction_feedforward=fed), scene)
+        log = loop.run()
+        runs[fed] = abs(log.dq[-1, 5] - log.reference[-1, 5])
+        assert summary(log)['final_position_px'] < 1.0
+    assert runs[False] > 0.1     # stuck, the reference carries |S_q| = Coulomb / K_d
+    assert runs[True] < 0.3 * runs[False]

@@ -57,6 +57,36 @@ def test_a_stale_reference_ramps_to_zero_then_holds(ur5, mode):
     assert 'stale' in cmd.reason
 
 
+@pytest.mark.parametrize('mode', ['velocity', 'torque'])
+def test_a_stop_keeps_the_direction_of_motion(ur5, mode):
+    """One factor for every joint: the arm stops along its path, all joints at once."""
+    j = loop(ur5, mode=mode, reference_timeout=0.1, stop_deceleration=4.0)
+    dq_r = np.array([0.4, -0.1, 0.05, 0.0, 0.2, -0.3])
+    j.set_reference(0.0, dq_r, ZERO)
+    seen = []
+    for k in range(200):
+        cmd = j.step(0.002 * k, Q0, ZERO)
+        if cmd.state in ('stopping', 'holding'):
+            seen.append(cmd.dq_r)
+    seen = np.array(seen)
+    assert len(seen) > 10 and np.all(seen[-1] == 0.0)
+    moving = seen[np.any(seen != 0, axis=1)]
+    assert np.allclose(moving / np.linalg.norm(moving, axis=1)[:, None],
+                       dq_r / np.linalg.norm(dq_r))
+    assert np.max(-np.diff(np.abs(seen[:, 0]))) == pytest.approx(4.0 * 0.002)
+
+
+def test_a_braking_reference_stopped_at_zero_has_no_rate(ur5):
+    """Clamped to zero, the reference's ddq_r is zero too (no M ddq_r on a stopped joint)."""
+    braking = loop(ur5, robot_gravity_compensation=False)
+    braking.set_reference(0.0, [0.02, 0, 0, 0, 0, -0.02], [-4.0, 0, 0, 0, 0, 4.0])
+    still = loop(ur5, robot_gravity_compensation=False)
+    still.set_reference(0.0, ZERO, ZERO)
+    cmd = braking.step(0.04, Q0, ZERO)
+    assert np.all(cmd.dq_r == 0.0)
+    assert np.allclose(cmd.values, still.step(0.04, Q0, ZERO).values)
+
+
 def test_torque_is_eq_17_less_the_robots_own_gravity(ur5):
     j = loop(ur5, theta_scale=0.8)   # the law believes 80 % of the masses
     cmd = j.step(0.0, Q0, ZERO)  # no reference: hold dq_r = 0
@@ -67,8 +97,47 @@ def test_torque_is_eq_17_less_the_robots_own_gravity(ur5):
     j = loop(ur5, robot_gravity_compensation=False)
     j.set_reference(0.0, dq_r, ddq_r)
     cmd = j.step(0.0, Q0, dq)
-    expected = -j.settings.K_d * (dq - dq_r) + ur5.regressor(Q0, dq, dq_r, ddq_r) @ j.theta
+    expected = -j.settings.K_d * (dq - dq_r) + ur5.regressor(Q0, dq, dq_r, ddq_r) @ \
+        j.theta[:j.inertial]
     assert np.allclose(cmd.values, expected) and np.allclose(cmd.S_q, dq - dq_r)
+
+
+def test_the_regressor_has_friction_columns_fed_forward_from_theta(ur5):
+    """Y_r = [the model's, Y_f]: Theta's friction part is the feed-forward, adapted apart."""
+    viscous, coulomb = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6], [0.8, 0.7, 0.6, 0.5, 0.4, 0.3]
+    j = loop(ur5, robot_gravity_compensation=False, friction_viscous=viscous,
+             friction_coulomb=coulomb, gamma=5.0)
+    dq_r = np.array([0.2, -0.1, 0.0, 0.03, 0.1, -0.3])
+    Y = j.regressor(Q0, ZERO, dq_r, ZERO)
+    assert Y.shape == (6, j.inertial + 12) and len(j.theta) == j.inertial + 12
+    friction = np.multiply(viscous, dq_r) + np.multiply(coulomb, np.tanh(dq_r / 0.05))
+    assert np.allclose(Y[:, j.inertial:] @ j.theta[j.inertial:], friction)
+    j.set_reference(0.0, dq_r, ZERO)
+    cmd = j.step(0.0, Q0, dq_r)   # S_q = 0: the torque is the model's and the friction
+    assert np.allclose(cmd.values, ur5.regressor(Q0, dq_r, dq_r, ZERO) @ j.theta[:j.inertial]
+                       + friction)
+    j.step(0.002, Q0, ZERO)       # the arm lags: more friction than believed, either way
+    moving = dq_r != 0
+    for estimate, start in zip(j.friction, (viscous, coulomb)):
+        assert np.all(estimate[moving] > np.array(start)[moving])
+        assert np.all(estimate[~moving] == np.array(start)[~moving])
+
+
+def test_saturation_is_judged_on_the_torque_the_actuator_sees(ur5):
+    """The robot adds its gravity share: tau - g within the limit, tau beyond it, saturates."""
+    g = ur5.gravity(Q0)
+    assert abs(g[1]) > 20   # the shoulder-lift joint carries the arm
+    limit = [150.0, abs(g[1]) + 10.0, 150.0, 28.0, 28.0, 28.0]
+    j = loop(ur5, max_torque=limit, gamma=5.0, K_d=[30.0, 1000.0, 30.0, 8.0, 8.0, 1.0])
+    push = np.sign(g[1]) * 0.015   # tau - g = 15 N m along gravity: |tau| = |g| + 15
+    j.set_reference(0.0, [0, push, 0, 0, 0, 0], ZERO)
+    theta = j.theta.copy()
+    j.step(0.0, Q0, ZERO)
+    cmd = j.step(0.002, Q0, ZERO)
+    assert abs(cmd.values[1]) < limit[1]   # what is sent, less than the limit ...
+    assert 'torque' in cmd.limited         # ... is a saturated torque at the actuator
+    assert cmd.values[1] + g[1] == pytest.approx(np.sign(g[1]) * limit[1])
+    assert np.array_equal(j.theta, theta)  # and does not adapt
 
 
 def test_saturated_torque_is_clipped_and_freezes_the_adaptation(ur5):

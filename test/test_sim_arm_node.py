@@ -1,5 +1,7 @@
 """The sim_arm node: joint states by name, commands move it, bad or stale commands stop it."""
 
+import ast
+
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
@@ -103,6 +105,10 @@ def test_the_joint_reference_is_tracked_then_a_stale_one_stops_the_arm(mode):
         status = ros.diagnostic_values(h.received['/sim_arm/status'][-1])
         assert status['state'] == 'tracking' and status['joint_loop_mode'] == mode
         assert float(status['joint_loop_rate']) == pytest.approx(500, rel=0.05)
+        # the friction fed forward: what the arm leaves of its own (viscous 0.5, Coulomb 0.8)
+        f_v, f_c = (ast.literal_eval(status[k])
+                    for k in ('friction_viscous', 'friction_coulomb'))
+        assert len(f_v) == len(f_c) == 6 and f_c[5] == pytest.approx(0.8 * 0.2, abs=0.01)
         # no more references: ramped to rest after reference_timeout
         assert h.spin_until(lambda: np.abs(np.array(states[-1].velocity)).max() < 1e-3, 3.0)
         assert h.nodes[0].timeouts == 1 and not h.nodes[0].tracking

@@ -72,7 +72,7 @@ def test_adaptation_reduces_the_error_of_a_wrong_model(ur5):
     adapted, joint = servo(ur5, plant, theta0, gains, seconds=2.0, K_d=soft, gamma=2.0)
     window = slice(-500, None)
     assert np.mean(adapted[window]) < 0.1 * np.mean(fixed[window])
-    assert not np.allclose(joint.theta, theta0)
+    assert not np.allclose(joint.theta[:joint.inertial], theta0)
 
 
 def test_damped_solve_bounds_a_singular_jacobian():

@@ -402,6 +402,7 @@ def test_a_joint_reference_is_tracked_scaled_by_the_speed_slider_then_timed_out(
     st = b.status()
     assert st['tracking'] and st['joint_loop_mode'] == 'velocity'
     assert st['speed_scaling'] == 0.5
+    assert len(st['friction_viscous']) == len(st['friction_coulomb']) == 6  # the estimate
     # no more references: the joint loop ramps to zero, then speedStop
     assert wait_for(lambda: 'speedStop' in robot.names(), 1.0)
     speeds = [args[0][5] for name, args in robot.calls if name == 'speedJ']

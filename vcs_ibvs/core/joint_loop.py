@@ -10,26 +10,28 @@ runs where the joint states are (a robot's RTDE loop, a simulator's step), so th
 -K_d S_q acts on states a few milliseconds old rather than on the far end of a message bus.
 
 Between references dq_r is carried forward with ddq_r for at most ``extrapolation_s``, then
-held. A reference older than ``reference_timeout`` (by the loop's own clock at its arrival,
-not the stamp, which may come from another computer) is ramped to zero at
-``stop_deceleration``, then held at zero: in torque mode tau = g(q) - K_d dq, in velocity mode
-zero speed. The reference is limited to ``max_velocity`` (direction kept), the torque clipped
-to ``max_torque``; Theta adapts only while a live servoing reference is tracked (not a hold:
-the visual loop marks its references) and the torque is not saturated, and is projected onto
-the box theta0 +- (``theta_bound[0]`` |theta0| + ``theta_bound[1]``) around the nominal
-parameters (a persistent disturbance cannot drive it anywhere). Time going backwards (a
-restarted simulator's clock) drops the reference, which belongs to the old time line: the
-loop ramps to zero and waits for a new one. With ``robot_gravity_compensation`` the command
-is tau less the model's gravity (the part a UR adds itself). Friction is not in eq. (17)'s
-regressor; the joint friction the robot does not cancel itself is fed forward on the
-reference, ``friction_viscous`` dq_r +
-``friction_coulomb`` tanh(dq_r / ``friction_speed``) (ur_rtde 1.6.5's control script passes
-zero friction scales to direct_torque, so a UR under directTorque cancels none of it; without
-this term a light joint with a small K_d stalls at |S_q| = Coulomb / K_d). The loop watches
-what it causes: a joint faster than ``speed_envelope`` or an RMS of |S_q| over the last
-``divergence_time`` above ``divergence_bound`` (a sustained lag or an oscillation) latches a
-fault (the caller stops the arm and sends nothing until
-:meth:`JointLoop.clear_fault`).
+held. A reference older than ``reference_timeout`` (by the loop's own clock at its arrival, not
+the stamp, which may come from another computer) is ramped to zero at ``stop_deceleration``
+(one factor for every joint: the arm stops along its path; a braking reference carried forward
+stops at zero with its rate), then held at zero: in torque mode tau = g(q) - K_d dq, in
+velocity mode zero speed. The reference is limited to ``max_velocity`` (direction kept), the
+torque clipped to ``max_torque``; Theta adapts only while a live servoing reference is tracked
+(not a hold: the visual loop marks its references) and the torque is not saturated, and is
+projected onto the box theta0 +- (``theta_bound[0]`` |theta0| + ``theta_bound[1]``) around the
+nominal parameters (a persistent disturbance cannot drive it anywhere). Time going backwards (a
+restarted simulator's clock) drops the reference, which belongs to the old time line: the loop
+ramps to zero and waits for a new one. With ``robot_gravity_compensation`` the command is tau
+less the model's gravity (the part a UR adds itself); the clip and the saturation test act on
+the whole tau, the torque the actuator sees. Eq. (17)'s regressor has friction columns
+(:mod:`vcs_ibvs.core.friction`): the joint friction the robot does not cancel itself, f_v dq_r
++ f_c tanh(dq_r / ``friction_speed``), is fed forward from Theta's friction part, which starts
+at ``friction_viscous``, ``friction_coulomb`` and adapts with the rest (never below zero), so
+the inertial part does not absorb it (ur_rtde 1.6.5's control script passes zero friction
+scales to direct_torque, so a UR under directTorque cancels none of it; without this term a
+light joint with a small K_d stalls at |S_q| = Coulomb / K_d). The loop watches what it causes:
+a joint faster than ``speed_envelope`` or an RMS of |S_q| over the last ``divergence_time``
+above ``divergence_bound`` (a sustained lag or an oscillation) latches a fault (the caller
+stops the arm and sends nothing until :meth:`JointLoop.clear_fault`).
 
 A hold holds position. While the reference in force is a hold of the visual loop (``adapt``
 False) that has reached zero, the loop holds the joints where that ramp ended, q_h (state
@@ -74,6 +76,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from vcs_ibvs.core.friction import friction_regressor
 from vcs_ibvs.core.validation import as_array
 
 MODES = ('torque', 'velocity')
@@ -272,11 +275,14 @@ class JointLoop:
         self.settings = s = settings or JointLoopSettings()
         self.model = model
         theta = model.parameters if theta0 is None else theta0
-        self.theta0 = as_array(theta, (None,), 'theta0').copy()
+        inertial = as_array(theta, (None,), 'theta0')
+        self.inertial = len(inertial)   # Theta = [inertial, friction (f_v, f_c)]
+        self.theta0 = np.concatenate([inertial, s.friction_viscous, s.friction_coulomb])
         self.theta = self.theta0.copy()
         relative, absolute = s.theta_bound
         width = absolute + (relative * np.abs(self.theta0) if np.isfinite(relative) else np.inf)
         self.theta_low, self.theta_high = self.theta0 - width, self.theta0 + width
+        self.theta_low[self.inertial:] = np.maximum(self.theta_low[self.inertial:], 0.0)
         self.gamma = np.broadcast_to(np.asarray(s.gamma, float), self.theta.shape).copy()
         if np.any(self.gamma < 0) or not np.all(np.isfinite(self.gamma)):
             raise ValueError('gamma must be finite and non-negative')
@@ -393,8 +399,9 @@ class JointLoop:
         ahead = min(age, s.extrapolation_s)
         dq_r = ref.dq_r + ref.ddq_r * ahead
         braking = ref.dq_r * ref.ddq_r < 0  # a reference slowing down stops at zero
-        dq_r[braking & (dq_r * ref.dq_r < 0)] = 0.0
-        ddq_r = ref.ddq_r if age < s.extrapolation_s else np.zeros(6)
+        ddq_r = ref.ddq_r.copy() if age < s.extrapolation_s else np.zeros(6)
+        stopped = braking & (dq_r * ref.dq_r < 0)
+        dq_r[stopped] = ddq_r[stopped] = 0.0   # and stays there: its rate follows the clamp
         limited = ()
         if not ref.adapt and not np.any(dq_r):  # the visual loop's hold, at rest
             return self._position_hold(t, q, dq, dt, age, ref.stamp)
@@ -589,7 +596,11 @@ class JointLoop:
         s = self.settings
         step = s.stop_deceleration * dt
         previous = self._dq_r
-        dq_r = np.sign(previous) * np.maximum(np.abs(previous) - step, 0.0)
+        # one factor for every joint: the fastest slows at stop_deceleration, the rest in
+        # proportion, so the arm stops along its path (direction kept)
+        fastest = float(np.max(np.abs(previous)))
+        dq_r = previous * (1.0 - step / fastest) if fastest > step * (1 + 1e-9) \
+            else np.zeros(6)
         ddq_r = (dq_r - previous) / dt if dt > 0 else np.zeros(6)
         if state == 'stopping' and not np.any(dq_r):
             state = 'holding'
@@ -617,31 +628,43 @@ class JointLoop:
         return JointCommand(self.mode, values, state, reason, dq_r.copy(), S_q,
                             limited, age, stamp)
 
+    def regressor(self, q, dq, dq_r, ddq_r):
+        """Return eq. (17)'s Y_r with its friction columns: [model's Y_r, Y_f(dq_r)]."""
+        return np.hstack([self.model.regressor(q, dq, dq_r, ddq_r),
+                          friction_regressor(dq_r, self.settings.friction_speed)])
+
+    @property
+    def friction(self):
+        """Return the friction estimate (f_v, f_c): N m s/rad and N m per joint."""
+        n = self.inertial
+        return self.theta[n:n + 6].copy(), self.theta[n + 6:].copy()
+
     def _torque(self, q, dq, dq_r, ddq_r, dt, adapt, damping=None):
         """
         Return (eq. 17's torque less what the robot adds, saturated?); adapt Theta.
 
         The hold's load estimate is added (the position hold's own u, or the last hold's
-        when servoing); ``damping``: the hold's, instead of K_d.
+        when servoing); ``damping``: the hold's, instead of K_d. Saturated and clipped is the
+        whole tau the actuator sees (with ``robot_gravity_compensation`` the robot's gravity
+        share too), then the robot's share is taken off the command.
         """
         s = self.settings
         S_q = dq - dq_r
-        Y = self.model.regressor(q, dq, dq_r, ddq_r)
+        Y = self.regressor(q, dq, dq_r, ddq_r)
         K_d = s.K_d if damping is None else damping
         if np.isfinite(s.damping_k_t) and self.worst_period:
             # a damping that acts on a state T old: K_d T / M_ii within damping_k_t
             K_d = np.minimum(K_d, s.damping_k_t * np.diag(self.model.mass_matrix(q)) /
                              self.worst_period)
         tau = -K_d * S_q + Y @ self.theta + self.load                              # (17)
-        friction = s.friction_viscous * dq_r + \
-            s.friction_coulomb * np.tanh(dq_r / s.friction_speed)
-        tau = tau + friction
         # what cancels a torque the arm meets (speed_ahead leaves it out of the acceleration)
-        self._cancelling = (self.load.copy(), friction)
-        if s.robot_gravity_compensation:
-            tau = tau - self.model.gravity(q)
+        n = self.inertial
+        self._cancelling = (self.load.copy(), Y[:, n:] @ self.theta[n:])
+        # the actuator sees the whole tau, the robot's own gravity share included
         saturated = bool(np.any(np.abs(tau) > s.max_torque))
         values = np.clip(tau, -s.max_torque, s.max_torque)
+        if s.robot_gravity_compensation:
+            values = values - self.model.gravity(q)   # the part the robot adds itself
         if self._tau is not None and self.period and np.all(np.isfinite(values)):
             # one late period cannot kick the arm: the step is bounded by the mean period's
             step = s.max_torque_rate * self.period

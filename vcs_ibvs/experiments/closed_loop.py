@@ -56,6 +56,7 @@ class LoopConfig:
     payload: tuple = None             # (kg, com) on the simulated arm, unknown to the law
     theta_scale: float = 1.0          # the law's nominal parameters = true ones x this
     gravity_compensation: bool = True  # the arm adds its own gravity model (a UR does)
+    friction_feedforward: bool = True  # the joint loop starts from the arm's residual friction
     settings: ServoSettings = field(default_factory=ServoSettings)
     joint: JointLoopSettings = field(default_factory=JointLoopSettings)
     seed: int = 0
@@ -146,8 +147,11 @@ class ClosedLoop:
         self.robot = known.robot()  # nominal: what the controller knows
         settings = replace(c.settings, offset_px=self.scene.desired_offset_px)
         self.servo = VisualServo(self.robot, known.base_R, settings)
+        # the friction the arm leaves uncancelled fed forward, as sim_arm does
+        viscous, coulomb = self.sim.residual if c.friction_feedforward else (0.0, 0.0)
         self.joint_loop = JointLoop(self.robot, replace(
-            c.joint, mode=c.mode, robot_gravity_compensation=c.gravity_compensation),
+            c.joint, mode=c.mode, robot_gravity_compensation=c.gravity_compensation,
+            friction_viscous=viscous, friction_coulomb=coulomb),
             theta0=self.robot.parameters * c.theta_scale)
         ids = {'end_effector': self.scene.end_effector_id, 'target': self.scene.target_id}
         if c.render:

@@ -24,6 +24,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
+from vcs_ibvs.core.friction import friction_status
 from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
@@ -62,7 +63,10 @@ class SimArmNode(Node):
                                          'that stop (rad/s^2)', True, above=0.0, high=40.0)
         joint_rate = declare(self, 'joint_loop_rate', 500.0, 'joint loop steps per second '
                              '(a UR: 500)', True, low=10.0, high=rate)
-        settings, theta0 = declare_joint_loop(self, limits, self.stop_deceleration, gravity)
+        arm = ArmSimConfig()  # the friction fed forward: what the arm leaves uncancelled
+        settings, theta0 = declare_joint_loop(self, limits, self.stop_deceleration, gravity,
+                                              friction=(arm.viscous * (1 - friction[0]),
+                                                        arm.coulomb * (1 - friction[1])))
         commander_guard = declare_commander(self)
         self.joint_loop = JointLoop(limits, settings, theta0)  # the nominal model: no payload
         self.joint_every = max(1, int(round(rate / joint_rate)))
@@ -186,6 +190,7 @@ class SimArmNode(Node):
                   'joint_loop_period_ms_median': f"{timing['period_ms_median']:.3f}",
                   'joint_loop_period_ms_p99': f"{timing['period_ms_p99']:.3f}",
                   'timeouts': self.timeouts}
+        values.update(friction_status(*self.joint_loop.friction))
         if cmd is not None:
             values['S_q'] = f'{float(abs(cmd.S_q).max()):.4f}'
             values['reference_age_ms'] = f'{cmd.reference_age * 1e3:.1f}'

@@ -6,6 +6,7 @@ import threading
 import time
 
 import numpy as np
+from vcs_ibvs.core.friction import friction_status
 from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
 from vcs_ibvs.ur_driver.commands import CommandIntake, Limits, refusal_age, REFUSAL_REASONS
 from vcs_ibvs.ur_driver.connection import RtdeConnection, RtdeFactory
@@ -146,6 +147,7 @@ class URBridge(CommandIntake, RtdeConnection, HealthWatch, RtdeLoop):
                 'joint_loop_period_ms_max': round(timing['period_ms_max'], 3),
                 **self._steps.figures(),
                 'S_q': round(float(np.abs(cmd.S_q).max()), 4) if cmd else 0.0,
+                **friction_status(*self.joint_loop.friction),
                 'reference_age_ms': round(cmd.reference_age * 1e3, 1) if cmd else float('nan')}
 
     def _ask(self, kind, timeout):
