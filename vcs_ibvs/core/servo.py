@@ -35,9 +35,11 @@ is duck-typed: ``jacobian(q)``, ``lower``/``upper``.
 from dataclasses import dataclass, field
 
 import numpy as np
-from vcs_ibvs.core.rotations import left_jacobian_inverse, log_so3
-from vcs_ibvs.core.sliding_mode import condition, SlidingModeGains, SlidingModeLaw
-from vcs_ibvs.core.validation import as_array, as_rotation
+from vcs_ibvs.core.rotations import log_so3
+from vcs_ibvs.core.sliding_mode import SlidingModeGains
+from vcs_ibvs.core.validation import as_array, as_rotation, SingularConfigurationError
+from vcs_ibvs.core.visual_laws import FeatureSample, LawInput
+from vcs_ibvs.core.visual_laws.composite import CompositeSlidingMode
 
 SERVOING = 'servoing'
 
@@ -125,18 +127,21 @@ class VisualServo:
     """
     Eq. (18)-(20) on a visual target with the checks of the module docstring.
 
-    ``base_in_0w`` is the rotation of the robot base frame in 0_w. Feed
-    :meth:`observe_end_effector`, :meth:`observe_target` as visual data arrive, :meth:`tick`
-    at the visual loop's rate.
+    ``base_in_0w`` is the rotation of the robot base frame in 0_w; ``law`` a
+    :class:`vcs_ibvs.core.visual_laws.VisualLaw` (default: eq. 18-20 with the settings'
+    gains), whose task and reference this class supervises. Feed :meth:`observe_end_effector`,
+    :meth:`observe_target` (and :meth:`observe_features` for a law on the corners) as visual
+    data arrive, :meth:`tick` at the visual loop's rate.
     """
 
-    def __init__(self, model, base_in_0w, settings=None):
+    def __init__(self, model, base_in_0w, settings=None, law=None):
         self.settings = settings or ServoSettings()
         self.model = model
         R = as_rotation(base_in_0w, 'base_in_0w')
         self.R6 = np.zeros((6, 6))
         self.R6[:3, :3] = self.R6[3:, 3:] = R
-        self.law = SlidingModeLaw(self.settings.gains)
+        self.law = law if law is not None else CompositeSlidingMode(self.settings.gains)
+        self.features = {}
         self.end_effector = None
         self.target = None
         self.target_rate = np.zeros(6)
@@ -171,6 +176,11 @@ class VisualServo:
                 self.target_rate = np.zeros(6)
         self.target = new
 
+    def observe_features(self, role, stamp, left, right):
+        """Store a marker's corners (undistorted pixels, (4, 2) per image); ValueError."""
+        self.features[role] = FeatureSample(float(stamp), _finite(left, (4, 2), 'left'),
+                                            _finite(right, (4, 2), 'right'))
+
     def set_enabled(self, enabled):
         """Enable or disable servoing; disabled means hold."""
         self.enabled = bool(enabled)
@@ -199,7 +209,14 @@ class VisualServo:
             missing = ' and '.join(n for n, v in (('end_effector', ee), ('target', target))
                                    if v is None)
             return self._hold(t, q, dq, 'waiting', f'waiting for the {missing} visual pose')
-        for name, sample in (('end_effector', ee), ('target', target)):
+        samples = [('end_effector', ee), ('target', target)]
+        if self.law.needs_features:
+            missing = [role for role, _ in samples if role not in self.features]
+            if missing:
+                return self._hold(t, q, dq, 'waiting', f'waiting for the {" and ".join(missing)}'
+                                  f' features (the {self.law.name} law needs the corners)')
+            samples += [(f'{role} features', self.features[role]) for role, _ in samples]
+        for name, sample in samples:
             age = t - sample.stamp
             if age > s.stale_s:
                 return self._hold(t, q, dq, 'hold', f'{name} visual pose is stale '
@@ -207,29 +224,31 @@ class VisualServo:
             if age < -s.future_tolerance_s:  # a negative age would never go stale
                 # dropped: kept, it would be servoed on once the clock reached its stamp,
                 # seconds after it was taken
-                setattr(self, name, None)
+                self._drop(name)
                 return self._hold(t, q, dq, 'hold', f'{name} visual pose is stamped in the '
                                   f'future ({-age * 1e3:.0f} ms ahead of the control clock, '
                                   f'tolerance {s.future_tolerance_s * 1e3:.0f} ms): are the '
                                   'camera and control clocks synchronised?')
-        J_s = ee.jacobian @ self.R6 @ self.model.jacobian(q)                  # eq. (18)
-        if not np.all(np.isfinite(J_s)):
-            return self._hold(t, q, dq, 'hold', 'J_s is not finite')
-        cond = condition(J_s)
+        try:
+            task = self._task(t, self.R6 @ self.model.jacobian(q), dq, ee, target)
+        except (ValueError, SingularConfigurationError) as exc:
+            return self._hold(t, q, dq, 'hold', f'the {self.law.name} task failed: {exc}')
+        if not np.all(np.isfinite(task.jacobian)) or not np.all(np.isfinite(task.error)):
+            return self._hold(t, q, dq, 'hold', 'the task (J_s) is not finite')
+        cond = task.condition
         if cond > s.condition_stop:
             return self._hold(t, q, dq, 'hold', f'J_s near singular (condition {cond:.3g} > '
                               f'{s.condition_stop:.3g})', condition=cond)
         scale = min(1.0, (s.condition_stop - cond) / (s.condition_stop - s.condition_slowdown))
-        error, rate, J_e, desired_rate = self._error(t, J_s, dq, ee, target)
         if self.state != SERVOING:
             self.law.reset()
         # the arm not following its last reference (torque clip, friction, a stopped robot):
         # the integrals would only wind up
         lagging = bool(np.max(np.abs(dq - self.last_values)) > s.windup_bound)
         frozen = tuple(why for why, on in (('limited', self.limited), ('lag', lagging)) if on)
-        dq_r, _, _, _ = self.law.reference(t, J_e, error, rate, desired_rate, scale,
-                                           integrate=not frozen)
-        frozen += tuple(why for why in self.law.state.frozen if why != 'caller')
+        dq_r, law_frozen, _ = self.law.reference(t, task, scale, integrate=not frozen)
+        frozen += law_frozen
+        error = task.error if task.visual_error is None else task.visual_error
         dq_r, limited, braking = self._limit_reference(t, q, dq_r)
         self.limited = bool(limited)  # no integration while the reference is limited
         if not np.all(np.isfinite(dq_r)):
@@ -258,31 +277,36 @@ class VisualServo:
             self.end_effector = None
         if self.target is not None and self.target.stamp > late:
             self.target = None
+        self.features = {role: f for role, f in self.features.items() if f.stamp <= late}
         self.target_rate = np.zeros(6)
         self.last_t, self.limited = None, False
         return (f'time went backwards by {back:.3g} s (a restarted simulator or a looped bag '
                 'under use_sim_time?): the law was reset; holding')
 
-    def _error(self, t, J_s, dq, ee, target):
-        """
-        Return (dW, its rate, the task Jacobian J_e, dW_sd), carried forward to ``t``.
+    def _drop(self, name):
+        """Forget a sample stamped in the future: a pose, or a role's features."""
+        if name.endswith(' features'):
+            self.features.pop(name[:-len(' features')], None)
+        else:
+            setattr(self, name, None)
 
-        The rotation rows are log(R_e), R_e = R_s R_t^T, whose exact rate is
-        J_l^-1(log R_e) (w_s - R_e w_t): J_e = blockdiag(I, J_l^-1) J_s and the target's
-        part dW_sd = blockdiag(I, J_l^-1) [dX_t, R_e w_t].
+    def _task(self, t, J_robot, dq, ee, target):
+        """
+        Return the law's :class:`Task` with its rate, carried forward to ``t``.
+
+        The rate is J dq - e_d; with ``predict`` the error is carried forward over the
+        samples' age, e + J dq age(end effector) - e_d age(target), and so is the status's
+        visual error where it is the task's own.
         """
         s = self.settings
-        R_e = ee.rotation @ target.rotation.T
-        error = np.concatenate([ee.position - target.position - s.offset_px, log_so3(R_e)])
-        T = np.eye(6)
-        T[3:, 3:] = left_jacobian_inverse(error[3:])
-        J_e = T @ J_s
-        desired_rate = T @ np.concatenate([self.target_rate[:3], R_e @ self.target_rate[3:]])
-        rate = J_e @ dq - desired_rate
+        task = self.law.task(LawInput(t, ee, target, self.target_rate, s.offset_px, J_robot, dq,
+                                      self.features))
+        task.rate = task.jacobian @ dq - task.desired_rate
         if s.predict:
             ee_age, target_age = max(0.0, t - ee.stamp), max(0.0, t - target.stamp)
-            error = error + J_e @ dq * ee_age - desired_rate * target_age
-        return error, rate, J_e, desired_rate
+            task.error = task.error + task.jacobian @ dq * ee_age - \
+                task.desired_rate * target_age
+        return task
 
     def _limit_reference(self, t, q, dq_r):
         """

@@ -13,7 +13,7 @@ same loop, faster.
 
 Usage: ``python -m vcs_ibvs.experiments.closed_loop [--mode torque] [--seconds 10]``
 ``[--no-render] [--moving] [--payload 1.5] [--theta-scale 0.8] [--gamma 2]``
-``[--command-delay 0.004] [--settle-from S]``.
+``[--command-delay 0.004] [--settle-from S] [--law classical]``.
 """
 
 import argparse
@@ -30,6 +30,7 @@ from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.validation import SingularConfigurationError
+from vcs_ibvs.core.visual_laws import LawOptions, LAWS, make_law
 from vcs_ibvs.vision.render import StereoRenderer
 from vcs_ibvs.vision.tracker import StereoTracker
 
@@ -57,6 +58,7 @@ class LoopConfig:
     theta_scale: float = 1.0          # the law's nominal parameters = true ones x this
     gravity_compensation: bool = True  # the arm adds its own gravity model (a UR does)
     friction_feedforward: bool = True  # the joint loop starts from the arm's residual friction
+    law: str = 'composite_sosm'       # the visual loop's law (vcs_ibvs.core.visual_laws.LAWS)
     settings: ServoSettings = field(default_factory=ServoSettings)
     joint: JointLoopSettings = field(default_factory=JointLoopSettings)
     seed: int = 0
@@ -146,7 +148,8 @@ class ClosedLoop:
                           self.scene.marker_in_tool0)
         self.robot = known.robot()  # nominal: what the controller knows
         settings = replace(c.settings, offset_px=self.scene.desired_offset_px)
-        self.servo = VisualServo(self.robot, known.base_R, settings)
+        law = make_law(c.law, LawOptions(gains=settings.gains, camera=self.camera))
+        self.servo = VisualServo(self.robot, known.base_R, settings, law)
         # the friction the arm leaves uncancelled fed forward, as sim_arm does
         viscous, coulomb = self.sim.residual if c.friction_feedforward else (0.0, 0.0)
         self.joint_loop = JointLoop(self.robot, replace(
@@ -199,7 +202,7 @@ class ClosedLoop:
                 J = self.camera.jacobian(pose, 'exact') if role == 'end_effector' else None
             except (ValueError, SingularConfigurationError):
                 continue
-            self.pending.append((t + self.config.latency_s, role, t, pose, J))
+            self.pending.append((t + self.config.latency_s, role, t, pose, J, found[role]))
         truth = {r: self.camera.visual_pose_of_corners(m.corners() - origin)
                  for r, m in markers.items()}
         e = truth['end_effector'].position - truth['target'].position - \
@@ -215,7 +218,8 @@ class ClosedLoop:
 
     def _deliver(self, t):
         while self.pending and self.pending[0][0] <= t + 1e-12:
-            _, role, stamp, pose, J = self.pending.popleft()
+            _, role, stamp, pose, J, corners = self.pending.popleft()
+            self.servo.observe_features(role, stamp, *corners)
             if role == 'end_effector':
                 self.servo.observe_end_effector(stamp, pose.position, pose.rotation, J)
             else:
@@ -320,6 +324,7 @@ def main(argv=None):
     parser.add_argument('--gamma', type=float, default=0.0, help='adaptation gain')
     parser.add_argument('--command-delay', type=float, default=0.004, help='s')
     parser.add_argument('--settle-from', type=float, help='start of the RMS windows (s)')
+    parser.add_argument('--law', choices=tuple(LAWS), default='composite_sosm')
     args = parser.parse_args(argv)
     scene = load_scene()
     if args.moving:
@@ -327,7 +332,7 @@ def main(argv=None):
     config = LoopConfig(mode=args.mode, seconds=args.seconds, render=not args.no_render,
                         payload=(args.payload, [0.0, 0.0, 0.05]) if args.payload else None,
                         theta_scale=args.theta_scale, joint=JointLoopSettings(gamma=args.gamma),
-                        command_delay_s=args.command_delay)
+                        command_delay_s=args.command_delay, law=args.law)
     log = ClosedLoop(config, scene).run()
     for key, value in summary(log, args.settle_from).items():
         print(f'{key:24s} {value:.4g}' if isinstance(value, float) else f'{key:24s} {value}')

@@ -16,6 +16,7 @@ import os
 import sys
 
 from vcs_ibvs.cli import ArgumentParser, checked, number
+from vcs_ibvs.core.visual_laws import LAWS
 from vcs_ibvs.experiments import run_report
 from vcs_ibvs.nodes import sim_bringup
 from vcs_ibvs.nodes.stereo_camera_sim import target_motion
@@ -28,6 +29,8 @@ def main(argv=None):
     parser = ArgumentParser(prog='vcs_ibvs_demo', description=__doc__.splitlines()[1])
     run_report.add_output_arguments(parser, RUNS)
     parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity')
+    parser.add_argument('--law', choices=tuple(LAWS), default='composite_sosm',
+                        help="the visual loop's law (visual_servo_controller law)")
     parser.add_argument('--seconds', type=number(above=0.0), default=10.0,
                         help='simulated seconds')
     parser.add_argument('--target-motion', type=checked(target_motion), default='scene',
@@ -40,8 +43,9 @@ def main(argv=None):
         parser.error(str(exc))
     run_report.announce(out)
     bag = run_report.prepare(out)
-    code = sim_bringup.main(['--mode', args.mode, '--seconds', str(args.seconds), '--record',
-                             bag, '--target-motion', args.target_motion])
+    code = sim_bringup.main(['--mode', args.mode, '--law', args.law, '--seconds',
+                             str(args.seconds), '--record', bag, '--target-motion',
+                             args.target_motion])
     if code:
         return code
     run_report.finish(bag, out, run_report.run_arguments(parser.prog, argv, args, out=out))

@@ -151,7 +151,8 @@ def log_from_bag(path, scene=None):
     def last(records, key, kind=float):
         values = [r[key] for r in records if key in r]
         return kind(values[-1]) if values else (math.nan if kind is float else '?')
-    extras = {'mode': last(arm, 'joint_loop_mode', str),
+    extras = {'mode': last(arm, 'joint_loop_mode', str), 'law': last(status, 'law', str),
+              'outside_linear_zone': last(status, 'outside_linear_zone', str),
               'final_measured_position_px': last(status, 'position_error_px'),
               'final_measured_orientation_deg': last(status, 'orientation_error_deg'),
               'tick_ms_median': last(status, 'tick_ms_median'),
@@ -184,6 +185,8 @@ UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - d
          'servoing_fraction': '1 (fraction of the controller status messages saying servoing)',
          'detection_rate': '1 (fraction of frames with both markers measured)',
          'mode': 'none (the joint loop mode)',
+         'law': "none (the visual loop's law, visual_servo_controller's law)",
+         'outside_linear_zone': '1 per row (share of ticks with |S_sdelta| > epsilon)',
          'executor': "none (the nodes' rclpy executor)",
          'cpu_percent': "% of one core (the cell's processes while servoing)",
          'load_average': "none (the machine's 1-minute load average before servoing)",
@@ -224,7 +227,7 @@ def table(figures):
 
     def deg(key, digits=3):
         return f'{figures[key]:.{digits}f} deg'
-    rows = [('mode', figures['mode']),
+    rows = [('mode', figures['mode']), ('law', figures.get('law', '?')),
             ('visual position error |dX_s|, start (true)', px('initial_position_px', 1)),
             ('visual rotation error, start (true)', deg('initial_orientation_deg', 1)),
             ('visual position error, end (true)', px('final_position_px')),

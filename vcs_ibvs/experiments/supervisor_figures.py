@@ -212,9 +212,9 @@ def rotation_rate_error():
     R_s0, R_t0 = exp_so3([0.3, -0.2, 0.25]), exp_so3([-0.1, 0.15, 0.05])
     w_s, w_t = np.array([0.4, -0.3, 0.5]), np.array([-0.2, 0.3, 0.1])
     servo.target_rate = np.concatenate([np.zeros(3), w_t])
-    rate = servo._error(0.0, np.eye(6), np.concatenate([np.zeros(3), w_s]),
-                        VisualSample(0.0, np.zeros(3), R_s0, np.eye(6)),
-                        VisualSample(0.0, np.zeros(3), R_t0))[1]
+    rate = servo._task(0.0, np.eye(6), np.concatenate([np.zeros(3), w_s]),
+                       VisualSample(0.0, np.zeros(3), R_s0, np.eye(6)),
+                       VisualSample(0.0, np.zeros(3), R_t0)).rate
 
     def log_error(h):
         return log_so3(exp_so3(w_s * h) @ R_s0 @ (exp_so3(w_t * h) @ R_t0).T)

@@ -16,6 +16,7 @@ real cell: the visual loop in ``visual_servo_controller``, the joint loop of eq.
 directTorque, which needs ``--version 5.26.0``).
 """
 
+import argparse
 import json
 import math
 import os
@@ -30,6 +31,7 @@ import rclpy
 from std_srvs.srv import SetBool, Trigger
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
+from vcs_ibvs.core.visual_laws import LAWS
 from vcs_ibvs.experiments import run_report
 from vcs_ibvs.experiments.cpu_load import start_load, stop_load
 from vcs_ibvs.io import ros
@@ -169,6 +171,9 @@ def build_parser():
                         'niceness: the robot controller is its own hardware on a real cell; '
                         'here it shares the two cores, behind the nodes (5) or, to show what '
                         'a robot of its own would do, ahead of them (< 0, as root)')
+    parser.add_argument('--law', nargs='+', choices=tuple(LAWS), default=['composite_sosm'],
+                        help="the visual loop's law (visual_servo_controller law); several: "
+                        '--runs of each, in one table')
     parser.add_argument('--runs', type=number(low=1, integer=True), default=1,
                         help='repeat the run this many times (outputs in <out>/run_N) and '
                         'print a table of the figures of all')
@@ -191,25 +196,27 @@ def main(argv=None):
         parser.error(str(exc))
     run_report.announce(folder)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    outs = [folder] if args.runs == 1 else [os.path.join(folder, f'run_{i + 1}')
-                                            for i in range(args.runs)]
+    laws = [law for law in args.law for _ in range(args.runs)]
+    outs = [folder] if len(laws) == 1 else [os.path.join(folder, f'run_{i + 1}')
+                                            for i in range(len(laws))]
     results = []
-    for i, out in enumerate(outs):
+    for i, (law, out) in enumerate(zip(laws, outs)):
         executor = (args.executor if args.executor != 'alternate' else
                     ('events', 'single')[i % 2])
-        measured = run(args, out, executor)
+        measured = run(argparse.Namespace(**{**vars(args), 'law': law}), out, executor)
         arguments = run_report.run_arguments(parser.prog, argv, args, out=out)
         results.append(run_report.finish(os.path.join(out, 'bag'), out, arguments, measured))
-    if args.runs == 1:
+    if len(laws) == 1:
         return results
     print(runs_table(results, args))
-    print(f'runs.json and run_1 ... run_{args.runs} in {run_report.where(folder)}')
+    print(f'runs.json and run_1 ... run_{len(laws)} in {run_report.where(folder)}')
     with open(os.path.join(folder, 'runs.json'), 'w', encoding='utf-8') as f:
         json.dump(results, f, indent=2, default=lambda v: None)
     return results
 
 
-RUN_COLUMNS = (('executor', 'executor', ''), ('converged_s', 'converged (s)', '.2f'),
+RUN_COLUMNS = (('law', 'law', ''), ('executor', 'executor', ''),
+               ('converged_s', 'converged (s)', '.2f'),
                ('final_position_px', 'end (px)', '.3f'),
                ('final_orientation_deg', 'end (deg)', '.3f'),
                ('max_joint_speed', 'max joint speed (rad/s)', '.3f'),
@@ -283,7 +290,8 @@ def run(args, out, executor='events'):
     overrides = {'ur_driver': [f'robot_ip:={args.host}', f'joint_loop_mode:={args.mode}',
                                f'step_log:={steps}', *args.driver],
                  'stereo_tracker': [f'image_transport:={args.transport}'],
-                 'visual_servo_controller': ['start_enabled:=false', *args.controller],
+                 'visual_servo_controller': ['start_enabled:=false', f'law:={args.law}',
+                                             *args.controller],
                  'stereo_camera_sim': [f'image_transport:={args.transport}', 'jpeg_quality:=90',
                                        *args.camera]}
     context = rclpy.Context()

@@ -11,7 +11,7 @@ controller measured beside the true ones from the camera simulator's ground trut
 condition number; the reason when it says more than the state) and optionally records
 topics into an MCAP bag.
 
-``vcs_ibvs_sim [--config FILE] [--mode velocity|torque] [--target-motion M] [--seconds S]
+``vcs_ibvs_sim [--config FILE] [--mode velocity|torque] [--law L] [--target-motion M] [--seconds S]
 [--record BAG] [--record-images] [--quiet]``; Ctrl-C stops it cleanly (zero command sent,
 bag closed).
 """
@@ -35,6 +35,7 @@ from vcs_ibvs import stopping
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.rig import load_yaml
+from vcs_ibvs.core.visual_laws import LAWS
 from vcs_ibvs.experiments.run_report import norms, TrueErrors
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
@@ -244,6 +245,8 @@ def main(argv=None):
                         'config/sim_bringup.yaml)')
     parser.add_argument('--mode', choices=('velocity', 'torque'), help='override the '
                         "joint loop's mode (sim_arm joint_loop_mode)")
+    parser.add_argument('--law', choices=tuple(LAWS), help="override the visual loop's law "
+                        '(visual_servo_controller law)')
     parser.add_argument('--target-motion', type=checked(target_motion),
                         help='override stereo_camera_sim target_motion')
     parser.add_argument('--seconds', type=number(low=0.0), default=0.0, help='stop after this '
@@ -262,6 +265,9 @@ def main(argv=None):
         parser.exit(EXIT_REFUSED, refusal_line(exc, parser.prog) + '\n')
     if args.mode:
         params['sim_arm'] = _override(params['sim_arm'], 'joint_loop_mode', args.mode)
+    if args.law:
+        params['visual_servo_controller'] = _override(params['visual_servo_controller'], 'law',
+                                                      args.law)
     if args.target_motion:
         params['stereo_camera_sim'] = _override(params['stereo_camera_sim'], 'target_motion',
                                                 args.target_motion)

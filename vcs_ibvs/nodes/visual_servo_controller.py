@@ -2,9 +2,12 @@
 Node ``visual_servo_controller``: the visual loop of eq. (18)-(20), the cascade's outer loop.
 
 Subscribes ``/vcs/visual_pose/{end_effector,target}``, ``/vcs/jacobian/end_effector`` and
-``/joint_states`` (mapped by name); at ``control_rate`` publishes the joint reference dq_r and
-its rate ddq_r on ``/vcs/joint_reference`` (trajectory_msgs/JointTrajectory, one point:
-velocities, accelerations; stamped with the end effector's image stamp). The joint loop of
+``/joint_states`` (mapped by name), and for a law on the corners (``law``: classical, pbvs)
+``/vcs/features/{end_effector,target}`` (the tracker's, which virtual_composite takes); at
+``control_rate`` publishes the joint reference dq_r and its rate ddq_r on
+``/vcs/joint_reference`` (trajectory_msgs/JointTrajectory, one point: velocities,
+accelerations; stamped with the end effector's image stamp). ``law`` picks the law
+(:mod:`vcs_ibvs.core.visual_laws`; eq. 18-20 by default). The joint loop of
 eq. (17) runs beside the robot, in ``ur_driver`` or ``sim_arm``, which track the reference in
 torque or velocity mode and stop the arm when it goes stale. The desired visual pose is the
 target's plus ``desired_offset_px`` with the target's visual orientation. The work is
@@ -25,7 +28,7 @@ it (``virtual_composite`` publishes the pose, then its Jacobian).
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PolygonStamped, PoseStamped
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -34,8 +37,10 @@ from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
+from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
+from vcs_ibvs.core.visual_laws import INTERACTIONS, LawOptions, LAWS, make_law
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.commander_guard import full_name, publishers
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, Latencies, run
@@ -125,8 +130,18 @@ class VisualServoControllerNode(Node):
         self.prefix = declare(self, 'tf_prefix', '', 'prefix of the joint names', True)
         enabled = declare(self, 'start_enabled', False, 'servo from the start (else wait for '
                           '~/enable)', True)
+        law = declare(self, 'law', 'composite_sosm', "the visual loop's law: " + ', '.join(LAWS),
+                      True, choices=tuple(LAWS))
+        options = LawOptions(
+            gains=settings.gains,
+            gain=declare(self, 'law_gain', 2.0, 'lambda of the P-laws (composite_p, classical, '
+                         'pbvs; 1/s)', True, above=0.0, high=100.0),
+            interaction=declare(self, 'interaction', 'current', 'classical: the interaction '
+                                "matrix's depths, current, desired or mean", True,
+                                choices=INTERACTIONS),
+            camera=VirtualCompositeCamera.from_yaml(scene.rig_file))
         self.future_tolerance = settings.future_tolerance_s
-        self.servo = VisualServo(robot, scene.base_R, settings)
+        self.servo = VisualServo(robot, scene.base_R, settings, make_law(law, options))
         self.names = [self.prefix + n for n in JOINT_NAMES]
         self.servo.set_enabled(enabled)
         self.joints, self.joint_time = None, None
@@ -151,6 +166,11 @@ class VisualServoControllerNode(Node):
                                  self._on_jacobian, 10)
         self.create_subscription(PoseStamped, '/vcs/visual_pose/target', self._on_target, 10)
         self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
+        if self.servo.law.needs_features:  # the corners, as virtual_composite takes them
+            self.counts['refused/features'] = 0
+            for role in ('end_effector', 'target'):
+                self.create_subscription(PolygonStamped, f'/vcs/features/{role}',
+                                         lambda m, role=role: self._on_features(role, m), 10)
         for topic in ARM_STATUS_TOPICS:
             self.create_subscription(DiagnosticArray, topic,
                                      lambda msg, topic=topic: self._on_arm_status(topic, msg),
@@ -224,6 +244,13 @@ class VisualServoControllerNode(Node):
         except ValueError as exc:
             self._refuse('refused/visual_pose', f'target: {exc}')
 
+    def _on_features(self, role, msg):
+        try:
+            self.servo.observe_features(role, ros.to_ns(msg.header.stamp) * 1e-9,
+                                        *ros.features_from_msg(msg))
+        except ValueError as exc:
+            self._refuse('refused/features', f'{role}: {exc}')
+
     def _on_joints(self, msg):
         try:
             self.joints = ros.joint_state_arrays(msg, self.names)
@@ -296,7 +323,8 @@ class VisualServoControllerNode(Node):
         cmd = self.last
         if cmd is None:
             return
-        values = {'state': cmd.state, 'reason': cmd.reason,
+        values = {'state': cmd.state, 'reason': cmd.reason, 'law': self.servo.law.name,
+                  **self.servo.law.status(),
                   'enabled': self.servo.enabled, 'condition': f'{cmd.condition:.4g}',
                   'slowdown': f'{cmd.scale:.3f}', 'limited': ','.join(cmd.limited),
                   **self.tick_s.values('tick_ms', 3),
