@@ -68,6 +68,20 @@ def test_printed_eq1_has_sign_errors():
         assert diff.tolist() == [[False] * 5 + [True], [False] * 3 + [True, False, True]]
 
 
+def test_printed_eq1_is_the_object_motion_form_not_the_camera_motion_one():
+    """7 of its 10 non-zero entries are the object-motion form's, 1 the camera-motion one's."""
+    rng = np.random.default_rng(24)
+    P = rng.uniform([-0.3, -0.3, 0.8], [0.3, 0.3, 1.5], (5, 3))
+    for p, L in zip(P, classical.point_interaction_matrix(P, np.eye(3))):
+        x, y, Z = p[0] / p[2], p[1] / p[2], p[2]
+        printed = printed_eq1(x, y, Z)
+        nonzero = np.abs(printed) > 1e-12
+        assert nonzero.sum() == 10
+        # a camera moving past a fixed point sees the opposite of the point moving
+        assert np.sum(np.isclose(printed, L) & nonzero) == 7
+        assert np.sum(np.isclose(printed, -L) & nonzero) == 1
+
+
 def test_point_interaction_matrix_in_the_camera_frame():
     rng = np.random.default_rng(23)
     K = np.array([[600.0, 0.0, 320.0], [0.0, 590.0, 240.0], [0.0, 0.0, 1.0]])

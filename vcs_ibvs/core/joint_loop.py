@@ -99,8 +99,9 @@ class JointLoopSettings:
     """Gains of eq. (17), reference handling and the watch on the motion."""
 
     mode: str = 'torque'
-    # about 35/s times diag M(q) of a UR5 (wrist_3: M_66 = 0.017 kg m^2): stiff enough to
-    # beat the friction left over, soft enough for a 500 Hz loop with a few ms of delay
+    # K_d / M_ii(q) of a UR5 at the demo's start: 10, 18, 36, 33, 32, 58 /s (wrist_3: M_66 =
+    # 0.017 kg m^2; docs/closed_loop.md): stiff enough to beat the friction left over, soft
+    # enough for a 500 Hz loop with a few ms of delay
     K_d: object = (30.0, 60.0, 30.0, 8.0, 8.0, 1.0)   # N m s / rad
     gamma: object = 0.0           # scalar or per-parameter adaptation gain (0: none)
     reference_timeout: float = 0.1    # s after its arrival a reference counts as stale

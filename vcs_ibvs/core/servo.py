@@ -11,6 +11,11 @@ The rotation error's rate is exact: d/dt log(R_e) = J_l^-1(log R_e) (w_s - R_e w
 R_e = R_s R_t^T, so the law's task Jacobian is blockdiag(I, J_l^-1) J_s (w_s - w_t alone is
 wrong by O(|log R_e| |w|)).
 
+The law is an object (:mod:`vcs_ibvs.core.visual_laws`: the composite task above and eq. 18-20
+by default, or a P-law, classical stereo IBVS, PBVS): it forms its task (error e, Jacobian J,
+the target's part e_d) and the reference dq_r; this class supervises any of them, on the
+task's condition number and with e carried forward by J dq over the samples' age.
+
 Supervisor: every tick it checks what a controller must not trust, and holds when in doubt:
 no or stale visual data (older than ``stale_s`` at the tick, or stamped more than
 ``future_tolerance_s`` after it: clock skew between the camera and the control computer; such
@@ -68,8 +73,8 @@ class ServoSettings:
     period_s: float = 0.01              # nominal tick period: the longest step of the rate limit
     # rad/s: a joint further than this from the last reference freezes the integrals. Above
     # the steady lags of the joint loop that the integrals must carry (wrist 3's leftover
-    # Coulomb friction over its K_d: 0.16 rad/s; an unknown 1.5 kg payload on 80 % of the
-    # masses, not adapted: 0.32 rad/s); inf: off
+    # Coulomb friction over its K_d: 0.16 rad/s, 0.044 with it fed forward; an unknown 1.5 kg
+    # payload on 80 % of the masses, not adapted: 0.32 rad/s); inf: off
     windup_bound: float = 0.5
 
     def __post_init__(self):

@@ -13,7 +13,9 @@ same loop, faster.
 
 Usage: ``python -m vcs_ibvs.experiments.closed_loop [--mode torque] [--seconds 10]``
 ``[--no-render] [--moving] [--payload 1.5] [--theta-scale 0.8] [--gamma 2]``
-``[--command-delay 0.004] [--settle-from S] [--law classical]``.
+``[--command-delay 0.004] [--settle-from S] [--law classical] [--pixel-noise 0.05]``
+``[--no-friction-feedforward]``; besides the summary it prints the law's status and the joint
+loop's figures at the end (|S_q|, the gravity and friction estimates).
 """
 
 import argparse
@@ -325,6 +327,9 @@ def main(argv=None):
     parser.add_argument('--command-delay', type=float, default=0.004, help='s')
     parser.add_argument('--settle-from', type=float, help='start of the RMS windows (s)')
     parser.add_argument('--law', choices=tuple(LAWS), default='composite_sosm')
+    parser.add_argument('--pixel-noise', type=float, default=0.0, help='px, with --no-render')
+    parser.add_argument('--no-friction-feedforward', action='store_true',
+                        help="the joint loop's friction starts at zero")
     args = parser.parse_args(argv)
     scene = load_scene()
     if args.moving:
@@ -332,10 +337,32 @@ def main(argv=None):
     config = LoopConfig(mode=args.mode, seconds=args.seconds, render=not args.no_render,
                         payload=(args.payload, [0.0, 0.0, 0.05]) if args.payload else None,
                         theta_scale=args.theta_scale, joint=JointLoopSettings(gamma=args.gamma),
-                        command_delay_s=args.command_delay, law=args.law)
-    log = ClosedLoop(config, scene).run()
-    for key, value in summary(log, args.settle_from).items():
+                        command_delay_s=args.command_delay, law=args.law,
+                        pixel_noise=args.pixel_noise,
+                        friction_feedforward=not args.no_friction_feedforward)
+    loop = ClosedLoop(config, scene)
+    log = loop.run()
+    figures = {**summary(log, args.settle_from), **loop.servo.law.status(),
+               **joint_figures(loop, log)}
+    for key, value in figures.items():
         print(f'{key:24s} {value:.4g}' if isinstance(value, float) else f'{key:24s} {value}')
+
+
+def joint_figures(loop, log):
+    """Return the joint loop's figures at the end: |S_q|, Theta's gravity and friction."""
+    joint, q, zero = loop.joint_loop, loop.sim.q, np.zeros(6)
+    n = joint.inertial
+    gravity = loop.robot.regressor(q, zero, zero, zero) @ joint.theta[:n]
+    inside = (joint.theta > joint.theta_low) & (joint.theta < joint.theta_high)
+    return {'final_S_q': _text(np.abs(log.dq[-1] - log.reference[-1])),
+            'gravity_error_nm': _text(gravity - loop.sim.arm.gravity(q)),
+            'friction_viscous': _text(joint.friction[0]),
+            'friction_coulomb': _text(joint.friction[1]),
+            'inertial_inside_bounds': bool(inside[:n].all())}
+
+
+def _text(values):
+    return ' '.join(f'{v:.4f}' for v in values)
 
 
 if __name__ == '__main__':
