@@ -104,3 +104,15 @@ def test_the_sliding_mode_reports_its_share_outside_the_linear_zone():
     assert share[:3].max() > 0        # the position rows switch at the start
     status = loop.servo.law.status()['outside_linear_zone'].split()
     assert np.allclose([float(v) for v in status], share, atol=1e-3)
+
+
+def test_stale_corners_hold_a_law_that_needs_them():
+    """The features are supervised like the poses: old corners hold, and say so."""
+    loop = ClosedLoop(LoopConfig(seconds=1.0, render=False, law='classical'))
+    observe = loop.servo.observe_features
+    loop.servo.observe_features = lambda role, stamp, *c: observe(role, min(stamp, 0.5), *c)
+    loop.run()
+    servo = loop.servo
+    cmd = servo.tick(loop.sim.t, loop.sim.q, loop.sim.dq)
+    assert cmd.state == 'hold' and 'end_effector features is stale' in cmd.reason
+    assert 'servoing' in loop.log.state

@@ -214,23 +214,27 @@ class VisualServo:
             missing = ' and '.join(n for n, v in (('end_effector', ee), ('target', target))
                                    if v is None)
             return self._hold(t, q, dq, 'waiting', f'waiting for the {missing} visual pose')
-        samples = [('end_effector', ee), ('target', target)]
+        samples = [('end_effector', 'visual pose', ee), ('target', 'visual pose', target)]
         if self.law.needs_features:
-            missing = [role for role, _ in samples if role not in self.features]
+            missing = [role for role, _, _ in samples if role not in self.features]
             if missing:
                 return self._hold(t, q, dq, 'waiting', f'waiting for the {" and ".join(missing)}'
                                   f' features (the {self.law.name} law needs the corners)')
-            samples += [(f'{role} features', self.features[role]) for role, _ in samples]
-        for name, sample in samples:
+            samples += [(role, 'features', self.features[role]) for role, _, _ in samples]
+        for role, kind, sample in samples:
+            name = f'{role} {kind}'
             age = t - sample.stamp
             if age > s.stale_s:
-                return self._hold(t, q, dq, 'hold', f'{name} visual pose is stale '
+                return self._hold(t, q, dq, 'hold', f'{name} is stale '
                                   f'({age * 1e3:.0f} ms > {s.stale_s * 1e3:.0f} ms)')
             if age < -s.future_tolerance_s:  # a negative age would never go stale
                 # dropped: kept, it would be servoed on once the clock reached its stamp,
                 # seconds after it was taken
-                self._drop(name)
-                return self._hold(t, q, dq, 'hold', f'{name} visual pose is stamped in the '
+                if kind == 'features':
+                    del self.features[role]
+                else:
+                    setattr(self, role, None)
+                return self._hold(t, q, dq, 'hold', f'{name} is stamped in the '
                                   f'future ({-age * 1e3:.0f} ms ahead of the control clock, '
                                   f'tolerance {s.future_tolerance_s * 1e3:.0f} ms): are the '
                                   'camera and control clocks synchronised?')
@@ -287,13 +291,6 @@ class VisualServo:
         self.last_t, self.limited = None, False
         return (f'time went backwards by {back:.3g} s (a restarted simulator or a looped bag '
                 'under use_sim_time?): the law was reset; holding')
-
-    def _drop(self, name):
-        """Forget a sample stamped in the future: a pose, or a role's features."""
-        if name.endswith(' features'):
-            self.features.pop(name[:-len(' features')], None)
-        else:
-            setattr(self, name, None)
 
     def _task(self, t, J_robot, dq, ee, target):
         """
