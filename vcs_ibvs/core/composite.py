@@ -19,6 +19,7 @@ import numpy as np
 from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.core.rotations import rot_y, skew, zyz_from_matrix
 from vcs_ibvs.core.validation import as_batch, first_index, SingularConfigurationError
+from vcs_ibvs.core.vectors import cross, norm
 
 #: ArUco corner indices (0 TL, 1 TR, 2 BR, 3 BL) used as the paper's p1, p2, p3. With them
 #: p1 - p2 runs along the marker's +x and p2 - p3 along its +y, so R_s (eq. 15) matches the
@@ -37,10 +38,10 @@ def diagonal_intersection(corners):
     """
     c = as_batch(corners, (4, 2), 'corners')
     h = np.concatenate([c, np.ones(c.shape[:-1] + (1,))], axis=-1)
-    d1 = np.cross(h[..., 0, :], h[..., 2, :])
-    d2 = np.cross(h[..., 1, :], h[..., 3, :])
-    x = np.cross(d1, d2)
-    bad = np.abs(x[..., 2]) <= 1e-12 * np.linalg.norm(d1, axis=-1) * np.linalg.norm(d2, axis=-1)
+    d1 = cross(h[..., 0, :], h[..., 2, :])
+    d2 = cross(h[..., 1, :], h[..., 3, :])
+    x = cross(d1, d2)
+    bad = np.abs(x[..., 2]) <= 1e-12 * norm(d1) * norm(d2)
     if bad.any():
         raise SingularConfigurationError(
             f'quad {first_index(bad) if bad.ndim else 0}: diagonals are parallel or coincide, '
@@ -92,16 +93,16 @@ def visual_rotation_frame(Xs1, Xs2, Xs3):
     X2 = as_batch(Xs2, (3,), 'Xs2')
     a = as_batch(Xs1, (3,), 'Xs1') - X2
     b = X2 - as_batch(Xs3, (3,), 'Xs3')
-    na = np.linalg.norm(a, axis=-1, keepdims=True)
+    na = norm(a, keepdims=True)
     if np.any(na < 1e-12):
         raise SingularConfigurationError('visual rotation undefined: X_s1 equals X_s2')
     x = a / na
     b_perp = b - np.sum(x * b, axis=-1, keepdims=True) * x
-    nb = np.linalg.norm(b_perp, axis=-1, keepdims=True)
-    if np.any(nb < 1e-9 * np.linalg.norm(b, axis=-1, keepdims=True)) or np.any(nb == 0):
+    nb = norm(b_perp, keepdims=True)
+    if np.any(nb < 1e-9 * norm(b, keepdims=True)) or np.any(nb == 0):
         raise SingularConfigurationError('visual rotation undefined: edge vectors are parallel')
     y = b_perp / nb
-    return np.stack([x, y, np.cross(x, y)], axis=-1), a, b
+    return np.stack([x, y, cross(x, y)], axis=-1), a, b
 
 
 class VirtualCompositeCamera:
@@ -246,7 +247,7 @@ class VirtualCompositeCamera:
         row[..., 2] -= X[..., 2]
         num = row @ g
         den = np.sum(row * e, axis=-1)
-        scale = np.linalg.norm(row, axis=-1) * np.linalg.norm(e, axis=-1)
+        scale = norm(row) * norm(e)
         bad = np.abs(den) < 1e-10 * scale
         if bad.any():
             raise SingularConfigurationError(
@@ -308,8 +309,8 @@ class VirtualCompositeCamera:
         R, a, b = visual_rotation_frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
         x, y, z = R[..., 0], R[..., 1], R[..., 2]
         xb = np.sum(x * b, axis=-1)[..., None, None]
-        na = np.linalg.norm(a, axis=-1)[..., None, None]
-        nb = np.linalg.norm(b - xb[..., 0] * x, axis=-1)[..., None, None]
+        na = norm(a)[..., None, None]
+        nb = norm(b - xb[..., 0] * x)[..., None, None]
         xz, zy, yz = _outer(x, z), _outer(z, y), _outer(y, z)
         M_a = (zy - yz) / na - xb / (na * nb) * xz
         M_b = xz / nb
