@@ -303,8 +303,11 @@ class VirtualCompositeCamera:
         derivative of the Gram-Schmidt frame of :func:`visual_rotation_frame`.
         """
         P = _paper_point_array(points)
-        Xs = self.visual_position(P)
-        J = self.linear_jacobian(P[..., :3, :])
+        return self._rotation_jacobian(P, _visual_points(self, points, P),
+                                       self.linear_jacobian(P[..., :3, :]))
+
+    def _rotation_jacobian(self, P, Xs, J):
+        """Return :meth:`rotation_jacobian` from p1..p4, their X_s and J_img_v at p1..p3."""
         G = np.concatenate([J, -J @ skew(P[..., :3, :] - P[..., 3:, :])], axis=-1)
         R, a, b = visual_rotation_frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
         x, y, z = R[..., 0], R[..., 1], R[..., 2]
@@ -336,11 +339,14 @@ class VirtualCompositeCamera:
         """
         P = _paper_point_array(points)
         out = np.zeros(P.shape[:-2] + (6, 6))
-        out[..., :3, :3] = self.linear_jacobian(P[..., 3, :])
         if mode == 'paper':
+            out[..., :3, :3] = self.linear_jacobian(P[..., 3, :])
             out[..., 3:, 3:] = self.paper_angular_jacobian()
         elif mode == 'exact':
-            out[..., 3:, :] = self.rotation_jacobian(P)
+            J = self.linear_jacobian(P)  # p1..p4 at once: p4's is the linear block
+            out[..., :3, :3] = J[..., 3, :, :]
+            out[..., 3:, :] = self._rotation_jacobian(P, _visual_points(self, points, P),
+                                                      J[..., :3, :, :])
         else:
             raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
         return out
@@ -388,6 +394,12 @@ def _pinhole_jacobian(K, p):
 def _outer(a, b):
     """Return the outer products of (..., 3) vectors, (..., 3, 3)."""
     return a[..., :, None] * b[..., None, :]
+
+
+def _visual_points(camera, points, P):
+    """Return X_s of p1..p4: a :class:`VisualPose`'s own, else through eq. (6)."""
+    return points.points_visual if isinstance(points, VisualPose) else \
+        camera.visual_position(P)
 
 
 def _paper_point_array(points):

@@ -21,7 +21,7 @@ def as_array(value, shape, name):
             want is not None and got != want for got, want in zip(arr.shape, shape)):
         want = 'x'.join('N' if s is None else str(s) for s in shape)
         raise ValueError(f'{name} must have shape ({want}), got {arr.shape}')
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f'{name} contains non-finite values')
     return arr
 
@@ -64,7 +64,7 @@ def as_batch(value, tail, name):
     if arr.ndim < n or arr.shape[arr.ndim - n:] != tuple(tail):
         want = 'x'.join(str(s) for s in tail)
         raise ValueError(f'{name} must have shape (..., {want}), got {arr.shape}')
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f'{name} contains non-finite values')
     return arr
 
