@@ -73,6 +73,16 @@ def test_exact_jacobian_matches_finite_differences(composite, angle):
         assert np.allclose(camera.angular_jacobian(pose.points, 'exact'), J[3:, 3:])
 
 
+def test_a_measured_pose_gives_the_jacobian_of_its_points(composite):
+    """The Jacobian reuses a VisualPose's own X_s and R_s: the same as from its points."""
+    rng = np.random.default_rng(4)
+    for R, t in valid_poses(composite, rng, 10):
+        uv_l, uv_r = composite.rig.project(marker_corners(R, t) + composite.origin_in_left)
+        pose = composite.visual_pose(uv_l, uv_r)
+        assert np.allclose(composite.jacobian(pose), composite.jacobian(pose.points),
+                           rtol=1e-9, atol=1e-9)
+
+
 def test_paper_jacobian_keeps_the_linear_block_and_eq12(composite):
     rng = np.random.default_rng(4)
     R, t = valid_poses(composite, rng, 1)[0]

@@ -303,13 +303,21 @@ class VirtualCompositeCamera:
         derivative of the Gram-Schmidt frame of :func:`visual_rotation_frame`.
         """
         P = _paper_point_array(points)
-        return self._rotation_jacobian(P, _visual_points(self, points, P),
-                                       self.linear_jacobian(P[..., :3, :]))
+        return self._rotation_jacobian(P, points, self.linear_jacobian(P[..., :3, :]))
 
-    def _rotation_jacobian(self, P, Xs, J):
-        """Return :meth:`rotation_jacobian` from p1..p4, their X_s and J_img_v at p1..p3."""
+    def _rotation_jacobian(self, P, points, J):
+        """
+        Return :meth:`rotation_jacobian` from p1..p4 and J_img_v at p1..p3.
+
+        A :class:`VisualPose` brings its own X_s and R_s (no second eq. 6 and frame).
+        """
         G = np.concatenate([J, -J @ skew(P[..., :3, :] - P[..., 3:, :])], axis=-1)
-        R, a, b = visual_rotation_frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
+        if isinstance(points, VisualPose):
+            Xs, R = points.points_visual, points.rotation
+            a, b = Xs[..., 0, :] - Xs[..., 1, :], Xs[..., 1, :] - Xs[..., 2, :]
+        else:
+            Xs = self.visual_position(P)
+            R, a, b = visual_rotation_frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
         x, y, z = R[..., 0], R[..., 1], R[..., 2]
         xb = np.sum(x * b, axis=-1)[..., None, None]
         na = norm(a)[..., None, None]
@@ -345,8 +353,7 @@ class VirtualCompositeCamera:
         elif mode == 'exact':
             J = self.linear_jacobian(P)  # p1..p4 at once: p4's is the linear block
             out[..., :3, :3] = J[..., 3, :, :]
-            out[..., 3:, :] = self._rotation_jacobian(P, _visual_points(self, points, P),
-                                                      J[..., :3, :, :])
+            out[..., 3:, :] = self._rotation_jacobian(P, points, J[..., :3, :, :])
         else:
             raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
         return out
@@ -394,12 +401,6 @@ def _pinhole_jacobian(K, p):
 def _outer(a, b):
     """Return the outer products of (..., 3) vectors, (..., 3, 3)."""
     return a[..., :, None] * b[..., None, :]
-
-
-def _visual_points(camera, points, P):
-    """Return X_s of p1..p4: a :class:`VisualPose`'s own, else through eq. (6)."""
-    return points.points_visual if isinstance(points, VisualPose) else \
-        camera.visual_position(P)
 
 
 def _paper_point_array(points):

@@ -11,7 +11,7 @@ import numpy as np
 def cross(a, b):
     """Return a x b for 3-vectors in the last axis (shapes broadcast)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(np.broadcast(a, b).shape)
     out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
     out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
     out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
@@ -21,4 +21,4 @@ def cross(a, b):
 def norm(v, keepdims=False):
     """Return the Euclidean norm over the last axis."""
     v = np.asarray(v, float)
-    return np.sqrt(np.sum(v * v, axis=-1, keepdims=keepdims))
+    return np.sqrt((v * v).sum(axis=-1, keepdims=keepdims))
