@@ -442,8 +442,13 @@ def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
         h.close()
 
 
-def test_status_latencies_count_from_the_image_stamp_stage_by_stage(model, renderer):
-    """The tracker's and composite's latency figures: nan before an image, then from its stamp."""
+def latency_status(model, renderer, exposed_before_ns):
+    """
+    Send one stereo pair stamped ``exposed_before_ns`` before it is sent; return the figures.
+
+    Returns (tracker status, composite status, the largest true latency in ms); asserts the
+    figures read nan before the pair.
+    """
     import time
     from diagnostic_msgs.msg import DiagnosticArray
     h = Harness(node(StereoTrackerNode, diagnostics_period=0.1),
@@ -463,19 +468,35 @@ def test_status_latencies_count_from_the_image_stamp_stage_by_stage(model, rende
         assert last('composite')['pose_latency_ms_median'] == 'nan'
         left, right, _ = renderer.render(scene(model))
         sent = time.time_ns()  # the nodes' clock is the system's
-        send(h, model, left, right, sent - 300_000_000)  # exposed 300 ms before it is sent
+        send(h, model, left, right, sent - exposed_before_ns)
         assert h.spin_until(lambda: h.received['/vcs/visual_pose/end_effector'], 10.0)
         arrived = time.time_ns()
         measured = lambda v: v['pose_latency_ms_median' if 'poses' in v else  # noqa: E731
                                'features_latency_ms_median'] != 'nan'
         assert h.spin_until(lambda: last('tracker', measured) and last('composite', measured),
                             5.0)
-        tracker, composite = last('tracker', measured), last('composite', measured)
-        upper = (arrived - sent) * 1e-6 + 300.0
-        figures = [float(tracker['pair_arrival_ms_median']),
-                   float(tracker['features_latency_ms_median']),
-                   float(composite['pose_latency_ms_median'])]
-        assert 300.0 <= figures[0] <= figures[1] <= figures[2] <= upper, (figures, upper)
-        assert float(tracker['features_latency_ms_p99']) == figures[1]  # one image: p99 = median
+        return (last('tracker', measured), last('composite', measured),
+                (arrived - sent) * 1e-6 + exposed_before_ns * 1e-6)
     finally:
         h.close()
+
+
+def test_status_latencies_count_from_the_image_stamp_stage_by_stage(model, renderer):
+    """The tracker's and composite's latency figures: nan before an image, then from its stamp."""
+    tracker, composite, upper = latency_status(model, renderer, 300_000_000)  # 300 ms ago
+    figures = [float(tracker['pair_arrival_ms_median']),
+               float(tracker['features_latency_ms_median']),
+               float(composite['pose_latency_ms_median'])]
+    assert 300.0 <= figures[0] <= figures[1] <= figures[2] <= upper, (figures, upper)
+    assert float(tracker['features_latency_ms_p99']) == figures[1]  # one image: p99 = median
+    assert tracker['features_latency_ms_clock'] == composite['pose_latency_ms_clock'] == 'live'
+
+
+def test_a_replayed_images_latency_is_the_nodes_delay_not_the_recordings_age(model, renderer):
+    """An image recorded three years ago: before, the status read 9.5e10 ms (issue 22)."""
+    years = 3 * 365 * 86400 * 10 ** 9
+    tracker, composite, upper = latency_status(model, renderer, years)
+    assert tracker['features_latency_ms_clock'] == composite['pose_latency_ms_clock'] == 'replay'
+    for figure in (tracker['pair_arrival_ms_p99'], tracker['features_latency_ms_p99'],
+                   composite['pose_latency_ms_p99']):
+        assert 0.0 <= float(figure) <= upper - years * 1e-6, (figure, upper)

@@ -17,8 +17,9 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import declare, diagnostics, distinct, Latencies, RecentCounts, \
-    run, topic_names, topic_prefix
+from vcs_ibvs.nodes.common import declare, diagnostics, distinct, RecentCounts, run, \
+    topic_names, topic_prefix
+from vcs_ibvs.nodes.stamp_latency import StampLatencies
 from vcs_ibvs.vision.render import DICTIONARIES
 from vcs_ibvs.vision.sync import CameraInfoCache, stamp_of, StereoSynchronizer
 from vcs_ibvs.vision.tracker import StereoTracker
@@ -84,7 +85,7 @@ class StereoTrackerNode(Node):
         self.skipped = 0
         self.waited_for_camera_info = 0
         # image stamp to the pair's completion here, and to its features' publishing
-        self.arrival_s, self.latency_s = Latencies(), Latencies()
+        self.arrival_s, self.latency_s = StampLatencies(), StampLatencies()
         self._stopping = False
         self._busy = False  # the worker is tracking a pair
         self.pubs = {r: self.create_publisher(PolygonStamped, f'/vcs/features/{r}', 10)
@@ -137,7 +138,7 @@ class StereoTrackerNode(Node):
             self._error(str(exc))
             return
         for pair in pairs:  # completed by this image, now
-            self.arrival_s.add(self.last_image - pair[2] * 1e-9)
+            self.arrival_s.add_stamp(self.last_image, pair[2] * 1e-9)
         if not pairs:
             return
         with self._lock:
@@ -203,7 +204,7 @@ class StereoTrackerNode(Node):
                                                      corners_l, corners_r))
             self.published += 1
         if found:
-            self.latency_s.add(self._now() - stamp_left * 1e-9)
+            self.latency_s.add_stamp(self._now(), stamp_left * 1e-9)
         if self.debug:
             self.debug_pub.publish(ros.array_to_image(annotate(images[0], views[0]), stamp_left,
                                                       left.header.frame_id))

@@ -24,7 +24,8 @@ from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import recorded_rig, ros
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, frame_name, \
-    Latencies, RecentCounts, run, topic_names, topic_prefix
+    RecentCounts, run, topic_names, topic_prefix
+from vcs_ibvs.nodes.stamp_latency import StampLatencies
 from vcs_ibvs.resources import config_path
 
 # a camera_info K that moves no pixel of the image by more than this from where the rig file's
@@ -171,7 +172,7 @@ class VirtualCompositeNode(Node):
         self.composite = Composite(composite_model(rig_file, origin, angle), self.mode,
                                    self.frame_id, self.use_info)
         self.poses = 0
-        self.latency_s = Latencies()  # image stamp to the pose and Jacobian published
+        self.latency_s = StampLatencies()  # image stamp to the pose and Jacobian published
         # refused features and refused camera_infos apart; the level follows the last 10
         # status periods, so it returns to OK after a fault
         self.refused = RecentCounts(10 * period, ('refused/features', 'refused/camera_info'))
@@ -277,7 +278,7 @@ class VirtualCompositeNode(Node):
         self.pose_pubs[role].publish(pose)
         self.jac_pubs[role].publish(jacobian)
         self.poses += 1
-        self.latency_s.add(self._now() - ros.to_ns(msg.header.stamp) * 1e-9)
+        self.latency_s.add_stamp(self._now(), ros.to_ns(msg.header.stamp) * 1e-9)
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
