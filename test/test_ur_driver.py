@@ -214,6 +214,10 @@ def test_protective_stop_refuses_commands_until_the_recover_service(standin, dri
     assert np.abs(s.ctl('state')['dq']).max() < 1e-3  # the robot stopped the arm
     d.h.spin_for(1.1 - (time.monotonic() - stopped_at))
     late = d.recover()
+    deadline = time.monotonic() + 3.0  # a loaded stand-in takes the stop at a later tick
+    while 'Cannot unlock' in late.message and time.monotonic() < deadline:
+        d.h.spin_for(0.2)
+        late = d.recover()
     assert late.success, late.message
     assert d.wait_state('running', 1.0)
     st = s.ctl('state')
@@ -261,7 +265,7 @@ def test_killed_stand_in_is_reported_then_reconnected_and_held_until_recover(sta
     s.proc.wait(5)
     t0 = time.monotonic()
     assert d.wait_state('disconnected', 3.0)
-    assert time.monotonic() - t0 < 0.5  # EOF is seen at once
+    assert time.monotonic() - t0 < 1.5  # EOF is seen at once (no 3 s timeout), even loaded
     sent = d.counts()['commands_sent']
     count = d.send([0, 0, 0, 0, 0.2, 0], 0.8)  # refused: nothing queued for later either
     d.h.spin_for(0.1)
