@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROS_ENV := AMENT_PREFIX_PATH=$(abspath $(VENV)) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} \
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
-.PHONY: all venv demo paper test bench lint clean
+.PHONY: all venv demo paper test test-fast bench lint clean
 
 all: test
 
@@ -31,6 +31,10 @@ paper: $(STAMP)
 
 test: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q
+
+# the unit and in-process ROS tests under a second each (markers: test/conftest.py)
+test-fast: $(STAMP)
+	$(ROS_ENV) $(PY) -m pytest test -q -m "not process and not slow"
 
 bench: $(STAMP)
 	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.bench --json runs/bench.json

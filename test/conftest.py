@@ -1,6 +1,9 @@
 """Shared fixtures: rig files, random marker poses in their workspace, UR stand-ins."""
 
+import contextlib
+import multiprocessing.process
 import os
+import subprocess
 
 import numpy as np
 import pytest
@@ -76,3 +79,65 @@ def context():
     rclpy.init(context=ctx)
     yield ctx
     rclpy.try_shutdown(context=ctx)
+
+
+# Every test is of one kind (setup.cfg registers the markers): `unit` (pure Python), `ros`
+# (in-process rclpy nodes) or `process` (starts processes). A file declares its kind with
+# `pytestmark`; a test that needs a heavier kind than its file's carries that marker too, and
+# the heaviest marker is its kind. A unit or ros test of a second or more is also `slow`.
+# `make test-fast` runs `-m "not process and not slow"`; `make test` runs everything.
+KINDS = ('unit', 'ros', 'process')
+
+
+def kind_of(item):
+    """Return the heaviest kind marker of a test, or None when it has none."""
+    marked = {m.name for m in item.iter_markers()}
+    kinds = [k for k in KINDS if k in marked]
+    return kinds[-1] if kinds else None
+
+
+def pytest_collection_modifyitems(config, items):
+    """Refuse a test run with a test of no kind: its file lacks ``pytestmark``."""
+    unmarked = sorted({item.path.name for item in items if kind_of(item) is None})
+    if unmarked:
+        raise pytest.UsageError(
+            'test files without a kind marker (pytestmark = pytest.mark.unit, ros or '
+            'process): ' + ', '.join(unmarked))
+
+
+class KindError(AssertionError):
+    """A test did what its kind marker says it does not (an rclpy context, a process)."""
+
+
+def _refuse(what, kind):
+    def refused(*args, **kwargs):
+        raise KindError(f'a test marked {kind!r} {what}: mark it (or its file) heavier')
+    return refused
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_setup(item):
+    """Hold a test to its kind while its fixtures are set up (see ``_held_to_kind``)."""
+    with _held_to_kind(item):
+        yield
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    """Hold a test to its kind while it runs."""
+    with _held_to_kind(item):
+        yield
+
+
+@contextlib.contextmanager
+def _held_to_kind(item):
+    """Refuse a process to `unit` and `ros` tests, and an rclpy context to `unit` tests."""
+    kind = kind_of(item)
+    with pytest.MonkeyPatch.context() as mp:
+        if kind in ('unit', 'ros'):
+            mp.setattr(subprocess.Popen, '__init__', _refuse('started a process', kind))
+            mp.setattr(multiprocessing.process.BaseProcess, 'start',
+                       _refuse('started a process', kind))
+        if kind == 'unit':
+            mp.setattr(rclpy, 'init', _refuse('initialised rclpy', kind))
+        yield

@@ -18,6 +18,8 @@ from vcs_ibvs.vision.render import Effects, Marker
 from vcs_ibvs.vision.tracker import StereoTracker
 import yaml
 
+pytestmark = pytest.mark.unit
+
 APRILTAG = 'DICT_APRILTAG_36h11'
 ARUCO = 'DICT_4X4_50'
 RIG = VirtualCompositeCamera.from_yaml(config_path('stereo_verged.yaml')).rig
@@ -54,6 +56,7 @@ def test_family_facts():
         families.id_count('DICT_APRILTAG_36h12')
 
 
+@pytest.mark.slow
 def test_apriltag_texture_is_one_black_border_cell_inside_a_white_quiet_zone(drawn):
     # `side` is the outer black border: the 6x6 data bits sit inside one black cell each
     # side (OpenCV's layout; the AprilTag library's own white outer ring is the quiet zone)
@@ -74,6 +77,7 @@ def test_apriltag_texture_is_one_black_border_cell_inside_a_white_quiet_zone(dra
     assert np.abs(corners[0].reshape(4, 2) - outer).max() < 1.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('condition', list(mf.CONDITIONS))
 def test_apriltag_corners_are_as_accurate_as_4x4_markers(figures, condition):
     # same poses, background and noise; 10 cm markers (45 px) as in the shipped bags. The
@@ -165,6 +169,7 @@ def test_apriltags_tracked_in_windows_get_the_corners_of_a_whole_image_search(dr
     assert 'window' not in whole.stats.searches
 
 
+@pytest.mark.slow
 def test_figure_command_prints_the_families_side_by_side(tmp_path, capsys):
     out = tmp_path / 'families.json'
     mf.main(['--scenes', '1', '--supersample', '1', '--repeat', '1', '--json', str(out)])
@@ -178,6 +183,7 @@ def test_figure_command_prints_the_families_side_by_side(tmp_path, capsys):
     assert all(f['detect_ms'] > 0 and f['bare_detect_markers_ms'] > 0 for f in figures)
 
 
+@pytest.mark.ros
 def test_camera_sim_renders_the_scene_in_its_dictionary(context, tmp_path):
     node = StereoCameraSimNode(context=context, start_parameter_services=False,
                                parameter_overrides=[Parameter('supersample', value=1),

@@ -5,6 +5,8 @@ import pytest
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import UR5Model
 
+pytestmark = pytest.mark.unit
+
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 
 

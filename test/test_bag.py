@@ -16,6 +16,8 @@ from vcs_ibvs.io.bag import (BagReader, BagWriter, cdr_length, dump_yaml, info,
                              message_definition, serialize)
 import yaml
 
+pytestmark = pytest.mark.unit
+
 T0 = 1_700_000_000_123_456_789
 FRAME_NS = 33_333_333
 TOPICS = {
@@ -483,6 +485,7 @@ def test_truncated_mcap_reads_the_complete_chunks(chunked):
     assert 'Warnings:' in reader.info() and f'Messages:          {expected}\n' in reader.info()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('fixture', ['recorded', 'chunked'])
 def test_any_truncation_reads_an_intact_prefix_or_fails_clearly(fixture, request):
     path = request.getfixturevalue(fixture)

@@ -23,6 +23,8 @@ from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.nodes import bag_process
 from vcs_ibvs.resources import SOURCE_ROOT
 
+pytestmark = pytest.mark.process
+
 BAGS = ('static', 'moving_target', 'blur_noise_occlusion')
 STAMP0 = 1_700_000_000 * 1_000_000_000  # the shipped bags' first stamp
 ROLES = ('end_effector', 'target')

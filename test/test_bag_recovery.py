@@ -15,6 +15,8 @@ from vcs_ibvs.io.bag import BagReader, BagWriter, reindex
 from vcs_ibvs.nodes import bag_info, bag_reindex
 import yaml
 
+pytestmark = pytest.mark.process
+
 T0 = 1_700_000_000_000_000_000
 PERIOD = 10_000_000
 FLUSHED, IN_MEMORY = 60, 40

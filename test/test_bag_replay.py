@@ -8,10 +8,13 @@ import pytest
 from vcs_ibvs.experiments.bag_accuracy import evaluate
 from vcs_ibvs.resources import SOURCE_ROOT
 
+pytestmark = pytest.mark.ros
+
 #: corner RMS limits (px) of the issue: clean bags and the noisy one
 LIMITS = {'static': 0.3, 'moving_target': 0.3, 'blur_noise_occlusion': 0.8}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', sorted(LIMITS))
 def test_replayed_bag_matches_ground_truth(name):
     # at half speed: the assertions are about accuracy, and a loaded CI machine drops frames

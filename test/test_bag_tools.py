@@ -17,6 +17,8 @@ from vcs_ibvs.nodes import bag_info, bag_record
 from vcs_ibvs.nodes.bag_play import BagPlayer, main, parse
 from vcs_ibvs.nodes.inprocess import Harness
 
+pytestmark = pytest.mark.ros
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 START = 1_700_000_000_000_000_000
 PERIOD = 50_000_000  # 50 ms
@@ -48,6 +50,7 @@ def play(bag, topic='/poses', timeout=10.0, player_out=None, **options):
     return got, elapsed
 
 
+@pytest.mark.slow
 def test_plays_every_message_in_order_at_the_recorded_pace(bag):
     got, elapsed = play(bag)
     assert got == [START + k * PERIOD for k in range(10)]
@@ -56,6 +59,7 @@ def test_plays_every_message_in_order_at_the_recorded_pace(bag):
     assert fast == got and elapsed_fast < elapsed
 
 
+@pytest.mark.slow
 def test_start_offset_remap_and_loop(bag):
     got, _ = play(bag, start_offset=0.2)
     assert got[0] == START + 4 * PERIOD and len(got) == 6
@@ -166,6 +170,7 @@ def test_record_chunk_options_are_checked(tmp_path, capsys):
     assert not os.path.exists(tmp_path / 'r')
 
 
+@pytest.mark.process
 @pytest.mark.parametrize('stop', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_record_until_ctrl_c_keeps_every_message(tmp_path, stop):
     out = str(tmp_path / 'recorded')
@@ -215,6 +220,7 @@ CAMERA_TOPICS = [f'/stereo/{s}/{t}' for s in ('left', 'right')
                  for t in ('camera_info', 'image_raw/compressed')]
 
 
+@pytest.mark.slow
 def test_play_waits_for_a_subscriber_of_every_camera_topic(camera_bag, capfd):
     from sensor_msgs.msg import CameraInfo, CompressedImage
     h = Harness(lambda ctx, _: BagPlayer(camera_bag, context=ctx))
@@ -245,6 +251,7 @@ def test_play_waits_for_a_subscriber_of_every_camera_topic(camera_bag, capfd):
     assert 'every topic waited for has a subscriber after' in err
 
 
+@pytest.mark.slow
 def test_play_without_subscribers_times_out_or_plays_at_once(camera_bag, capfd):
     started = time.monotonic()
     assert main([camera_bag, '--wait-timeout', '1.5']) == 1
@@ -259,6 +266,7 @@ def test_play_without_subscribers_times_out_or_plays_at_once(camera_bag, capfd):
     assert 'played 25 messages' in capfd.readouterr().err
 
 
+@pytest.mark.slow
 def test_play_waits_for_the_topics_named_only(camera_bag, capfd):
     h = Harness(lambda ctx, _: BagPlayer(camera_bag, wait_for=['/renamed'], context=ctx,
                                          remap={'/poses': '/renamed'}))
@@ -339,6 +347,7 @@ def test_a_player_behind_plays_later_instead_of_in_a_burst(bag, catch_up):
         assert player.shifted_s >= 0.1
 
 
+@pytest.mark.slow
 def test_play_stays_a_second_after_its_last_message(bag, capfd):
     started = time.monotonic()
     assert main([bag, '--no-wait']) == 0

@@ -10,6 +10,8 @@ from vcs_ibvs.core.laws import (ClassicalLaw, CompositeLaw, condition_number, le
 from vcs_ibvs.core.pbvs import fit_pose, square_marker_model
 from vcs_ibvs.experiments.kinematic_sim import observe
 
+pytestmark = pytest.mark.unit
+
 MODEL = square_marker_model(0.1)
 
 

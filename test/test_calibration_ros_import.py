@@ -11,6 +11,8 @@ from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.resources import config_path
 import yaml
 
+pytestmark = pytest.mark.unit
+
 RIGS = ('paper', 'parallel', 'verged')
 
 

@@ -22,6 +22,8 @@ from vcs_ibvs.vision.charuco import CharucoBoardSpec
 from vcs_ibvs.vision.render import Marker, StereoRenderer
 import yaml
 
+pytestmark = pytest.mark.unit
+
 VIEWS, SEED = 24, 1
 SHIPPED_BAG = os.path.join(SOURCE_ROOT, 'bags', mcb.NAME)
 
@@ -31,6 +33,7 @@ def verged():
     return StereoRig.from_yaml(ca.rig_path('verged'))
 
 
+@pytest.mark.slow
 def test_board_renders_where_its_corners_project(verged):
     renderer = StereoRenderer(verged, **ca.RENDERER)
     (R, t), = ca.board_poses(verged, 1, seed=4)
@@ -83,6 +86,7 @@ def rendered():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', ca.RIGS)
 def test_calibration_meets_the_accuracy_of_the_issue(rendered, name):
     truth, _, views, sizes, notes = rendered[name]
@@ -110,6 +114,7 @@ def test_calibration_meets_the_accuracy_of_the_issue(rendered, name):
         assert np.linalg.norm(center[:2]) < 0.01 and s > 1.0
 
 
+@pytest.mark.slow
 def test_pairs_out_of_sync_are_dropped_and_named(rendered):
     truth, _, views, sizes, _ = rendered['verged']
     views = [View(v.name, v.left, v.right) for v in views]
@@ -269,6 +274,7 @@ def test_cli_on_a_bag_of_raw_images_every_second_pair(tmp_path, capsys, rendered
     check_rig(tmp_path / 'rig.yaml', truth, 2.0, 0.1)
 
 
+@pytest.mark.slow
 def test_shipped_calibration_bag_is_small_and_regenerates(tmp_path):
     reader = BagReader(SHIPPED_BAG)
     assert reader.topics() == mcb.TOPICS

@@ -9,6 +9,8 @@ from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.core.validation import SingularConfigurationError
 import yaml
 
+pytestmark = pytest.mark.unit
+
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 K_ASYM = np.array([[612.5, 0.0, 331.2], [0.0, 598.3, 236.7], [0.0, 0.0, 1.0]])
 PLUMB_BOB = [-0.28, 0.07, 1e-3, -5e-4, 0.0]

@@ -7,6 +7,8 @@ from vcs_ibvs.core import classical
 from vcs_ibvs.core.composite import paper_points
 from vcs_ibvs.core.rotations import exp_so3
 
+pytestmark = pytest.mark.unit
+
 STEP = 1e-6
 
 

@@ -8,6 +8,8 @@ from vcs_ibvs.experiments.closed_loop import (ClosedLoop, goal_pose, GoalPoses, 
                                               moving_path, summary)
 from vcs_ibvs.experiments.supervisor_figures import hold_adaptation
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope='module')
 def scene():
@@ -27,6 +29,7 @@ def check_commands(log, loop, mode):
         assert np.all(np.abs(log.command) <= joint.max_torque + 1e-9)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('mode', ['velocity', 'torque'])
 def test_rendered_closed_loop_reaches_the_target_with_the_offset(scene, mode):
     config = LoopConfig(mode=mode, seconds=10.0, render=True)
@@ -69,6 +72,7 @@ def adapted_run(scene, gamma):
             log)
 
 
+@pytest.mark.slow
 def test_adaptation_beats_fixed_wrong_parameters(scene):
     """1.5 kg payload and 20 % wrong link parameters: Gamma > 0 tracks better than Gamma = 0."""
     fixed_joint, fixed_visual, theta_fixed, _ = adapted_run(scene, 0.0)
@@ -79,6 +83,7 @@ def test_adaptation_beats_fixed_wrong_parameters(scene):
     assert summary(log)['final_position_px'] < 1.0
 
 
+@pytest.mark.slow
 def test_moving_target_is_tracked(scene):
     """Fig. 6 style: the target moves on a lissajous path from t = 8 s; RMS error bounded."""
     config = LoopConfig(mode='velocity', seconds=20.0, render=True)
@@ -131,6 +136,7 @@ def test_the_visual_loop_dies_and_the_joint_loop_stops_the_arm(scene, mode):
     assert np.all(cmd.dq_r == 0) and np.abs(sim.dq).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_theta_does_not_adapt_on_the_visual_loops_hold(scene):
     """
     Camera unplugged at 1.5 s: Theta does not adapt on the visual loop's hold.

@@ -11,6 +11,8 @@ from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3, log_so3, rot_y
 from vcs_ibvs.core.validation import SingularConfigurationError
 
+pytestmark = pytest.mark.unit
+
 STEP = 1e-6
 
 

@@ -11,6 +11,8 @@ import time
 import pytest
 from rclpy.parameter import Parameter
 
+pytestmark = pytest.mark.process
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 with open(os.path.join(ROOT, 'setup.py'), encoding='utf-8') as _f:
     SCRIPTS = dict(re.findall(r"'(\w+) = ([\w.]+):main'", _f.read()))

@@ -3,6 +3,8 @@
 import pytest
 from vcs_ibvs.ur_standin.control_script import ControlScript, DONE, READY, script_program
 
+pytestmark = pytest.mark.unit
+
 
 def script(offset=0, torque=False, fixed=False):
     """Return a control script as ur_rtde uploads it (version lines kept or stripped)."""

@@ -5,6 +5,8 @@ import re
 import pytest
 from vcs_ibvs.ur_standin.dashboard import Dashboard, parse_version, RobotStatus
 
+pytestmark = pytest.mark.unit
+
 
 class Clock:
     """A settable clock."""

@@ -10,6 +10,8 @@ import sys
 import pytest
 from vcs_ibvs.experiments import demo, run_report
 
+pytestmark = pytest.mark.unit
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -22,6 +24,7 @@ def run_demo(cwd, *args):
     return out
 
 
+@pytest.mark.process
 def test_two_runs_keep_two_folders_with_measured_and_true_errors(tmp_path):
     first = run_demo(tmp_path, '--seconds', '1.2')
     second = run_demo(tmp_path, '--seconds', '0.4')
@@ -88,6 +91,7 @@ def test_every_figure_has_a_unit():
         'a_px': 'px', 'b_ms_p99': 'ms', 'detection_rate': run_report.UNITS['detection_rate']}
 
 
+@pytest.mark.process
 def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
     from vcs_ibvs.experiments.ur_demo import cpu_seconds
     # a parent that starts a child burning 0.5 s of CPU, as ur_driver starts its RTDE client

@@ -8,6 +8,8 @@ from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import Latencies, RecentCounts
 
+pytestmark = pytest.mark.unit
+
 
 def test_recent_counts_keep_totals_and_forget_old_events():
     counts = RecentCounts(1.0, ('refused/features',))

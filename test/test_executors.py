@@ -9,6 +9,8 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from vcs_ibvs.nodes.common import make_executor
 
+pytestmark = pytest.mark.ros
+
 STEP_NS = 1_000_000  # /clock advances 1 ms per spin
 
 
@@ -37,6 +39,7 @@ def sim_timer_periods(executor, context, seconds=1.0):
     return [(b - a) * 1e-6 for a, b in zip(fired, fired[1:])]
 
 
+@pytest.mark.slow
 def test_a_node_on_sim_time_spins_an_executor_whose_timers_follow_the_clock(context):
     executor = make_executor('events', context=context, sim_time=True)
     assert isinstance(executor, SingleThreadedExecutor)
@@ -64,6 +67,7 @@ def test_the_events_executor_is_the_default_on_wall_time_and_runs_timers(context
         make_executor('multi', context=context)
 
 
+@pytest.mark.process
 def test_executor_cost_measures_both_executors_on_the_messages_they_received():
     from vcs_ibvs.experiments import executor_cost
     figures = executor_cost.compare(rate=200.0, seconds=1.0, rounds=1)

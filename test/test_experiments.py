@@ -13,6 +13,8 @@ from vcs_ibvs.experiments import monte_carlo, paper_sim
 from vcs_ibvs.experiments.kinematic_sim import Settings
 from vcs_ibvs.experiments.scenario import load_scenario
 
+pytestmark = pytest.mark.unit
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -21,6 +23,7 @@ def chunk(set_name, rig, method, size=20, seed=1):
     return monte_carlo.run_task(task)[1]
 
 
+@pytest.mark.slow
 def test_paper_scenario_outcomes(tmp_path):
     scenario = load_scenario()
     methods = ('classical_mean', 'classical_no_lever_arm', 'composite_paper',
@@ -40,6 +43,7 @@ def test_paper_scenario_outcomes(tmp_path):
     assert '| composite_paper | converged |' in paper_sim.format_table(rows)
 
 
+@pytest.mark.slow
 def test_exact_composite_converges_on_the_verged_rig_and_eq12_wanders():
     exact = chunk('nominal', 'verged', 'composite_axis_angle')
     assert exact['outcome'] == ['converged'] * 20
@@ -50,6 +54,7 @@ def test_exact_composite_converges_on_the_verged_rig_and_eq12_wanders():
     assert slow  # orientation error left at the end of the horizon
 
 
+@pytest.mark.slow
 def test_mean_of_pseudo_inverses_stalls_on_the_parallel_rig():
     r = chunk('nominal', 'parallel', 'classical_mean_pinv', size=40)
     stalled = [i for i, o in enumerate(r['outcome']) if o == 'stalled']
@@ -87,6 +92,7 @@ def test_wilson_interval():
     assert monte_carlo.wilson_interval(0, 10)[0] == 0.0
 
 
+@pytest.mark.process
 def test_cli_writes_summary_json(tmp_path, capsys):
     out = tmp_path / 'mc.json'
     rc = monte_carlo.main(['--trials', '4', '--chunk', '2', '--sets', 'nominal,calibration',
@@ -107,6 +113,7 @@ def test_cli_rejects_unknown_names():
         monte_carlo.main(['--methods', 'magic'])
 
 
+@pytest.mark.process
 def test_ctrl_c_keeps_the_trials_done(tmp_path):
     out = tmp_path / 'mc.json'
     proc = subprocess.Popen(
@@ -127,6 +134,7 @@ def test_ctrl_c_keeps_the_trials_done(tmp_path):
     assert 0 < done < 400 and '(partial)' in stdout and 'trials/s' in stderr
 
 
+@pytest.mark.process
 def test_the_demo_load_uses_its_share_of_a_core_and_ends_with_stop_load():
     from vcs_ibvs.experiments.cpu_load import busy, start_load, stop_load
     from vcs_ibvs.experiments.ur_demo import cpu_seconds

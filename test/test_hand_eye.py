@@ -30,6 +30,8 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.vision.render import Effects, StereoRenderer
 
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
 SIDE = 0.15
 
 

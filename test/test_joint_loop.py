@@ -7,6 +7,8 @@ from vcs_ibvs.core.joint_loop import fallback_reason, JointLoop, JointLoopSettin
 from vcs_ibvs.experiments.hold_figures import hold_on_arm, START
 from vcs_ibvs.experiments.supervisor_figures import theta_drift
 
+pytestmark = pytest.mark.unit
+
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 ZERO = np.zeros(6)
 

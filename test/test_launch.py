@@ -9,6 +9,8 @@ import pytest
 from vcs_ibvs.nodes.sim_bringup import load_parameters, NODES
 from vcs_ibvs.resources import config_path
 
+pytestmark = pytest.mark.ros
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

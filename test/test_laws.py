@@ -11,6 +11,8 @@ from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.core.validation import SingularConfigurationError
 from vcs_ibvs.experiments.kinematic_sim import observe, Settings, simulate
 
+pytestmark = pytest.mark.unit
+
 MODEL = square_marker_model(0.1)
 
 
@@ -41,6 +43,7 @@ def small_motion(camera, seed):
     return (R, t), goal
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', ['paper', 'verged'])
 def test_every_law_converges_on_a_small_motion(name):
     camera = VirtualCompositeCamera.from_yaml(rig_path(name))
@@ -51,6 +54,7 @@ def test_every_law_converges_on_a_small_motion(name):
         assert run.t_converged[0] < 8.0, label
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', ['paper', 'verged'])
 def test_paper_eq12_converges_slower_than_the_exact_jacobian(name):
     camera = VirtualCompositeCamera.from_yaml(rig_path(name))
@@ -66,6 +70,7 @@ def test_paper_eq12_converges_slower_than_the_exact_jacobian(name):
     assert final['paper'] > 10 * final['exact']
 
 
+@pytest.mark.slow
 def test_exact_composite_error_decays_exponentially(composite):
     start, goal = small_motion(composite, 41)
     law = CompositeLaw(composite, gain=2.0, angular_jacobian='exact',

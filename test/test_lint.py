@@ -6,6 +6,8 @@ from ament_flake8.main import main_with_errors
 from ament_pep257.main import main as pep257_main
 import pytest
 
+pytestmark = pytest.mark.process  # flake8 runs its checks in processes
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PATHS = [os.path.join(ROOT, p) for p in ('vcs_ibvs', 'test', 'setup.py', 'launch')
          if os.path.exists(os.path.join(ROOT, p))]

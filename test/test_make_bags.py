@@ -11,6 +11,8 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.vision.render import Marker
 
+pytestmark = pytest.mark.unit
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHIPPED = os.path.join(ROOT, 'bags')
 IMAGES = [mb.image_topic(s) for s in ('left', 'right')]
@@ -40,6 +42,7 @@ def points(msg):
     return np.array([[p.x, p.y] for p in msg.polygon.points])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name, frames', [('moving_target', 3),
                                           ('blur_noise_occlusion', (0, 1, 17))])
 def test_short_bag(tmp_path, camera, renderer, name, frames):
@@ -122,6 +125,7 @@ def test_frames_of_the_bags(camera):
         mb.scene_frame('nope', 0, camera)
 
 
+@pytest.mark.slow
 def test_cli_replaces_a_bag(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(mb, 'FRAMES', 2)
     for _ in range(2):  # the second run replaces the first bag

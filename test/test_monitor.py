@@ -17,6 +17,8 @@ from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.monitor import Monitor, to_yaml
 import yaml
 
+pytestmark = pytest.mark.process
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ROTATION = np.eye(3)
 

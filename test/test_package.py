@@ -11,6 +11,8 @@ import xml.etree.ElementTree as ET
 import pytest
 import setuptools
 
+pytestmark = pytest.mark.unit
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -30,6 +32,7 @@ def setup_kwargs():
     return captured
 
 
+@pytest.mark.process
 def test_core_imports_no_ros():
     code = ('import sys, vcs_ibvs.core, vcs_ibvs.core.laws; '
             'print(sorted(m for m in sys.modules if m.split(".")[0] in '

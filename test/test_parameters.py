@@ -17,6 +17,8 @@ from vcs_ibvs.nodes.ur_driver import URDriverNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
 
+pytestmark = pytest.mark.ros
+
 
 @pytest.fixture
 def bare(context):
@@ -290,6 +292,7 @@ def test_run_prints_a_bad_setting_as_one_line_and_exits_2(capsys):
     assert 'Traceback' not in err
 
 
+@pytest.mark.process
 def test_a_console_script_refuses_a_bad_parameter_with_exit_code_2():
     script = os.path.join(os.path.dirname(sys.executable), 'visual_servo_controller')
     out = subprocess.run([script, '--ros-args', '-p', 'control_rate:=0.0'],
@@ -302,6 +305,7 @@ def test_a_console_script_refuses_a_bad_parameter_with_exit_code_2():
                         'in [1, 1000]')
 
 
+@pytest.mark.process
 def test_sigint_while_messages_flood_in_stops_the_node_cleanly():
     """SIGINT must not raise inside rclpy's C++ while a message is being taken (a traceback)."""
     import signal

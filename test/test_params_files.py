@@ -8,6 +8,8 @@ import pytest
 from rclpy.node import Node
 from vcs_ibvs.nodes import common, params_files
 
+pytestmark = pytest.mark.unit
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MISSPELT = 'visual_servo_controler:\n  ros__parameters:\n    start_enabled: true\n'
 
@@ -53,6 +55,7 @@ def test_node_keys_nested_namespaces_and_the_remapped_name():
     assert params_files.node_name('sim_arm', []) == '/sim_arm'
 
 
+@pytest.mark.slow
 @pytest.mark.unit
 def test_the_package_nodes_are_those_run_starts():
     from vcs_ibvs.nodes.sim_arm import SimArmNode

@@ -16,6 +16,8 @@ from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
 
+pytestmark = pytest.mark.ros
+
 FACING = rot_y(np.radians(-22.5)) @ np.diag([1.0, -1.0, -1.0])  # between the cameras
 RIG = rig_path('verged')
 
@@ -77,6 +79,7 @@ def send(h, model, left, right, stamp_ns, infos=None, encoding=None):
         h.pubs[f'{side}/image_raw'].publish(msg)
 
 
+@pytest.mark.slow
 def test_features_pose_and_jacobian_from_rendered_images(harness, model, renderer):
     markers = scene(model)
     left, right, truth = renderer.render(markers, rng=np.random.default_rng(1))
@@ -112,6 +115,7 @@ def test_marker_seen_by_one_camera_is_not_published(harness, model, renderer):
     assert harness.received['/vcs/features/target'] == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('fault', ['encoding', 'size', 'uncalibrated', 'empty'])
 def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     left, right, _ = renderer.render(scene(model))
@@ -198,6 +202,7 @@ def test_mono16_images_are_tracked(harness, model, renderer):
     assert not harness.nodes[0].errors
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 @pytest.mark.parametrize('policy', ['refuse', 'warn'])
 def test_composite_refuses_camera_info_whose_K_differs_from_the_rig_file(model, policy):
@@ -319,6 +324,7 @@ def test_composite_refuses_an_unknown_distortion_model_after_a_good_one(model):
         h.close()
 
 
+@pytest.mark.slow
 def test_tracker_status_returns_to_ok_after_a_bad_frame_totals_kept(status_harness, model,
                                                                     renderer):
     from diagnostic_msgs.msg import DiagnosticStatus
@@ -365,6 +371,7 @@ def test_sync_pairs_and_processed_pairs_are_reported_apart(status_harness, model
     assert values['detection_rate/end_effector'] == '1.000'  # of the pairs processed
 
 
+@pytest.mark.slow
 def test_composite_status_returns_to_ok_after_a_refused_feature():
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     h = Harness(node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1))
@@ -411,6 +418,7 @@ def test_no_images_are_reported_naming_the_other_transport(model):
         h.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('queue,tracked', [(2, 3), (1, 2)])
 def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
         model, renderer, queue, tracked):
@@ -442,6 +450,7 @@ def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
         h.close()
 
 
+@pytest.mark.slow
 def test_status_latencies_count_from_the_image_stamp_stage_by_stage(model, renderer):
     """The tracker's and composite's latency figures: nan before an image, then from its stamp."""
     import time

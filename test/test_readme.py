@@ -10,7 +10,10 @@ import glob
 import os
 import re
 
+import pytest
 import vcs_ibvs.core
+
+pytestmark = pytest.mark.unit
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 README_LIMIT = 12 * 1024
@@ -85,6 +88,8 @@ def test_two_command_setup_is_documented():
     assert 'make demo' in text and 'make test' in text and 'colcon build' in text
 
 
+@pytest.mark.slow
+@pytest.mark.ros
 def test_node_parameters_topics_and_services_are_documented():
     from rclpy.parameter import Parameter
     from vcs_ibvs.nodes.inprocess import Harness

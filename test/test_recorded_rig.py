@@ -16,6 +16,8 @@ from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.resources import config_path
 
+pytestmark = pytest.mark.ros
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BAG = os.path.join(ROOT, 'bags', 'moving_target')  # recorded on the verged rig
 
@@ -62,6 +64,7 @@ def replay(rig_file, **params):
         h.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('policy', ['refuse', 'warn'])
 def test_a_replay_through_another_rig_is_refused_naming_both(policy):
     received, composite = replay(config_path('stereo_paper.yaml'), rig_mismatch=policy)
@@ -73,6 +76,7 @@ def test_a_replay_through_another_rig_is_refused_naming_both(policy):
     assert (poses == []) if policy == 'refuse' else len(poses) >= 25
 
 
+@pytest.mark.slow
 def test_a_replay_through_the_recorded_rig_is_quiet():
     received, composite = replay(config_path('stereo_verged.yaml'))
     assert composite.rig_mismatch == ''

@@ -7,6 +7,8 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 import yaml
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.mark.parametrize('name', RIG_NAMES)
 def test_shipped_rigs_load(name):

@@ -9,6 +9,8 @@ from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.io import ros
 
+pytestmark = pytest.mark.unit
+
 
 def test_stamps():
     ns = 1_700_000_123_456_789_012

@@ -9,6 +9,8 @@ from vcs_ibvs.core.rotations import (
     exp_so3, log_so3, matrix_from_zyz, orientation_error, paper_zyz_rate_matrix, rot_x,
     rot_y, rot_z, rotation_angle, skew, vee, wrap_angle, zyz_from_matrix, zyz_rate_matrix)
 
+pytestmark = pytest.mark.unit
+
 
 def random_rotations(n, seed=0):
     rng = np.random.default_rng(seed)

@@ -5,6 +5,8 @@ import struct
 import pytest
 from vcs_ibvs.ur_standin import rtde_wire as wire
 
+pytestmark = pytest.mark.unit
+
 # ur_rtde 1.6.5's receive recipe at PolyScope 5.11 (rtde_receive_interface.cpp:123-217)
 RECEIVE_511 = (
     'timestamp,target_q,target_qd,target_qdd,target_current,target_moment,actual_q,actual_qd,'

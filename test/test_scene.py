@@ -15,6 +15,8 @@ from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.resources import config_path
 import yaml
 
+pytestmark = pytest.mark.unit
+
 RZ_PI = np.diag([-1.0, -1.0, 1.0])
 Q = np.array([[0.9077, -0.8465, 1.0484, -3.3055, -1.8368, 3.6499],
               [0.6855, -0.8985, 1.7549, -3.998, -1.4709, 3.1416],

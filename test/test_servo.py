@@ -19,6 +19,8 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.sim_bringup import Lockstep
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
 
+pytestmark = pytest.mark.unit
+
 
 @pytest.fixture(scope='module')
 def scene():
@@ -194,6 +196,7 @@ def test_the_braking_speed_stops_within_the_distance_left():
     assert np.all(v < np.sqrt(2 * a * np.maximum(d, 0)) + 1e-12)  # the continuous bound
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('mode', ['velocity', 'torque'])
 def test_a_joint_driven_into_its_limit_at_full_speed_stops_before_it(scene, mode):
     """Elbow limit put where the elbow passes at ~0.95 rad/s: stop before, never beyond it."""
@@ -237,6 +240,7 @@ def test_time_going_backwards_resets_and_holds(scene):
     assert cmd.state == 'hold' and 'in the future' in cmd.reason
 
 
+@pytest.mark.ros
 def test_the_controller_node_survives_time_going_backwards(scene):
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
@@ -274,6 +278,7 @@ def test_the_controller_node_survives_time_going_backwards(scene):
         rclpy.try_shutdown(context=ctx)
 
 
+@pytest.mark.slow
 def test_the_integrals_do_not_undo_the_slowdown_near_a_singularity():
     """
     Condition 250 (scale 0.83, damped): K_1 and K_2 must not speed the motion up again.
@@ -295,6 +300,7 @@ def test_the_rotation_error_rate_is_the_derivative_of_its_log():
     assert servo < 1e-7 and approximate > 0.1   # old: the servo used w_s - w_t
 
 
+@pytest.mark.slow
 def test_the_integrals_do_not_wind_up_against_a_stopped_arm(scene):
     """
     Torque mode, the arm braked for 1 s while the images go on (old: |int S| 1.8 -> 38).
@@ -311,6 +317,7 @@ def test_the_integrals_do_not_wind_up_against_a_stopped_arm(scene):
     assert s['converged_s'] < 4.5 and s['final_position_px'] < 0.1
 
 
+@pytest.mark.slow
 def test_adaptive_K_p_converges_faster_than_the_constant_gain(scene):
     """lambda(|e|) with lambda(0) = 6, lambda(inf) = 2 (the constant K_p), slope 20."""
     times = []

@@ -27,6 +27,8 @@ from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
 from vcs_ibvs.resources import config_path
 
+pytestmark = pytest.mark.ros
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SCENE = load_scene()
 CAMERA = VirtualCompositeCamera.from_yaml(SCENE.rig_file)
@@ -64,6 +66,7 @@ def true_error(msgs):
     return np.linalg.norm(poses['end_effector'] - poses['target'] - SCENE.desired_offset_px)
 
 
+@pytest.mark.slow
 def test_end_to_end_over_dds_moves_the_arm_to_the_target(context):
     """All five nodes in one process on real topics, 3 s of simulated time."""
     nodes, _, progress = build(load_parameters(config_path('sim_bringup.yaml')), context)
@@ -89,6 +92,7 @@ def test_end_to_end_over_dds_moves_the_arm_to_the_target(context):
     assert len(commands) > 250  # 100 Hz over 3 s, a few ticks lost to discovery
 
 
+@pytest.mark.slow
 def test_simulated_time_waits_for_the_tracker_however_slow_its_thread(context):
     """The tracker works in its own thread; in lockstep no simulated time passes meanwhile."""
     import time
@@ -336,6 +340,7 @@ def test_bringup_file_matches_the_scene_and_refuses_unknown_nodes(tmp_path):
         load_parameters(str(bad))
 
 
+@pytest.mark.process
 def test_vcs_ibvs_sim_command_line_records_a_bag(tmp_path):
     bag = tmp_path / 'run'
     out = subprocess.run([sys.executable, '-m', 'vcs_ibvs.nodes.sim_bringup', '--seconds',
@@ -415,6 +420,7 @@ def test_a_new_visual_pose_is_acted_on_at_once(controller, on_pose):
         assert len(refs) <= 1
 
 
+@pytest.mark.slow
 @pytest.mark.ros
 def test_a_steady_clock_skew_is_reported_and_warned_of(controller):
     """Poses stamped 15 ms ahead (within the 20 ms tolerance): used, measured, warned once."""

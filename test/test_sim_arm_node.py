@@ -9,6 +9,8 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.sim_arm import SimArmNode
 
+pytestmark = pytest.mark.ros
+
 Q0 = [0.1, -1.4, 1.6, -1.7, -1.5, 0.2]
 TOPICS = {'velocity': '/forward_velocity_controller/commands',
           'torque': '/forward_effort_controller/commands'}
@@ -22,6 +24,7 @@ def sim_arm(*overrides):
     return h
 
 
+@pytest.mark.slow
 def test_sim_arm_follows_velocity_commands_and_drops_bad_ones():
     h = sim_arm()
     pub = h.publisher(Float64MultiArray, TOPICS['velocity'])
@@ -47,6 +50,7 @@ def test_sim_arm_follows_velocity_commands_and_drops_bad_ones():
         h.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('mode, command', [('velocity', [0.0, 0.0, 0.0, 0.0, 0.0, 0.5]),
                                            ('torque', [0.0, 0.0, 0.0, 0.0, 0.0, 0.3])])
 def test_a_command_that_is_not_renewed_stops_the_arm(mode, command):
@@ -84,6 +88,7 @@ def reference(dq_r, names=JOINT_NAMES):
     return ros.joint_reference_msg(names, 0, dq_r, [0.0] * 6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('mode', ['velocity', 'torque'])
 def test_the_joint_reference_is_tracked_then_a_stale_one_stops_the_arm(mode):
     from trajectory_msgs.msg import JointTrajectory
@@ -110,6 +115,7 @@ def test_the_joint_reference_is_tracked_then_a_stale_one_stops_the_arm(mode):
         h.close()
 
 
+@pytest.mark.slow
 def test_overspeed_latches_a_fault_until_recover():
     from std_srvs.srv import Trigger
     h = sim_arm(Parameter('speed_envelope', value=1.5))
@@ -139,6 +145,7 @@ def test_overspeed_latches_a_fault_until_recover():
         h.close()
 
 
+@pytest.mark.slow
 def test_the_joint_loop_does_not_adapt_on_the_visual_loops_hold():
     from trajectory_msgs.msg import JointTrajectory
     from vcs_ibvs.io import ros

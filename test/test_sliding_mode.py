@@ -7,6 +7,8 @@ from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.sliding_mode import damped_solve, SlidingModeGains, SlidingModeLaw
 
+pytestmark = pytest.mark.unit
+
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 
 
@@ -54,6 +56,7 @@ def heavier(ur5, payload_kg):
     return UR5Model(payload=(payload_kg, [0.0, 0.0, 0.05]))
 
 
+@pytest.mark.slow
 def test_converges_at_the_sliding_surface_rate_with_the_exact_model(ur5):
     gains = SlidingModeGains(K_p=2.0)
     errors, _ = servo(ur5, ur5, ur5.parameters, gains)
@@ -63,6 +66,7 @@ def test_converges_at_the_sliding_surface_rate_with_the_exact_model(ur5):
     assert rate == pytest.approx(2.0, rel=0.2)
 
 
+@pytest.mark.slow
 def test_adaptation_reduces_the_error_of_a_wrong_model(ur5):
     plant = heavier(ur5, 1.5)
     theta0 = ur5.parameters * 0.8  # 20 % wrong masses and inertias, payload unknown

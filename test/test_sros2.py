@@ -6,6 +6,8 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
+pytestmark = pytest.mark.unit
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SROS2 = os.path.join(ROOT, 'config', 'sros2')
 CONTROLLER, OPERATOR = '/vcs_ibvs/visual_servo_controller', '/vcs_ibvs/operator'
@@ -124,6 +126,7 @@ def test_the_real_robot_launch_starts_each_node_in_its_enclave():
             keywords['name'] + ']', keywords
 
 
+@pytest.mark.ros
 @pytest.mark.ros
 def test_each_enclave_grants_all_its_node_creates(context):
     """Under ROS_SECURITY_STRATEGY=Enforce a node with an entity not granted fails to start."""

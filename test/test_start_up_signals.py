@@ -22,6 +22,8 @@ import time
 import pytest
 from test_console_scripts import ROOT, SCRIPTS
 
+pytestmark = pytest.mark.process
+
 BAG = os.path.join(ROOT, 'bags', 'moving_target')
 RIG = os.path.join(ROOT, 'config', 'stereo_verged.yaml')
 # script: (arguments ({tmp}: a fresh folder), exit code on SIGINT, on SIGTERM, prints a line

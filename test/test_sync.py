@@ -7,6 +7,8 @@ import pytest
 from vcs_ibvs.vision.sync import (CameraInfoCache, NS_PER_S, stamp_ns, stamp_of, StereoPair,
                                   StereoSynchronizer)
 
+pytestmark = pytest.mark.unit
+
 MS = 1_000_000
 PERIOD = NS_PER_S // 30  # 30 Hz
 JITTER = 2 * MS

@@ -12,6 +12,8 @@ from vcs_ibvs.vision.markers import MarkerDetector, merge_boxes
 from vcs_ibvs.vision.render import Marker, StereoRenderer
 from vcs_ibvs.vision.tracker import StereoTracker
 
+pytestmark = pytest.mark.unit
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ROLES = {'end_effector': 1, 'target': 2}
 
@@ -60,6 +62,7 @@ def reference_refinement(gray, camera, quad_raw, quad_undistorted, samples=24, s
     return corners
 
 
+@pytest.mark.slow
 def test_vectorised_refinement_matches_the_edge_by_edge_reference(bag_pairs):
     detector = MarkerDetector(ROLES)
     compared = refined = 0
@@ -80,6 +83,7 @@ def test_vectorised_refinement_matches_the_edge_by_edge_reference(bag_pairs):
     assert compared > 300 and refined > 0.9 * compared  # both markers, nearly all refined
 
 
+@pytest.mark.slow
 def test_windows_never_change_a_result_on_any_frame_of_the_shipped_bags(bag_pairs):
     whole = MarkerDetector(ROLES)
     images = 0
@@ -127,6 +131,7 @@ def render(rig, positions):
     return left, right
 
 
+@pytest.mark.slow
 def test_a_jumping_marker_and_a_new_one_are_found_in_the_image_they_appear(rig):
     center = np.asarray(rig.workspace_center, float)
     tracker = StereoTracker(ROLES, full_frame_every=1000)
@@ -155,6 +160,7 @@ def test_merged_windows_are_clipped_and_do_not_overlap():
     assert sorted(boxes) == [(0, 10, 90, 99), (200, 200, 640, 300)]
 
 
+@pytest.mark.slow
 def test_a_marker_cut_by_its_old_window_is_not_taken_from_the_window():
     """Jumps of 5-90 px between images of the simulated cell: the whole image's corners."""
     from vcs_ibvs.arm.scene import load_scene

@@ -5,6 +5,8 @@ import pytest
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.rotations import log_so3
 
+pytestmark = pytest.mark.unit
+
 MARKER = np.eye(4)
 MARKER[:3, 3] = [0.0, 0.05, 0.08]
 

@@ -8,6 +8,8 @@ import pytest
 from vcs_ibvs.ur_driver import BridgeConfig, CommandRefused, Limits, probe_controller, \
     torque_refusal, URBridge, validate_command
 
+pytestmark = pytest.mark.unit
+
 LIMITS = Limits(lower=(-6.28, -6.28, -3.14, -6.28, -6.28, -6.28),
                 upper=(6.28, 6.28, 3.14, 6.28, 6.28, 6.28),
                 velocity=(3.15, 3.15, 3.15, 3.2, 3.2, 3.2), effort=(150, 150, 150, 28, 28, 28))

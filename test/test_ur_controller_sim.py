@@ -20,6 +20,8 @@ from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.ur_standin import ur_controller_sim as ucs
 from vcs_ibvs.ur_standin.control_script import Motion
 
+pytestmark = pytest.mark.process
+
 Q0 = (0.3, -1.2, 1.4, -1.6, -1.4, 0.5)
 
 

@@ -28,6 +28,8 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
 
+pytestmark = pytest.mark.process
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TEST_TIMEOUT = 60.0
 VELOCITY = '/forward_velocity_controller/commands'

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 from vcs_ibvs.ur_standin import ur_controller_sim as ucs
 
+pytestmark = pytest.mark.process
+
 JOINT_TOL = math.radians(1.15)  # accuracy of the joint speed limit (UR manuals)
 TCP_TOL = 0.05                  # accuracy of the tool speed limit, m/s
 STRETCHED = '0,-0.2,0.2,-1.5,-1.5,0'  # tool0 0.905 m from the base axis
