@@ -24,10 +24,10 @@ venv: $(STAMP)
 DEMO := $(if $(filter ur,$(ROBOT)),ur_demo,demo)
 
 demo: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.$(DEMO) $(DEMO_ARGS)
+	$(ROS_ENV) $(PY) -m vcs_ibvs.demos.$(DEMO) $(DEMO_ARGS)
 
 paper: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.paper_demo
+	$(ROS_ENV) $(PY) -m vcs_ibvs.demos.paper_demo
 
 test: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q
@@ -37,7 +37,7 @@ test-fast: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q -m "not process and not slow"
 
 bench: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.bench --json runs/bench.json
+	$(ROS_ENV) $(PY) -m vcs_ibvs.studies.bench --json runs/bench.json
 
 lint: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q -m linter

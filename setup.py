@@ -48,7 +48,7 @@ setup(
             'bag_info = vcs_ibvs.nodes.bag_info:main',
             'bag_reindex = vcs_ibvs.nodes.bag_reindex:main',
             'bag_process = vcs_ibvs.nodes.bag_process:main',
-            'vcs_ibvs_demo = vcs_ibvs.experiments.demo:main',
+            'vcs_ibvs_demo = vcs_ibvs.demos.demo:main',
             'vcs_ibvs_sim = vcs_ibvs.nodes.sim_bringup:main',
             'ur_driver = vcs_ibvs.nodes.ur_driver:main',
             'stereo_camera_sim = vcs_ibvs.nodes.stereo_camera_sim:main',

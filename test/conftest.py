@@ -83,17 +83,15 @@ def context():
 
 # Every test is of one kind (setup.cfg registers the markers): `unit` (pure Python), `ros`
 # (in-process rclpy nodes) or `process` (starts processes). A file declares its kind with
-# `pytestmark`; a test that needs a heavier kind than its file's carries that marker too, and
-# the heaviest marker is its kind. A unit or ros test of a second or more is also `slow`.
+# `pytestmark`; a test of another kind than its file's carries its own marker, which wins (the
+# closest marker is the kind). A unit or ros test of a second or more is also `slow`.
 # `make test-fast` runs `-m "not process and not slow"`; `make test` runs everything.
 KINDS = ('unit', 'ros', 'process')
 
 
 def kind_of(item):
-    """Return the heaviest kind marker of a test, or None when it has none."""
-    marked = {m.name for m in item.iter_markers()}
-    kinds = [k for k in KINDS if k in marked]
-    return kinds[-1] if kinds else None
+    """Return the kind of a test: its closest kind marker (the test's, else its file's)."""
+    return next((m.name for m in item.iter_markers() if m.name in KINDS), None)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -109,35 +107,41 @@ class KindError(AssertionError):
     """A test did what its kind marker says it does not (an rclpy context, a process)."""
 
 
-def _refuse(what, kind):
-    def refused(*args, **kwargs):
-        raise KindError(f'a test marked {kind!r} {what}: mark it (or its file) heavier')
-    return refused
-
-
-@pytest.hookimpl(hookwrapper=True)
+@pytest.hookimpl(wrapper=True)
 def pytest_runtest_setup(item):
     """Hold a test to its kind while its fixtures are set up (see ``_held_to_kind``)."""
     with _held_to_kind(item):
-        yield
+        return (yield)
 
 
-@pytest.hookimpl(hookwrapper=True)
+@pytest.hookimpl(wrapper=True)
 def pytest_runtest_call(item):
     """Hold a test to its kind while it runs."""
     with _held_to_kind(item):
-        yield
+        return (yield)
 
 
 @contextlib.contextmanager
 def _held_to_kind(item):
-    """Refuse a process to `unit` and `ros` tests, and an rclpy context to `unit` tests."""
-    kind = kind_of(item)
+    """
+    Refuse a process to `unit` and `ros` tests, and an rclpy context to `unit` tests.
+
+    The refusal raises where the test (or a thread of it) tried, and fails the test after it
+    ran, also when a thread swallowed it.
+    """
+    kind, refused = kind_of(item), []
+
+    def refuse(what):
+        def refusal(*args, **kwargs):
+            refused.append(what)
+            raise KindError(f'a test marked {kind!r} {what}: mark it (or its file) heavier')
+        return refusal
     with pytest.MonkeyPatch.context() as mp:
         if kind in ('unit', 'ros'):
-            mp.setattr(subprocess.Popen, '__init__', _refuse('started a process', kind))
-            mp.setattr(multiprocessing.process.BaseProcess, 'start',
-                       _refuse('started a process', kind))
+            mp.setattr(subprocess.Popen, '__init__', refuse('started a process'))
+            mp.setattr(multiprocessing.process.BaseProcess, 'start', refuse('started a process'))
         if kind == 'unit':
-            mp.setattr(rclpy, 'init', _refuse('initialised rclpy', kind))
+            mp.setattr(rclpy, 'init', refuse('initialised rclpy'))
         yield
+    if refused:
+        raise KindError(f'a test marked {kind!r} {refused[0]}: mark it (or its file) heavier')

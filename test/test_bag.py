@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState, RegionOfInterest
 from std_msgs.msg import Empty, String
-from vcs_ibvs.io.bag import (BagReader, BagWriter, cdr_length, dump_yaml, info,
-                             message_definition, serialize)
+from vcs_ibvs import topics
+from vcs_ibvs.io.bag import (BagReader, BagWriter, cdr_length, dump_yaml, info, message_definition,
+                             serialize)
 import yaml
 
 pytestmark = pytest.mark.unit
@@ -21,8 +22,8 @@ pytestmark = pytest.mark.unit
 T0 = 1_700_000_000_123_456_789
 FRAME_NS = 33_333_333
 TOPICS = {
-    '/stereo/left/image_raw/compressed': 'sensor_msgs/msg/CompressedImage',
-    '/stereo/left/camera_info': 'sensor_msgs/msg/CameraInfo',
+    topics.image('left', transport='compressed'): 'sensor_msgs/msg/CompressedImage',
+    topics.camera_info('left'): 'sensor_msgs/msg/CameraInfo',
     '/marker/corners': 'geometry_msgs/msg/PolygonStamped',
     '/marker/pose': 'geometry_msgs/msg/PoseStamped',
 }
@@ -74,7 +75,7 @@ def recorded(tmp_path):
     order = rng.permutation(len(expected))
     path = tmp_path / 'stereo_run'
     with BagWriter(path, custom_data={'experiment': 'test'}) as writer:
-        writer.add_topic('/stereo/left/camera_info', TOPICS['/stereo/left/camera_info'],
+        writer.add_topic(topics.camera_info('left'), TOPICS[topics.camera_info('left')],
                          qos={'durability': 'transient_local', 'depth': 1})
         for j in order:
             topic, _, ns, msg = expected[j]
@@ -182,7 +183,7 @@ def test_rosbags_reads_the_bag_folder(recorded):
         assert reader.ros_distro == 'jazzy'
         assert {c.topic: c.msgtype for c in reader.connections} == TOPICS
         info_qos = {c.topic: c.ext.offered_qos_profiles for c in reader.connections}
-        assert info_qos['/stereo/left/camera_info'][0].depth == 1
+        assert info_qos[topics.camera_info('left')][0].depth == 1
         got = [(c.topic, ns, typestore.deserialize_cdr(raw, c.msgtype))
                for c, ns, raw in reader.messages()]
     assert [(t, ns) for t, ns, _ in got] == [(t, ns) for t, _, ns, _ in expected]
@@ -228,9 +229,9 @@ def test_metadata_yaml_is_version_9_as_jazzy_writes_it(recorded):
                               'message_count': len(expected)}]
     assert meta['custom_data'] == {'experiment': 'test'}
     assert meta['ros_distro'] == 'jazzy'
-    topics = {t['topic_metadata']['name']: t for t in meta['topics_with_message_count']}
-    assert set(topics) == set(TOPICS)
-    for name, topic in topics.items():
+    listed = {t['topic_metadata']['name']: t for t in meta['topics_with_message_count']}
+    assert set(listed) == set(TOPICS)
+    for name, topic in listed.items():
         tm = topic['topic_metadata']
         assert topic['message_count'] == PER_TOPIC
         assert (tm['type'], tm['serialization_format']) == (TOPICS[name], 'cdr')
@@ -238,7 +239,7 @@ def test_metadata_yaml_is_version_9_as_jazzy_writes_it(recorded):
         (qos,) = tm['offered_qos_profiles']
         assert qos['reliability'] == 'reliable' and qos['history'] == 'keep_last'
         assert qos['deadline'] == {'sec': 9223372036, 'nsec': 854775807}
-    camera_qos = topics['/stereo/left/camera_info']['topic_metadata']['offered_qos_profiles']
+    camera_qos = listed[topics.camera_info('left')]['topic_metadata']['offered_qos_profiles']
     assert camera_qos[0]['durability'] == 'transient_local' and camera_qos[0]['depth'] == 1
     # yaml-cpp's block layout, as in rosbag2's own fixtures
     assert '\n  topics_with_message_count:\n    - topic_metadata:\n        name: ' in text

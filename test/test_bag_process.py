@@ -18,6 +18,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from vcs_ibvs import topics
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.nodes import bag_process
@@ -31,7 +32,7 @@ ROLES = ('end_effector', 'target')
 RIG = os.path.join(SOURCE_ROOT, 'config', 'stereo_verged.yaml')
 OUTPUTS = [f'/vcs/{kind}/{role}' for role in ROLES
            for kind in ('features', 'visual_pose', 'jacobian')]
-STATUS = ['/vcs/tracker/status', '/vcs/composite/status']
+STATUS = [topics.TRACKER_STATUS, topics.COMPOSITE_STATUS]
 
 
 def bag_path(name):
@@ -42,7 +43,7 @@ def seen_by_both(name):
     """Return {role: [stamps]} of the frames in which both cameras see the marker (truth)."""
     reader = BagReader(bag_path(name))
     return {role: sorted(ros.to_ns(m.header.stamp) for _, _, m in
-                         reader.read_messages(f'/vcs/ground_truth/{role}/corners'))
+                         reader.read_messages(topics.ground_truth_corners(role)))
             for role in ROLES}
 
 
@@ -71,13 +72,13 @@ def test_features_for_every_pair_both_cameras_see(name, tmp_path, capsys):
     truth = seen_by_both(name)
     got = read_outputs(out)
     for role in ROLES:
-        assert stamps(got[f'/vcs/features/{role}']) == truth[role], role
-        assert stamps(got[f'/vcs/visual_pose/{role}']) == truth[role], role
-        assert len(got[f'/vcs/jacobian/{role}']) == len(truth[role]), role
+        assert stamps(got[topics.features(role)]) == truth[role], role
+        assert stamps(got[topics.visual_pose(role)]) == truth[role], role
+        assert len(got[topics.jacobian(role)]) == len(truth[role]), role
         assert all(m.header.frame_id == 'left_camera_optical_frame'
-                   for m in got[f'/vcs/features/{role}'])
+                   for m in got[topics.features(role)])
     assert 'stereo_verged.yaml (named by the bag)' in err
-    pairs = BagReader(bag_path(name)).topic_counts()['/stereo/left/image_raw/compressed']
+    pairs = BagReader(bag_path(name)).topic_counts()[topics.image('left', transport='compressed')]
     assert f'bag_process: {pairs} pairs in ' in err
     assert '\r' not in err  # no progress line when stderr is not a terminal
 
@@ -126,7 +127,7 @@ def test_pairs_before_their_camera_info_are_tracked(tmp_path, capsys):
     code, err = run_cli([late, out, '--rig', RIG], capsys)
     assert code == 0, err
     got = read_outputs(out)
-    assert stamps(got['/vcs/features/target']) == seen_by_both('static')['target']
+    assert stamps(got[topics.features('target')]) == seen_by_both('static')['target']
     ref = str(tmp_path / 'ref')
     assert run_cli([bag_path('static'), ref], capsys)[0] == 0
     assert read_outputs(ref) == got  # the same messages: the pairs were only kept
@@ -269,7 +270,7 @@ def recorded_counts(path):
 def why_missing(role, stamps, recorded, logs):
     """Return what the tracker's last status and bag_play's log say about missing features."""
     status = {}
-    for _, _, msg in BagReader(recorded).read_messages('/vcs/tracker/status'):
+    for _, _, msg in BagReader(recorded).read_messages(topics.TRACKER_STATUS):
         status = ros.diagnostic_values(msg)
     keys = ('pairs_processed', 'pairs_skipped', 'pairs_waited_for_camera_info', 'sync_pairs',
             'sync_dropped_left', 'sync_dropped_right', 'errors', 'last_error')
@@ -349,19 +350,19 @@ def test_nodes_at_the_recorded_rate_give_every_pair_and_bag_process_results(name
             log.close()
     got = read_outputs(recorded)
     for role in ROLES:
-        features = {ros.to_ns(m.header.stamp): m for m in got[f'/vcs/features/{role}']}
+        features = {ros.to_ns(m.header.stamp): m for m in got[topics.features(role)]}
         # (c) at the recorded rate, every pair both cameras see gave features
         assert sorted(features) == truth[role], why_missing(
             role, set(truth[role]) - set(features), recorded, tmp_path)
         # (b) the same messages as bag_process, per stamp
-        for ours, theirs in zip(expected[f'/vcs/features/{role}'],
+        for ours, theirs in zip(expected[topics.features(role)],
                                 (features[s] for s in truth[role])):
             assert ours.header == theirs.header
             np.testing.assert_allclose(np.vstack(ros.features_from_msg(theirs)),
                                        np.vstack(ros.features_from_msg(ours)), rtol=0, atol=1e-9)
-        poses = {ros.to_ns(m.header.stamp): m for m in got[f'/vcs/visual_pose/{role}']}
+        poses = {ros.to_ns(m.header.stamp): m for m in got[topics.visual_pose(role)]}
         assert sorted(poses) == truth[role]
-        for ours, theirs in zip(expected[f'/vcs/visual_pose/{role}'],
+        for ours, theirs in zip(expected[topics.visual_pose(role)],
                                 (poses[s] for s in truth[role])):
             assert ours.header == theirs.header
             p, q = theirs.pose.position, theirs.pose.orientation
@@ -369,9 +370,9 @@ def test_nodes_at_the_recorded_rate_give_every_pair_and_bag_process_results(name
             np.testing.assert_allclose([p.x, p.y, p.z, q.x, q.y, q.z, q.w],
                                        [e.x, e.y, e.z, f.x, f.y, f.z, f.w], rtol=0, atol=1e-9)
         # a Jacobian has no stamp: the composite publishes one after each pose, in order
-        jacobians = got[f'/vcs/jacobian/{role}']
+        jacobians = got[topics.jacobian(role)]
         assert len(jacobians) == len(truth[role])
-        for ours, theirs in zip(expected[f'/vcs/jacobian/{role}'], jacobians):
+        for ours, theirs in zip(expected[topics.jacobian(role)], jacobians):
             np.testing.assert_allclose(ros.matrix_from_msg(theirs, (6, 6)),
                                        ros.matrix_from_msg(ours, (6, 6)), rtol=0, atol=1e-9)
     shutil.rmtree(recorded, ignore_errors=True)

@@ -9,10 +9,10 @@ import warnings
 from mcap.reader import make_reader
 import pytest
 from std_msgs.msg import String
-from vcs_ibvs.experiments.bag_crash import kill_recording
 from vcs_ibvs.io import bag as bag_io
 from vcs_ibvs.io.bag import BagReader, BagWriter, reindex
 from vcs_ibvs.nodes import bag_info, bag_reindex
+from vcs_ibvs.studies.bag_crash import kill_recording
 import yaml
 
 pytestmark = pytest.mark.process

@@ -5,8 +5,8 @@ import os
 from conftest import rig_path
 import numpy as np
 import pytest
-from vcs_ibvs.experiments.bag_accuracy import evaluate
 from vcs_ibvs.resources import SOURCE_ROOT
+from vcs_ibvs.studies.bag_accuracy import evaluate
 
 pytestmark = pytest.mark.ros
 

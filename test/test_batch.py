@@ -8,7 +8,7 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.laws import (ClassicalLaw, CompositeLaw, condition_number, least_squares,
                                 PBVSLaw, select, StereoObservation)
 from vcs_ibvs.core.pbvs import fit_pose, square_marker_model
-from vcs_ibvs.experiments.kinematic_sim import observe
+from vcs_ibvs.sim.kinematic_sim import observe
 
 pytestmark = pytest.mark.unit
 

@@ -8,16 +8,15 @@ import cv2
 import numpy as np
 import pytest
 from vcs_ibvs.calibration import cli
-from vcs_ibvs.calibration.stereo import (calibrate, CalibrationError, detect_views, Settings,
-                                         View)
+from vcs_ibvs.calibration.stereo import calibrate, CalibrationError, detect_views, Settings, View
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3, rotation_angle
-from vcs_ibvs.experiments import calibration_accuracy as ca
-from vcs_ibvs.experiments import make_calibration_bag as mcb
+from vcs_ibvs.generators import make_calibration_bag as mcb
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.resources import SOURCE_ROOT
+from vcs_ibvs.studies import calibration_accuracy as ca
 from vcs_ibvs.vision.charuco import CharucoBoardSpec
 from vcs_ibvs.vision.render import Marker, StereoRenderer
 import yaml

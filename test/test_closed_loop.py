@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.core.joint_loop import JointLoopSettings
-from vcs_ibvs.experiments.closed_loop import (ClosedLoop, goal_pose, GoalPoses, LoopConfig,
-                                              moving_path, summary)
-from vcs_ibvs.experiments.supervisor_figures import hold_adaptation
+from vcs_ibvs.sim.closed_loop import (ClosedLoop, goal_pose, GoalPoses, LoopConfig, moving_path,
+                                      summary)
+from vcs_ibvs.studies.supervisor_figures import hold_adaptation
 
 pytestmark = pytest.mark.unit
 

@@ -8,7 +8,7 @@ import subprocess
 import sys
 
 import pytest
-from vcs_ibvs.experiments import demo, run_report
+from vcs_ibvs.demos import demo, run_report
 
 pytestmark = pytest.mark.unit
 
@@ -16,8 +16,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def run_demo(cwd, *args):
-    """Run ``python -m vcs_ibvs.experiments.demo`` in ``cwd``; return the finished process."""
-    out = subprocess.run([sys.executable, '-m', 'vcs_ibvs.experiments.demo', *args], cwd=cwd,
+    """Run ``python -m vcs_ibvs.demos.demo`` in ``cwd``; return the finished process."""
+    out = subprocess.run([sys.executable, '-m', 'vcs_ibvs.demos.demo', *args], cwd=cwd,
                          capture_output=True, text=True, timeout=180,
                          env=dict(os.environ, PYTHONPATH=ROOT))
     assert out.returncode == 0, out.stderr
@@ -93,7 +93,7 @@ def test_every_figure_has_a_unit():
 
 @pytest.mark.process
 def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
-    from vcs_ibvs.experiments.ur_demo import cpu_seconds
+    from vcs_ibvs.demos.ur_demo import cpu_seconds
     # a parent that starts a child burning 0.5 s of CPU, as ur_driver starts its RTDE client
     burn = ('import sys, time\nt = time.process_time()\nwhile time.process_time() - t < 0.5:\n'
             '    pass\nprint("burnt", flush=True)\ntime.sleep(60)')

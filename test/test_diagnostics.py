@@ -4,6 +4,7 @@ from conftest import rig_path
 import numpy as np
 import pytest
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from vcs_ibvs.core.camera import camera_info_key
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import Latencies, RecentCounts
@@ -35,8 +36,8 @@ def test_recent_counts_bound_their_keys():
 
 def test_camera_info_key_covers_every_field_the_camera_is_built_from():
     info = ros.camera_info_msg(StereoRig.from_yaml(rig_path('paper')).left, 0, 'left')
-    key = ros.camera_info_key(info)
-    assert key == ros.camera_info_key(ros.camera_info_msg(
+    key = camera_info_key(info)
+    assert key == camera_info_key(ros.camera_info_msg(
         StereoRig.from_yaml(rig_path('paper')).left, 5, 'other_frame'))  # stamp, frame: same
     hash(key)
     for change in ('distortion_model', 'd', 'k', 'width', 'height'):
@@ -49,7 +50,7 @@ def test_camera_info_key_covers_every_field_the_camera_is_built_from():
             values = list(getattr(other, change))
             values[0] += 1e-3
             setattr(other, change, values)
-        assert ros.camera_info_key(other) != key, change
+        assert camera_info_key(other) != key, change
 
 
 def test_jacobian_layout_offset_is_named_in_the_refusal():

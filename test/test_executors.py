@@ -7,6 +7,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from vcs_ibvs import topics
 from vcs_ibvs.nodes.common import make_executor
 
 pytestmark = pytest.mark.ros
@@ -19,7 +20,7 @@ def sim_timer_periods(executor, context, seconds=1.0):
     node = rclpy.create_node('sim_timer', context=context,
                              parameter_overrides=[Parameter('use_sim_time', value=True)])
     clock_node = rclpy.create_node('sim_clock', context=context)
-    pub = clock_node.create_publisher(Clock, '/clock', 10)
+    pub = clock_node.create_publisher(Clock, topics.CLOCK, 10)
     fired = []
     node.create_timer(0.1, lambda: fired.append(node.get_clock().now().nanoseconds))
     executor.add_node(node)
@@ -69,7 +70,7 @@ def test_the_events_executor_is_the_default_on_wall_time_and_runs_timers(context
 
 @pytest.mark.process
 def test_executor_cost_measures_both_executors_on_the_messages_they_received():
-    from vcs_ibvs.experiments import executor_cost
+    from vcs_ibvs.studies import executor_cost
     figures = executor_cost.compare(rate=200.0, seconds=1.0, rounds=1)
     assert set(figures) == {'single', 'events'}
     for kind, f in figures.items():

@@ -9,9 +9,9 @@ import time
 
 import numpy as np
 import pytest
-from vcs_ibvs.experiments import monte_carlo, paper_sim
-from vcs_ibvs.experiments.kinematic_sim import Settings
-from vcs_ibvs.experiments.scenario import load_scenario
+from vcs_ibvs.sim.kinematic_sim import Settings
+from vcs_ibvs.sim.scenario import load_scenario
+from vcs_ibvs.studies import monte_carlo, paper_sim
 
 pytestmark = pytest.mark.unit
 
@@ -117,7 +117,7 @@ def test_cli_rejects_unknown_names():
 def test_ctrl_c_keeps_the_trials_done(tmp_path):
     out = tmp_path / 'mc.json'
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'vcs_ibvs.experiments.monte_carlo', '--trials', '400',
+        [sys.executable, '-m', 'vcs_ibvs.studies.monte_carlo', '--trials', '400',
          '--chunk', '5', '--sets', 'nominal', '--rigs', 'paper', '--methods', 'classical_mean',
          '--workers', '1', '--json', str(out)], cwd=ROOT, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
@@ -136,8 +136,8 @@ def test_ctrl_c_keeps_the_trials_done(tmp_path):
 
 @pytest.mark.process
 def test_the_demo_load_uses_its_share_of_a_core_and_ends_with_stop_load():
-    from vcs_ibvs.experiments.cpu_load import busy, start_load, stop_load
-    from vcs_ibvs.experiments.ur_demo import cpu_seconds
+    from vcs_ibvs.demos.cpu_load import busy, start_load, stop_load
+    from vcs_ibvs.demos.ur_demo import cpu_seconds
     cpu, t0 = time.thread_time(), time.monotonic()
     busy(0.3, seconds=0.2)
     used, elapsed = time.thread_time() - cpu, time.monotonic() - t0

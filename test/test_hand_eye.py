@@ -17,17 +17,17 @@ import pytest
 from sensor_msgs.msg import Image, JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES, UR5Model
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.calibration.cli import main
-from vcs_ibvs.calibration.poses import NODE_NAME as POSES_NODE, PoseCollector, PosesConfig, \
-    Profile
+from vcs_ibvs.calibration.poses import NODE_NAME as POSES_NODE, PoseCollector, PosesConfig, Profile
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3
-from vcs_ibvs.experiments import hand_eye_cells as cells
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
+from vcs_ibvs.studies import hand_eye_cells as cells
 from vcs_ibvs.vision.render import Effects, StereoRenderer
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -165,7 +165,7 @@ def write_pose_bag(path, scene, qs, occlude=None, joint_states=True, images=True
     t0 = 1_000_000_000_000
     with BagWriter(path) as bag:
         if not joint_states:
-            bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+            bag.add_topic(topics.JOINT_STATES, 'sensor_msgs/msg/JointState')
         t, q_prev = 0.0, None
         for k, q in enumerate(qs):
             if q_prev is not None:
@@ -180,7 +180,7 @@ def write_pose_bag(path, scene, qs, occlude=None, joint_states=True, images=True
                 if features:
                     T = marker_in_left(scene, q)
                     pts = he.square_marker_model(SIDE) @ T[:3, :3].T + T[:3, 3]
-                    bag.write('/vcs/features/end_effector', ros.features_msg(
+                    bag.write(topics.features('end_effector'), ros.features_msg(
                         stamp, 'left', rig.left.project(pts, distort=False),
                         rig.right.project(rig.to_right(pts), distort=False)), stamp)
                 if not images:
@@ -200,7 +200,7 @@ def _joints(bag, t0, t, q, write):
         stamp = t0 + int(t * 1e9)
         msg = JointState(name=list(JOINT_NAMES), position=[float(v) for v in q])
         msg.header.stamp = ros.from_ns(stamp)
-        bag.write('/joint_states', msg, stamp)
+        bag.write(topics.JOINT_STATES, msg, stamp)
 
 
 def hand_eye(tmp_path, bag, rig, *extra):
@@ -313,7 +313,7 @@ def test_poses_then_hand_eye_calibrate_a_random_cell(collected, capsys):
     assert len(collector.poses) == 9 and all(p['seen'] == 'both cameras' and p['pairs'] == 3
                                              for p in collector.poses)
     counts = BagReader(bag).topic_counts()
-    assert counts['/stereo/left/image_raw'] == counts['/stereo/right/image_raw'] == 27
+    assert counts[topics.image('left')] == counts[topics.image('right')] == 27
     code, out, report = hand_eye(tmp, bag, scene.rig_file)
     assert code == 0, capsys.readouterr()
     data = json.load(open(report))
@@ -328,7 +328,7 @@ def test_the_references_were_slow_and_within_the_joint_limits(collected):
     _, _, scene, bag, _ = collected
     limits = UR5Model()
     dq, q = [], []
-    for topic, _, msg in BagReader(bag).read_messages('/joint_states'):
+    for topic, _, msg in BagReader(bag).read_messages(topics.JOINT_STATES):
         q.append(msg.position)
         dq.append(msg.velocity)
     q, dq = np.array(q), np.array(dq)
@@ -338,7 +338,7 @@ def test_the_references_were_slow_and_within_the_joint_limits(collected):
 
 
 def test_the_closed_loop_converges_with_the_calibrated_cell(collected):
-    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, summary
+    from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig, summary
     tmp, _, scene, _, _ = collected
     ship = load_scene()
     calibrated = load_scene(str(tmp / 'cal.yaml'), require_simulation=False)
@@ -380,15 +380,15 @@ def collector_run(tmp_path, scene_file, until, seconds=20.0, probe=None, arm=(),
     collector = PoseCollector(config, **kw)
     listener = Node('listener', **kw)
     references = []
-    listener.create_subscription(JointTrajectory, '/vcs/joint_reference', references.append, 50)
-    status = listener.create_publisher(DiagnosticArray, '/sim_arm/status', 10)
+    listener.create_subscription(JointTrajectory, topics.JOINT_REFERENCE, references.append, 50)
+    status = listener.create_publisher(DiagnosticArray, topics.SIM_ARM_STATUS, 10)
     if controller:
-        listener.create_publisher(JointTrajectory, '/vcs/joint_reference', 10)
+        listener.create_publisher(JointTrajectory, topics.JOINT_REFERENCE, 10)
     nodes = [arm, camera, collector, listener]
     loop = Lockstep(nodes, context)
     if hand:  # a hand on the arm
         loop.command = listener.create_publisher(Float64MultiArray,
-                                                 '/forward_velocity_controller/commands', 10)
+                                                 topics.VELOCITY_COMMANDS, 10)
     try:
         while not until(collector, loop) and loop.elapsed < seconds:
             loop.step()
@@ -519,7 +519,7 @@ def test_freedrive_records_where_the_user_holds_still_and_commands_nothing(colle
     turns = np.diff([p['q'][5] for p in collector.poses])
     assert np.allclose(turns, 0.15, atol=0.02)
     assert not references   # nothing commanded in freedrive
-    assert BagReader(str(tmp_path / 'bag')).topic_counts()['/stereo/left/image_raw'] == 9
+    assert BagReader(str(tmp_path / 'bag')).topic_counts()[topics.image('left')] == 9
 
 
 def test_stereo_pairs_match_within_the_slop(tmp_path):

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.core.joint_loop import fallback_reason, JointLoop, JointLoopSettings, LoopTiming
-from vcs_ibvs.experiments.hold_figures import hold_on_arm, START
-from vcs_ibvs.experiments.supervisor_figures import theta_drift
+from vcs_ibvs.studies.hold_figures import hold_on_arm, START
+from vcs_ibvs.studies.supervisor_figures import theta_drift
 
 pytestmark = pytest.mark.unit
 

@@ -9,7 +9,7 @@ from vcs_ibvs.core.laws import (ClassicalLaw, CompositeLaw, condition_number, PB
 from vcs_ibvs.core.pbvs import fit_pose, square_marker_model
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.core.validation import SingularConfigurationError
-from vcs_ibvs.experiments.kinematic_sim import observe, Settings, simulate
+from vcs_ibvs.sim.kinematic_sim import observe, Settings, simulate
 
 pytestmark = pytest.mark.unit
 

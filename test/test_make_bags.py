@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 from vcs_ibvs.core.composite import VirtualCompositeCamera
-from vcs_ibvs.experiments import make_bags as mb
+from vcs_ibvs.generators import make_bags as mb
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.vision.render import Marker

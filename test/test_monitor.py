@@ -11,6 +11,7 @@ from geometry_msgs.msg import PoseStamped
 import numpy as np
 import pytest
 from sensor_msgs.msg import CameraInfo, Image
+from vcs_ibvs import topics
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import diagnostics
 from vcs_ibvs.nodes.inprocess import Harness
@@ -36,8 +37,8 @@ class Publishers:
     def __init__(self, harness):
         self.h = harness
         self.pubs = {t: harness.publisher(DiagnosticArray, t) for t in (
-            '/vcs/tracker/status', '/vcs/controller/status', '/my_node/status')}
-        self.pose = harness.publisher(PoseStamped, '/vcs/visual_pose/target')
+            topics.TRACKER_STATUS, topics.CONTROLLER_STATUS, '/my_node/status')}
+        self.pose = harness.publisher(PoseStamped, topics.visual_pose('target'))
         self.n = 0
 
     def tick(self):
@@ -45,10 +46,10 @@ class Publishers:
         probe, self.n = self.h.probe, self.n + 1
         stamp = int(1e9 * (1000 + self.n))
         msgs = {
-            '/vcs/tracker/status': diagnostics(probe, 'stereo_tracker', 'ok', 'ok', {
+            topics.TRACKER_STATUS: diagnostics(probe, 'stereo_tracker', 'ok', 'ok', {
                 'pairs_processed': 30 * self.n, 'detection_rate/target': '0.950',
                 'processing_ms_median': '3.10', 'sync_dropped': 7}),
-            '/vcs/controller/status': diagnostics(probe, 'visual_servo_controller', 'warn',
+            topics.CONTROLLER_STATUS: diagnostics(probe, 'visual_servo_controller', 'warn',
                                                   'joint_states are stale (200 ms)', {
                                                       'state': 'hold',
                                                       'reason': 'joint_states are stale',
@@ -68,7 +69,7 @@ def test_the_screen_names_each_status_and_the_rates(harness):
         monitor.discover()  # the screen loop does it every 0.5 s
         pubs.tick()
         return all(len(monitor.statuses.get(t, [])) >= 3 for t in pubs.pubs) and \
-            monitor.rates.get('/vcs/visual_pose/target', 0) >= 3
+            monitor.rates.get(topics.visual_pose('target'), 0) >= 3
     assert harness.spin_until(heard, timeout=20.0)
     text = monitor.screen(width=100)
     lines = text.splitlines()
@@ -84,9 +85,9 @@ def test_the_screen_names_each_status_and_the_rates(harness):
     mine = next(line for line in lines if line.startswith('my_node'))  # found in the graph
     assert 'ERROR' in mine and 'it broke' in mine and 'x 1' in text  # unknown: every figure
     silent = next(line for line in lines if line.startswith('not heard:'))
-    assert '/sim_arm/status' in silent and '/ur_driver/status' in silent
-    assert '/vcs/tracker/status' not in silent
-    pose = next(line for line in lines if line.startswith('/vcs/visual_pose/target'))
+    assert topics.SIM_ARM_STATUS in silent and topics.UR_DRIVER_STATUS in silent
+    assert topics.TRACKER_STATUS not in silent
+    pose = next(line for line in lines if line.startswith(topics.visual_pose('target')))
     assert float(pose.split()[1]) > 0
     monitor.show_all = True
     assert 'sync_dropped 7' in monitor.screen(width=100)
@@ -134,12 +135,12 @@ def test_once_prints_one_screen_of_what_is_published(harness):
     assert code == 0, err
     assert out.startswith('vcs_ibvs_monitor') and out.count('STATUS') == 1
     assert 'stereo_tracker' in out and 'visual_servo_controller' in out and 'my_node' in out
-    assert '/vcs/visual_pose/target' in out
+    assert topics.visual_pose('target') in out
 
 
 def test_echo_prints_a_published_message_as_yaml(harness):
     pubs = Publishers(harness)
-    code, out, err = run_script(harness, ['--echo', '/vcs/visual_pose/target', '--once'],
+    code, out, err = run_script(harness, ['--echo', topics.visual_pose('target'), '--once'],
                                 pubs.tick)
     assert code == 0, err
     doc = out.split('---')[0]

@@ -2,11 +2,11 @@
 Hold and commander through the node processes (sim_arm, and ur_driver on the UR stand-in).
 
 A hold holds an arm with a payload nobody told the controller of, and only the commander
-moves the arm. The scenarios are those of ``python -m vcs_ibvs.experiments.hold_figures``.
+moves the arm. The scenarios are those of ``python -m vcs_ibvs.studies.hold_figures``.
 """
 
 import pytest
-from vcs_ibvs.experiments.hold_figures import second_commander, sim_arm_hold, ur_driver_hold
+from vcs_ibvs.studies.hold_figures import second_commander, sim_arm_hold, ur_driver_hold
 
 pytestmark = pytest.mark.process
 

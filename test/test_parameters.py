@@ -8,6 +8,7 @@ import sys
 import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from vcs_ibvs import topics
 from vcs_ibvs.nodes import common
 from vcs_ibvs.nodes.common import declare, ParameterError
 from vcs_ibvs.nodes.sim_arm import SimArmNode
@@ -315,7 +316,7 @@ def test_sigint_while_messages_flood_in_stops_the_node_cleanly():
     ctx = _rclpy.Context()
     _rclpy.init(context=ctx)
     probe = Node('flood', context=ctx)
-    pub = probe.create_publisher(JointState, '/joint_states', 10)
+    pub = probe.create_publisher(JointState, topics.JOINT_STATES, 10)
     msg = JointState(name=['shoulder_pan_joint'], position=[0.0], velocity=[0.0])
     try:
         for _ in range(3):

@@ -8,6 +8,7 @@ import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64MultiArray
+from vcs_ibvs import topics
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3, rot_y, rotation_angle
 from vcs_ibvs.io import ros
@@ -48,9 +49,9 @@ def scene(model, seed=0):
 def harness():
     h = Harness(node(StereoTrackerNode), node(VirtualCompositeNode, rig_config=RIG))
     for role in ('end_effector', 'target'):
-        h.listen(PolygonStamped, f'/vcs/features/{role}')
-        h.listen(PoseStamped, f'/vcs/visual_pose/{role}')
-        h.listen(Float64MultiArray, f'/vcs/jacobian/{role}')
+        h.listen(PolygonStamped, topics.features(role))
+        h.listen(PoseStamped, topics.visual_pose(role))
+        h.listen(Float64MultiArray, topics.jacobian(role))
     add_stereo_publishers(h)
     yield h
     h.close()
@@ -84,22 +85,22 @@ def test_features_pose_and_jacobian_from_rendered_images(harness, model, rendere
     markers = scene(model)
     left, right, truth = renderer.render(markers, rng=np.random.default_rng(1))
     send(harness, model, left, right, 1_000_000_123)
-    topics = [f'/vcs/{k}/{r}' for k in ('features', 'visual_pose', 'jacobian')
-              for r in ('end_effector', 'target')]
-    assert harness.spin_until(lambda: all(harness.received[t] for t in topics), 10.0)
+    names = [f(r) for f in (topics.features, topics.visual_pose, topics.jacobian)
+             for r in topics.ROLES]
+    assert harness.spin_until(lambda: all(harness.received[t] for t in names), 10.0)
     for marker, role in zip(markers, ('end_effector', 'target')):
-        feat = harness.received[f'/vcs/features/{role}'][0]
+        feat = harness.received[topics.features(role)][0]
         assert ros.to_ns(feat.header.stamp) == 1_000_000_123
         cl, cr = ros.features_from_msg(feat)
         gl = model.rig.left.undistort_pixels(truth[marker.marker_id][0])
         gr = model.rig.right.undistort_pixels(truth[marker.marker_id][1])
         rms = np.sqrt(np.mean(np.sum(np.vstack([cl - gl, cr - gr]) ** 2, axis=1)))
         assert rms < 0.3
-        position, rotation = ros.pose_from_msg(harness.received[f'/vcs/visual_pose/{role}'][0])
+        position, rotation = ros.pose_from_msg(harness.received[topics.visual_pose(role)][0])
         true_pose = model.visual_pose_of_corners(marker.corners() - model.origin_in_left)
         assert np.abs(position - true_pose.position).max() < 0.5
         assert np.degrees(rotation_angle(rotation @ true_pose.rotation.T)) < 0.3
-        J = ros.matrix_from_msg(harness.received[f'/vcs/jacobian/{role}'][0], (6, 6))
+        J = ros.matrix_from_msg(harness.received[topics.jacobian(role)][0], (6, 6))
         assert np.allclose(J, model.jacobian(true_pose, 'exact'), rtol=0.05, atol=0.05)
 
 
@@ -110,9 +111,9 @@ def test_marker_seen_by_one_camera_is_not_published(harness, model, renderer):
     x1, y1 = uv.max(axis=0) + 15
     left, right, _ = renderer.render(markers, Effects(occlusion=(('right', x0, y0, x1, y1),)))
     send(harness, model, left, right, 2_000_000_000)
-    assert harness.spin_until(lambda: harness.received['/vcs/features/end_effector'], 10.0)
+    assert harness.spin_until(lambda: harness.received[topics.features('end_effector')], 10.0)
     harness.spin_for(0.3)
-    assert harness.received['/vcs/features/target'] == []
+    assert harness.received[topics.features('target')] == []
 
 
 @pytest.mark.slow
@@ -130,7 +131,7 @@ def test_bad_input_publishes_nothing(harness, model, renderer, fault):
     tracker = harness.nodes[0]
     assert harness.spin_until(lambda: tracker.errors, 5.0)
     harness.spin_for(0.2)
-    assert harness.received['/vcs/features/end_effector'] == []
+    assert harness.received[topics.features('end_effector')] == []
     text = ' '.join(tracker.errors)
     expected = {'encoding': 'encoding', 'size': 'camera_info says', 'uncalibrated': 'uncalibrated',
                 'empty': 'too short'}[fault]
@@ -144,10 +145,10 @@ def test_a_pair_that_comes_before_its_camera_info_waits_for_it(harness, model, r
     tracker = harness.nodes[0]
     assert harness.spin_until(lambda: tracker.waited_for_camera_info == 1, 5.0)
     harness.spin_for(0.2)
-    assert harness.received['/vcs/features/end_effector'] == []
+    assert harness.received[topics.features('end_effector')] == []
     harness.pubs['right/camera_info'].publish(ros.camera_info_msg(model.rig.right, 6, 'right'))
-    assert harness.spin_until(lambda: harness.received['/vcs/features/end_effector'], 10.0)
-    msg = harness.received['/vcs/features/end_effector'][0]
+    assert harness.spin_until(lambda: harness.received[topics.features('end_effector')], 10.0)
+    msg = harness.received[topics.features('end_effector')][0]
     assert ros.to_ns(msg.header.stamp) == 3_500_000_000  # the first pair itself, not dropped
     assert not tracker.errors
 
@@ -157,30 +158,30 @@ def test_unknown_ids_are_ignored(harness, model, renderer):
     stranger = Marker(7, 0.1, markers[1].R, markers[1].t)  # an id no role is bound to
     left, right, _ = renderer.render([markers[0], stranger])
     send(harness, model, left, right, 4_000_000_000)
-    assert harness.spin_until(lambda: harness.received['/vcs/features/end_effector'], 10.0)
+    assert harness.spin_until(lambda: harness.received[topics.features('end_effector')], 10.0)
     harness.spin_for(0.3)
-    assert harness.received['/vcs/features/target'] == []
+    assert harness.received[topics.features('target')] == []
     assert not harness.nodes[0].errors
 
 
 def test_debug_image_and_status(model, renderer):
     from diagnostic_msgs.msg import DiagnosticArray
     h = Harness(node(StereoTrackerNode, publish_debug_image=True, diagnostics_period=0.2))
-    h.listen(Image, '/vcs/debug/image')
-    h.listen(DiagnosticArray, '/vcs/tracker/status')
+    h.listen(Image, topics.DEBUG_IMAGE)
+    h.listen(DiagnosticArray, topics.TRACKER_STATUS)
     add_stereo_publishers(h)
     try:
         left, right, _ = renderer.render(scene(model))
         send(h, model, left, right, 5_000_000_000)
-        assert h.spin_until(lambda: h.received['/vcs/debug/image'], 10.0)
-        debug = ros.image_to_array(h.received['/vcs/debug/image'][0])
+        assert h.spin_until(lambda: h.received[topics.DEBUG_IMAGE], 10.0)
+        debug = ros.image_to_array(h.received[topics.DEBUG_IMAGE][0])
         assert debug.shape == (480, 640, 3) and ros.to_ns(
-            h.received['/vcs/debug/image'][0].header.stamp) == 5_000_000_000
+            h.received[topics.DEBUG_IMAGE][0].header.stamp) == 5_000_000_000
         green = (debug[..., 1] == 255) & (debug[..., 0] == 0) & (debug[..., 2] == 0)
         assert green.sum() > 50  # the quads are drawn in pure green
         assert h.spin_until(lambda: any(
             kv.key == 'detection_rate/end_effector' and kv.value == '1.000'
-            for m in h.received['/vcs/tracker/status'] for kv in m.status[0].values), 5.0)
+            for m in h.received[topics.TRACKER_STATUS] for kv in m.status[0].values), 5.0)
     finally:
         h.close()
 
@@ -198,7 +199,7 @@ def test_mono16_images_are_tracked(harness, model, renderer):
         harness.pubs[f'{side}/image_raw'].publish(ImageMsg(
             header=ros.array_to_image(img, 6_000_000_000, side).header, height=480, width=640,
             encoding='mono16', is_bigendian=1, step=1280, data=wide.tobytes()))
-    assert harness.spin_until(lambda: harness.received['/vcs/features/target'], 10.0)
+    assert harness.spin_until(lambda: harness.received[topics.features('target')], 10.0)
     assert not harness.nodes[0].errors
 
 
@@ -210,12 +211,12 @@ def test_composite_refuses_camera_info_whose_K_differs_from_the_rig_file(model, 
     from vcs_ibvs.nodes.virtual_composite import K_TOLERANCE_PX
     h = Harness(node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1,
                      rig_mismatch=policy))
-    h.listen(DiagnosticArray, '/vcs/composite/status')
-    h.listen(PoseStamped, '/vcs/visual_pose/target')
+    h.listen(DiagnosticArray, topics.COMPOSITE_STATUS)
+    h.listen(PoseStamped, topics.visual_pose('target'))
     add_stereo_publishers(h, ('camera_info',))  # the composite takes no images
-    features = h.publisher(PolygonStamped, '/vcs/features/target')
+    features = h.publisher(PolygonStamped, topics.features('target'))
     h.wait_for_subscribers(features)
-    statuses, poses = h.received['/vcs/composite/status'], h.received['/vcs/visual_pose/target']
+    statuses, poses = h.received[topics.COMPOSITE_STATUS], h.received[topics.visual_pose('target')]
     corners = scene(model)[1].corners()
     msg = ros.features_msg(1, 'left', *model.rig.project(corners))
 
@@ -263,8 +264,8 @@ def status_harness():
     """Yield the tracker alone, its status at 10 Hz (a recent window of 1 s), publishers."""
     from diagnostic_msgs.msg import DiagnosticArray
     h = Harness(node(StereoTrackerNode, diagnostics_period=0.1))
-    h.listen(PolygonStamped, '/vcs/features/end_effector')
-    h.listen(DiagnosticArray, '/vcs/tracker/status')
+    h.listen(PolygonStamped, topics.features('end_effector'))
+    h.listen(DiagnosticArray, topics.TRACKER_STATUS)
     add_stereo_publishers(h)
     yield h
     h.close()
@@ -273,12 +274,12 @@ def status_harness():
 def statuses_since(h, count):
     """Return (level, values) of the tracker statuses received after the first ``count``."""
     return [(m.status[0].level, ros.diagnostic_values(m))
-            for m in h.received['/vcs/tracker/status'][count:]]
+            for m in h.received[topics.TRACKER_STATUS][count:]]
 
 
 def wait_status(h, predicate, timeout=5.0):
     """Spin until a status received from now on satisfies ``predicate(level, values)``."""
-    start = len(h.received['/vcs/tracker/status'])
+    start = len(h.received[topics.TRACKER_STATUS])
     found = []
     h.spin_until(lambda: found.extend(s for s in statuses_since(h, start) if predicate(*s))
                  or found, timeout)
@@ -289,7 +290,7 @@ def test_unknown_distortion_model_after_a_good_camera_info_is_refused(harness, m
     from vcs_ibvs.core.camera import PinholeCamera
     left, right, _ = renderer.render(scene(model))
     send(harness, model, left, right, 7_000_000_000)
-    assert harness.spin_until(lambda: harness.received['/vcs/features/end_effector'], 10.0)
+    assert harness.spin_until(lambda: harness.received[topics.features('end_effector')], 10.0)
     infos = {s: ros.camera_info_msg(c, 7, s) for s, c in
              (('left', model.rig.left), ('right', model.rig.right))}
     infos['right'].distortion_model = 'equidistant'  # same K and D, a model we cannot undo
@@ -299,7 +300,7 @@ def test_unknown_distortion_model_after_a_good_camera_info_is_refused(harness, m
     tracker = harness.nodes[0]
     assert harness.spin_until(lambda: str(fresh.value) in ' '.join(tracker.errors), 5.0)
     harness.spin_for(0.3)
-    stamps = [ros.to_ns(m.header.stamp) for m in harness.received['/vcs/features/end_effector']]
+    stamps = [ros.to_ns(m.header.stamp) for m in harness.received[topics.features('end_effector')]]
     assert 7_100_000_000 not in stamps
 
 
@@ -307,7 +308,7 @@ def test_composite_refuses_an_unknown_distortion_model_after_a_good_one(model):
     from diagnostic_msgs.msg import DiagnosticArray
     h = Harness(node(VirtualCompositeNode, rig_config=RIG, intrinsics_from_camera_info=True,
                      diagnostics_period=0.1))
-    h.listen(DiagnosticArray, '/vcs/composite/status')
+    h.listen(DiagnosticArray, topics.COMPOSITE_STATUS)
     add_stereo_publishers(h, ('camera_info',))  # the composite takes no images
     try:
         info = ros.camera_info_msg(model.rig.left, 0, 'left')
@@ -315,9 +316,9 @@ def test_composite_refuses_an_unknown_distortion_model_after_a_good_one(model):
         assert h.spin_until(lambda: h.nodes[0].infos.get('left'), 5.0)
         info.distortion_model = 'equidistant'
         h.pubs['left/camera_info'].publish(info)
-        assert h.spin_until(lambda: h.received['/vcs/composite/status'] and ros.diagnostic_values(
-            h.received['/vcs/composite/status'][-1]).get('refused/camera_info') == '1', 5.0)
-        values = ros.diagnostic_values(h.received['/vcs/composite/status'][-1])
+        assert h.spin_until(lambda: h.received[topics.COMPOSITE_STATUS] and ros.diagnostic_values(
+            h.received[topics.COMPOSITE_STATUS][-1]).get('refused/camera_info') == '1', 5.0)
+        values = ros.diagnostic_values(h.received[topics.COMPOSITE_STATUS][-1])
         assert 'unsupported distortion model' in values['last_error']
         assert values['refused/features'] == '0'
     finally:
@@ -334,7 +335,7 @@ def test_tracker_status_returns_to_ok_after_a_bad_frame_totals_kept(status_harne
     level, values = wait_status(h, lambda lv, v: lv == DiagnosticStatus.WARN)
     assert level == DiagnosticStatus.WARN
     ok, stamp = (None, {}), 8_000_000_000
-    seen = len(h.received['/vcs/tracker/status'])
+    seen = len(h.received[topics.TRACKER_STATUS])
     for _ in range(40):  # good frames at ~5 Hz until the bad one has left the 1 s window
         stamp += 100_000_000
         send(h, model, left, right, stamp)
@@ -347,7 +348,7 @@ def test_tracker_status_returns_to_ok_after_a_bad_frame_totals_kept(status_harne
     assert values['recent_window_s'] == '1'
     assert any(k.startswith('error/unsupported image encoding') for k in values)
     assert int(values['pairs_processed']) >= 5  # the good frames were tracked meanwhile
-    assert h.received['/vcs/features/end_effector']
+    assert h.received[topics.features('end_effector')]
 
 
 def test_error_keys_keep_digits(status_harness, model, renderer):
@@ -375,10 +376,10 @@ def test_sync_pairs_and_processed_pairs_are_reported_apart(status_harness, model
 def test_composite_status_returns_to_ok_after_a_refused_feature():
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     h = Harness(node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1))
-    h.listen(DiagnosticArray, '/vcs/composite/status')
-    pub = h.publisher(PolygonStamped, '/vcs/features/target')
+    h.listen(DiagnosticArray, topics.COMPOSITE_STATUS)
+    pub = h.publisher(PolygonStamped, topics.features('target'))
     h.wait_for_subscribers(pub)
-    statuses = h.received['/vcs/composite/status']
+    statuses = h.received[topics.COMPOSITE_STATUS]
 
     def last():
         return statuses[-1].status[0].level, ros.diagnostic_values(statuses[-1])
@@ -401,17 +402,18 @@ def test_no_images_are_reported_naming_the_other_transport(model):
     from sensor_msgs.msg import CompressedImage
     h = Harness(node(StereoTrackerNode, no_image_warning=0.3, diagnostics_period=0.1))
     try:
-        h.listen(DiagnosticArray, '/vcs/tracker/status')
-        pub = h.publisher(CompressedImage, '/stereo/left/image_raw/compressed')  # wrong transport
+        h.listen(DiagnosticArray, topics.TRACKER_STATUS)
+        # the wrong transport
+        pub = h.publisher(CompressedImage, topics.image('left', transport='compressed'))
 
         def status():
-            msgs = h.received['/vcs/tracker/status']
+            msgs = h.received[topics.TRACKER_STATUS]
             return msgs[-1].status[0] if msgs else None
         assert h.spin_until(lambda: status() is not None and 'no image' in status().message, 10.0)
         text = status().message
         assert status().level == DiagnosticStatus.WARN
         assert '/stereo/left/image_raw or /stereo/right/image_raw' in text
-        assert '/stereo/left/image_raw/compressed' in text
+        assert topics.image('left', transport='compressed') in text
         assert 'image_transport:=compressed' in text
         del pub
     finally:
@@ -425,7 +427,7 @@ def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
     import threading
     h = Harness(node(StereoTrackerNode, pair_queue=queue))
     try:
-        h.listen(PolygonStamped, '/vcs/features/end_effector')
+        h.listen(PolygonStamped, topics.features('end_effector'))
         add_stereo_publishers(h)
         tracker = h.nodes[0]
         busy, real = threading.Event(), tracker.tracker.process
@@ -440,9 +442,9 @@ def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
         assert h.spin_until(lambda: tracker.sync.pairs == 3, 10.0)
         busy.set()
         assert h.spin_until(
-            lambda: len(h.received['/vcs/features/end_effector']) == tracked, 10.0)
+            lambda: len(h.received[topics.features('end_effector')]) == tracked, 10.0)
         h.spin_for(0.3)
-        stamps = [ros.to_ns(m.header.stamp) for m in h.received['/vcs/features/end_effector']]
+        stamps = [ros.to_ns(m.header.stamp) for m in h.received[topics.features('end_effector')]]
         assert len(stamps) == tracked and stamps == sorted(stamps)  # in order
         assert tracker.skipped == 3 - tracked
         assert stamps[-1] == 5_066_000_000  # the newest is never the one skipped
@@ -459,7 +461,7 @@ def test_status_latencies_count_from_the_image_stamp_stage_by_stage(model, rende
                 node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1))
     for name in ('tracker', 'composite'):
         h.listen(DiagnosticArray, f'/vcs/{name}/status')
-    h.listen(PoseStamped, '/vcs/visual_pose/end_effector')
+    h.listen(PoseStamped, topics.visual_pose('end_effector'))
     add_stereo_publishers(h)
 
     def last(name, predicate=lambda v: True):
@@ -473,7 +475,7 @@ def test_status_latencies_count_from_the_image_stamp_stage_by_stage(model, rende
         left, right, _ = renderer.render(scene(model))
         sent = time.time_ns()  # the nodes' clock is the system's
         send(h, model, left, right, sent - 300_000_000)  # exposed 300 ms before it is sent
-        assert h.spin_until(lambda: h.received['/vcs/visual_pose/end_effector'], 10.0)
+        assert h.spin_until(lambda: h.received[topics.visual_pose('end_effector')], 10.0)
         arrived = time.time_ns()
         measured = lambda v: v['pose_latency_ms_median' if 'poses' in v else  # noqa: E731
                                'features_latency_ms_median'] != 'nan'

@@ -88,8 +88,7 @@ def test_two_command_setup_is_documented():
     assert 'make demo' in text and 'make test' in text and 'colcon build' in text
 
 
-@pytest.mark.slow
-@pytest.mark.ros
+@pytest.mark.process  # ur_driver starts its RTDE client process
 def test_node_parameters_topics_and_services_are_documented():
     from rclpy.parameter import Parameter
     from vcs_ibvs.nodes.inprocess import Harness

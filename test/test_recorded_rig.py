@@ -6,6 +6,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 import pytest
 from rclpy.parameter import Parameter
+from vcs_ibvs import topics
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagReader, BagWriter
@@ -54,8 +55,8 @@ def replay(rig_file, **params):
         lambda ctx, _: VirtualCompositeNode(context=ctx, parameter_overrides=[
             Parameter('rig_config', value=rig_file), Parameter('diagnostics_period', value=0.2),
             *[Parameter(k, value=v) for k, v in params.items()]]))
-    h.listen(PoseStamped, '/vcs/visual_pose/target')
-    h.listen(DiagnosticArray, '/vcs/composite/status')
+    h.listen(PoseStamped, topics.visual_pose('target'))
+    h.listen(DiagnosticArray, topics.COMPOSITE_STATUS)
     try:
         assert h.spin_until(lambda: h.nodes[0].done, 60.0)
         h.spin_for(0.5)
@@ -68,11 +69,11 @@ def replay(rig_file, **params):
 @pytest.mark.parametrize('policy', ['refuse', 'warn'])
 def test_a_replay_through_another_rig_is_refused_naming_both(policy):
     received, composite = replay(config_path('stereo_paper.yaml'), rig_mismatch=policy)
-    status = received['/vcs/composite/status'][-1].status[0]
+    status = received[topics.COMPOSITE_STATUS][-1].status[0]
     assert "recorded with rig 'verged'" in status.message
     assert "this node uses rig 'paper'" in status.message and 'R_lr by' in status.message
     assert status.level == status.ERROR
-    poses = received['/vcs/visual_pose/target']
+    poses = received[topics.visual_pose('target')]
     assert (poses == []) if policy == 'refuse' else len(poses) >= 25
 
 
@@ -80,6 +81,6 @@ def test_a_replay_through_another_rig_is_refused_naming_both(policy):
 def test_a_replay_through_the_recorded_rig_is_quiet():
     received, composite = replay(config_path('stereo_verged.yaml'))
     assert composite.rig_mismatch == ''
-    assert len(received['/vcs/visual_pose/target']) >= 25
-    status = received['/vcs/composite/status'][-1].status[0]
+    assert len(received[topics.visual_pose('target')]) >= 25
+    status = received[topics.COMPOSITE_STATUS][-1].status[0]
     assert status.level == status.OK and status.message == 'ok'

@@ -11,13 +11,12 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.core.servo import braking_speed, ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import condition, equilibrate, SlidingModeGains
-from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, summary
-from vcs_ibvs.experiments.supervisor_figures import (braked, integral_size, joint_limit,
-                                                     recorded, rotation_rate_error,
-                                                     slowdown_run, weak_arm)
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.sim_bringup import Lockstep
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig, summary
+from vcs_ibvs.studies.supervisor_figures import (braked, integral_size, joint_limit, recorded,
+                                                 rotation_rate_error, slowdown_run, weak_arm)
 
 pytestmark = pytest.mark.unit
 

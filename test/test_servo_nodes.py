@@ -15,11 +15,12 @@ from sensor_msgs.msg import CameraInfo, Image, JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import quaternion_from_matrix
-from vcs_ibvs.experiments import run_report
+from vcs_ibvs.demos import run_report
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes.sim_bringup import build, load_parameters, Lockstep
@@ -58,7 +59,7 @@ def true_error(msgs):
     """Return the true |dX_s| (px) from the last ground-truth poses of both markers."""
     poses = {}
     for role in ('end_effector', 'target'):
-        t, R = ros.pose_from_msg(msgs[f'/vcs/ground_truth/{role}'][-1])
+        t, R = ros.pose_from_msg(msgs[topics.ground_truth(role)][-1])
         side = SCENE.end_effector_side if role == 'end_effector' else SCENE.target_side
         h = side / 2
         corners = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]]) @ R.T + t
@@ -71,18 +72,18 @@ def test_end_to_end_over_dds_moves_the_arm_to_the_target(context):
     """All five nodes in one process on real topics, 3 s of simulated time."""
     nodes, _, progress = build(load_parameters(config_path('sim_bringup.yaml')), context)
     probe = Probe(context)
-    for topic in ('/vcs/ground_truth/end_effector', '/vcs/ground_truth/target'):
+    for topic in (topics.ground_truth('end_effector'), topics.ground_truth('target')):
         probe.listen(PoseStamped, topic)
-    probe.listen(JointTrajectory, '/vcs/joint_reference')
-    probe.listen(DiagnosticArray, '/vcs/controller/status')
+    probe.listen(JointTrajectory, topics.JOINT_REFERENCE)
+    probe.listen(DiagnosticArray, topics.CONTROLLER_STATUS)
     loop = Lockstep(nodes + [progress, probe], context)
     try:
         loop.run_for(0.4)
         start = true_error(probe.got)
         loop.run_for(2.6)
         end = true_error(probe.got)
-        commands = np.array([m.points[0].velocities for m in probe.got['/vcs/joint_reference']])
-        states = [ros.diagnostic_values(m)['state'] for m in probe.got['/vcs/controller/status']]
+        commands = np.array([m.points[0].velocities for m in probe.got[topics.JOINT_REFERENCE]])
+        states = [ros.diagnostic_values(m)['state'] for m in probe.got[topics.CONTROLLER_STATUS]]
     finally:
         for node in nodes + [progress, probe]:
             node.destroy_node()
@@ -123,12 +124,12 @@ class ControllerRig:
         overrides = [Parameter(k, value=v) for k, v in params.items()]
         self.node = VisualServoControllerNode(context=context, parameter_overrides=overrides)
         self.probe = Probe(context)
-        self.probe.listen(JointTrajectory, '/vcs/joint_reference')
-        self.probe.listen(DiagnosticArray, '/vcs/controller/status')
+        self.probe.listen(JointTrajectory, topics.JOINT_REFERENCE)
+        self.probe.listen(DiagnosticArray, topics.CONTROLLER_STATUS)
         self.pubs = {name: self.probe.create_publisher(t, name, 10) for name, t in (
-            ('/vcs/visual_pose/end_effector', PoseStamped),
-            ('/vcs/jacobian/end_effector', Float64MultiArray),
-            ('/vcs/visual_pose/target', PoseStamped), ('/joint_states', JointState))}
+            (topics.visual_pose('end_effector'), PoseStamped),
+            (topics.jacobian('end_effector'), Float64MultiArray),
+            (topics.visual_pose('target'), PoseStamped), (topics.JOINT_STATES, JointState))}
         self.loop = Lockstep([self.node, self.probe], context)
         self.robot = SCENE.robot()
         self.q = SCENE.initial_positions.copy()
@@ -142,7 +143,7 @@ class ControllerRig:
         msg = JointState(name=list(names), position=[float(q[i]) for i in order],
                          velocity=[0.0] * len(names))
         msg.header.stamp = ros.from_ns(self.now_ns())
-        self.pubs['/joint_states'].publish(msg)
+        self.pubs[topics.JOINT_STATES].publish(msg)
 
     def visual(self, end_effector=True, target=True, position=None, jacobian=None):
         origin, stamp = CAMERA.origin_in_left, self.now_ns()
@@ -151,15 +152,14 @@ class ControllerRig:
             pose = CAMERA.visual_pose_of_corners(marker.corners() - origin)
             J = CAMERA.jacobian(pose) if jacobian is None else jacobian
             p = pose.position if position is None else position
-            self.pubs['/vcs/visual_pose/end_effector'].publish(
+            self.pubs[topics.visual_pose('end_effector')].publish(
                 _pose_msg(stamp, p, pose.rotation))
-            self.pubs['/vcs/jacobian/end_effector'].publish(
+            self.pubs[topics.jacobian('end_effector')].publish(
                 J if isinstance(J, Float64MultiArray) else ros.matrix_msg(J))
         if target:
             tpose = CAMERA.visual_pose_of_corners(SCENE.target_marker(0.0).corners() - origin)
-            self.pubs['/vcs/visual_pose/target'].publish(ros.pose_msg(stamp, 'v',
-                                                                      tpose.position,
-                                                                      tpose.rotation))
+            self.pubs[topics.visual_pose('target')].publish(
+                ros.pose_msg(stamp, 'v', tpose.position, tpose.rotation))
 
     def run(self, seconds, feed=True, **visual):
         """Step ``seconds``, sending joint states every tick and visual data at 30 Hz."""
@@ -171,11 +171,11 @@ class ControllerRig:
             self.loop.step()
 
     def last_status(self):
-        return ros.diagnostic_values(self.probe.got['/vcs/controller/status'][-1])
+        return ros.diagnostic_values(self.probe.got[topics.CONTROLLER_STATUS][-1])
 
     def all_commands(self):
         """Return the dq_r of every joint reference received (rows)."""
-        return np.array([m.points[0].velocities for m in self.probe.got['/vcs/joint_reference']])
+        return np.array([m.points[0].velocities for m in self.probe.got[topics.JOINT_REFERENCE]])
 
     def close(self):
         for node in (self.node, self.probe):
@@ -212,7 +212,7 @@ def test_controller_servoes_then_holds_when_the_camera_is_unplugged(controller):
     status = rig.last_status()
     assert status['state'] == 'servoing'
     assert 0 <= float(status['visual_age_ms_median']) < 40  # 30 Hz poses, 100 Hz ticks
-    last = rig.probe.got['/vcs/joint_reference'][-1]
+    last = rig.probe.got[topics.JOINT_REFERENCE][-1]
     assert list(last.joint_names) == list(JOINT_NAMES) and len(last.points) == 1
     assert len(last.points[0].accelerations) == 6
     moving = rig.all_commands()[-1]
@@ -294,23 +294,23 @@ def test_camera_sim_renders_by_joint_state_and_publishes_ground_truth(context):
     for side in ('left', 'right'):
         probe.listen(Image, f'/stereo/{side}/image_raw')
         probe.listen(CameraInfo, f'/stereo/{side}/camera_info')
-    probe.listen(PoseStamped, '/vcs/ground_truth/end_effector')
-    probe.listen(PoseStamped, '/vcs/ground_truth/target')
-    pub = probe.create_publisher(JointState, '/joint_states', 10)
+    probe.listen(PoseStamped, topics.ground_truth('end_effector'))
+    probe.listen(PoseStamped, topics.ground_truth('target'))
+    pub = probe.create_publisher(JointState, topics.JOINT_STATES, 10)
     loop = Lockstep([node, probe], context)
     try:
         loop.run_for(0.2)  # no joint states yet: target only
-        assert probe.got['/vcs/ground_truth/target'] and \
-            not probe.got['/vcs/ground_truth/end_effector']
+        assert probe.got[topics.ground_truth('target')] and \
+            not probe.got[topics.ground_truth('end_effector')]
         q = SCENE.initial_positions
         names = list(reversed(JOINT_NAMES))
         msg = JointState(name=names, position=[float(q[JOINT_NAMES.index(n)]) for n in names])
         for _ in range(100):
             pub.publish(msg)
             loop.step()
-        truth = probe.got['/vcs/ground_truth/end_effector'][-1]
-        image = probe.got['/stereo/left/image_raw'][-1]
-        info = probe.got['/stereo/left/camera_info'][-1]
+        truth = probe.got[topics.ground_truth('end_effector')][-1]
+        image = probe.got[topics.image('left')][-1]
+        info = probe.got[topics.camera_info('left')][-1]
         pub.publish(JointState(name=names[:3], position=[0.0] * 3))
         loop.run_for(0.05)
         refused = node.counts['joint_states_refused']
@@ -323,7 +323,7 @@ def test_camera_sim_renders_by_joint_state_and_publishes_ground_truth(context):
     assert truth.header.stamp == image.header.stamp == info.header.stamp
     assert (image.width, image.height, image.encoding) == (640, 480, 'mono8')
     assert np.allclose(info.k, CAMERA.rig.left.K.ravel())
-    rate = len(probe.got['/stereo/left/image_raw']) / 0.45
+    rate = len(probe.got[topics.image('left')]) / 0.45
     assert 25 < rate < 35
     assert refused == 1
 
@@ -351,11 +351,11 @@ def test_vcs_ibvs_sim_command_line_records_a_bag(tmp_path):
     with BagReader(str(bag)) as reader:
         counts = reader.topic_counts()
         last = None
-        for _, msg_type, _, data in reader.messages('/vcs/joint_reference'):
+        for _, msg_type, _, data in reader.messages(topics.JOINT_REFERENCE):
             last = reader.deserialize(msg_type, data)
-    assert counts['/vcs/joint_reference'] > 100
-    assert counts['/vcs/visual_pose/end_effector'] > 20
-    assert counts['/sim_arm/status'] >= 2
+    assert counts[topics.JOINT_REFERENCE] > 100
+    assert counts[topics.visual_pose('end_effector')] > 20
+    assert counts[topics.SIM_ARM_STATUS] >= 2
     assert list(last.points[0].velocities) == [0.0] * 6  # the zero reference at shutdown
     figures, text = run_report.report(str(bag), str(tmp_path / 'report'))
     assert figures['mode'] == 'velocity' and 'visual position error, end' in text
@@ -372,14 +372,14 @@ def test_camera_sim_replays_a_bags_target_motion_about_the_scene_target(context)
     node = StereoCameraSimNode(context=context, parameter_overrides=[
         Parameter('supersample', value=1), Parameter('target_motion', value=f'bag:{bag}')])
     probe = Probe(context)
-    probe.listen(PoseStamped, '/vcs/ground_truth/target')
+    probe.listen(PoseStamped, topics.ground_truth('target'))
     loop = Lockstep([node, probe], context)
     try:
         loop.run_for(1.0)
     finally:
         node.destroy_node()
         probe.destroy_node()
-    poses = [ros.pose_from_msg(m) for m in probe.got['/vcs/ground_truth/target']]
+    poses = [ros.pose_from_msg(m) for m in probe.got[topics.ground_truth('target')]]
     origin = CAMERA.origin_in_left
     assert np.allclose(poses[0][0], SCENE.target_t - origin)  # the recording's first pose
     moved = max(np.linalg.norm(t - poses[0][0]) for t, _ in poses)
@@ -409,7 +409,7 @@ def test_bad_jacobian_is_refused_under_its_own_key_and_named(controller):
 def test_a_new_visual_pose_is_acted_on_at_once(controller, on_pose):
     rig = controller(control_rate=2.0, tick_on_visual_pose=on_pose)  # a tick every 0.5 s
     rig.run(0.45)  # visual poses every 34 ms from t = 0
-    refs = [m for m in rig.probe.got['/vcs/joint_reference'] if m.header.frame_id != 'hold']
+    refs = [m for m in rig.probe.got[topics.JOINT_REFERENCE] if m.header.frame_id != 'hold']
     status = rig.last_status()
     if on_pose:  # one reference per pose, each the instant its pose (and Jacobian) came
         assert len(refs) >= 12 and status['state'] == 'servoing'

@@ -5,6 +5,7 @@ import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from vcs_ibvs import topics
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.sim_arm import SimArmNode
@@ -12,15 +13,15 @@ from vcs_ibvs.nodes.sim_arm import SimArmNode
 pytestmark = pytest.mark.ros
 
 Q0 = [0.1, -1.4, 1.6, -1.7, -1.5, 0.2]
-TOPICS = {'velocity': '/forward_velocity_controller/commands',
-          'torque': '/forward_effort_controller/commands'}
+TOPICS = {'velocity': topics.VELOCITY_COMMANDS,
+          'torque': topics.EFFORT_COMMANDS}
 
 
 def sim_arm(*overrides):
     h = Harness(lambda ctx, _: SimArmNode(context=ctx, parameter_overrides=[
         Parameter('initial_positions', value=Q0), Parameter('commander', value='probe'),
         *overrides]))
-    h.listen(JointState, '/joint_states')
+    h.listen(JointState, topics.JOINT_STATES)
     return h
 
 
@@ -30,21 +31,21 @@ def test_sim_arm_follows_velocity_commands_and_drops_bad_ones():
     pub = h.publisher(Float64MultiArray, TOPICS['velocity'])
     try:
         assert h.wait_for_subscribers(pub)
-        assert h.spin_until(lambda: h.received['/joint_states'], 5.0)
-        first = h.received['/joint_states'][-1]
+        assert h.spin_until(lambda: h.received[topics.JOINT_STATES], 5.0)
+        first = h.received[topics.JOINT_STATES][-1]
         assert tuple(first.name) == JOINT_NAMES
         pub.publish(Float64MultiArray(data=[1.0] * 5))            # wrong length: dropped
         pub.publish(Float64MultiArray(data=[float('nan')] * 6))   # non-finite: dropped
         h.spin_for(0.1)
-        assert np.abs(np.array(h.received['/joint_states'][-1].velocity)).max() < 1e-9
+        assert np.abs(np.array(h.received[topics.JOINT_STATES][-1].velocity)).max() < 1e-9
         for _ in range(50):  # a controller streaming at 50 Hz for 1 s
             pub.publish(Float64MultiArray(data=[0.0, 0.0, 0.0, 0.0, 0.0, 0.5]))
             h.spin_for(0.02)
-        last = h.received['/joint_states'][-1]
+        last = h.received[topics.JOINT_STATES][-1]
         moved = np.array(last.position) - np.array(first.position)
         assert 0.3 < moved[5] < 0.6 and np.abs(moved[:5]).max() < 1e-6
         assert abs(last.velocity[5] - 0.5) < 1e-3
-        rate = len(h.received['/joint_states']) / 1.1
+        rate = len(h.received[topics.JOINT_STATES]) / 1.1
         assert rate > 100  # about 500 Hz when the machine is idle
     finally:
         h.close()
@@ -58,7 +59,7 @@ def test_a_command_that_is_not_renewed_stops_the_arm(mode, command):
     h = sim_arm(Parameter('command_timeout', value=0.1),
                 Parameter('stop_deceleration', value=10.0))
     pub = h.publisher(Float64MultiArray, TOPICS[mode])
-    states = h.received['/joint_states']
+    states = h.received[topics.JOINT_STATES]
     try:
         assert h.wait_for_subscribers(pub)
         assert h.spin_until(lambda: states, 5.0)
@@ -95,9 +96,9 @@ def test_the_joint_reference_is_tracked_then_a_stale_one_stops_the_arm(mode):
     from diagnostic_msgs.msg import DiagnosticArray
     from vcs_ibvs.io import ros
     h = sim_arm(Parameter('joint_loop_mode', value=mode))
-    h.listen(DiagnosticArray, '/sim_arm/status')
-    pub = h.publisher(JointTrajectory, '/vcs/joint_reference')
-    states = h.received['/joint_states']
+    h.listen(DiagnosticArray, topics.SIM_ARM_STATUS)
+    pub = h.publisher(JointTrajectory, topics.JOINT_REFERENCE)
+    states = h.received[topics.JOINT_STATES]
     try:
         assert h.wait_for_subscribers(pub)
         assert h.spin_until(lambda: states, 5.0)
@@ -105,7 +106,7 @@ def test_the_joint_reference_is_tracked_then_a_stale_one_stops_the_arm(mode):
             pub.publish(reference([0.3, 0.0, 0.0, 0.0, 0.0, 0.0]))
             h.spin_for(0.02)
         assert states[-1].velocity[0] == pytest.approx(0.3, abs=0.01)  # eq. 17 tracks it
-        status = ros.diagnostic_values(h.received['/sim_arm/status'][-1])
+        status = ros.diagnostic_values(h.received[topics.SIM_ARM_STATUS][-1])
         assert status['state'] == 'tracking' and status['joint_loop_mode'] == mode
         assert float(status['joint_loop_rate']) == pytest.approx(500, rel=0.05)
         # no more references: ramped to rest after reference_timeout
@@ -120,7 +121,7 @@ def test_overspeed_latches_a_fault_until_recover():
     from std_srvs.srv import Trigger
     h = sim_arm(Parameter('speed_envelope', value=1.5))
     pub = h.publisher(Float64MultiArray, TOPICS['velocity'])
-    states = h.received['/joint_states']
+    states = h.received[topics.JOINT_STATES]
     recover = h.probe.create_client(Trigger, '/sim_arm/recover')
     try:
         assert h.wait_for_subscribers(pub) and h.spin_until(lambda: states, 5.0)
@@ -151,8 +152,8 @@ def test_the_joint_loop_does_not_adapt_on_the_visual_loops_hold():
     from vcs_ibvs.io import ros
     h = sim_arm(Parameter('joint_loop_mode', value='torque'), Parameter('gamma', value=5.0),
                 Parameter('payload_mass', value=1.0))
-    pub = h.publisher(JointTrajectory, '/vcs/joint_reference')
-    states = h.received['/joint_states']
+    pub = h.publisher(JointTrajectory, topics.JOINT_REFERENCE)
+    states = h.received[topics.JOINT_STATES]
     try:
         assert h.wait_for_subscribers(pub) and h.spin_until(lambda: states, 5.0)
         loop = h.nodes[0].joint_loop

@@ -126,8 +126,7 @@ def test_the_real_robot_launch_starts_each_node_in_its_enclave():
             keywords['name'] + ']', keywords
 
 
-@pytest.mark.ros
-@pytest.mark.ros
+@pytest.mark.process  # ur_driver starts its RTDE client process
 def test_each_enclave_grants_all_its_node_creates(context):
     """Under ROS_SECURITY_STRATEGY=Enforce a node with an entity not granted fails to start."""
     from rclpy.parameter import Parameter

@@ -19,6 +19,7 @@ import tempfile
 import time
 
 import numpy as np
+from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import BASE_FRAMES
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
 from vcs_ibvs.calibration import hand_eye as he
@@ -44,7 +45,7 @@ def configure(parser):
                              "(default) or the UR controller's base (Rz(pi) from base_link)")
     parser.add_argument('--dictionary', default='DICT_4X4_50', choices=sorted(DICTIONARIES),
                         metavar='DICT', help='ArUco dictionary (default %(default)s)')
-    parser.add_argument('--stereo-namespace', default='/stereo', metavar='NS',
+    parser.add_argument('--stereo-namespace', default=topics.STEREO_NAMESPACE, metavar='NS',
                         help='prefix of the left/ and right/ image topics')
     parser.add_argument('--features-topic', default=f'/vcs/features/{ROLE}',
                         help='stereo_tracker features, used when the bag has no images')
@@ -90,10 +91,10 @@ def read_bag(path, rig, opts):
     from vcs_ibvs.io import ros
     from vcs_ibvs.io.bag import BagReader
     reader = BagReader(path)
-    topics = reader.topics()
+    in_bag = reader.topics()
     names = [opts.tf_prefix + n for n in JOINT_NAMES]
     times, q, dq = [], [], []
-    for _, _, msg in reader.read_messages('/joint_states'):
+    for _, _, msg in reader.read_messages(topics.JOINT_STATES):
         positions, velocities = ros.joint_state_arrays(msg, names, velocities=False)
         times.append(ros.to_ns(msg.header.stamp) * 1e-9)
         q.append(positions)
@@ -103,16 +104,16 @@ def read_bag(path, rig, opts):
             dq = None
     if not times:
         raise ValueError(f'bag {path} has no /joint_states messages (it has '
-                         f'{sorted(topics) or "no topics"}): record the joint states with the '
+                         f'{sorted(in_bag) or "no topics"}): record the joint states with the '
                          'images, as vcs_ibvs_calibrate poses does')
     spans = he.still_intervals(times, q, opts.still_tolerance, opts.min_still, velocities=dq)
     if not spans:
         raise ValueError(f'bag {path}: the arm never stood still for {opts.min_still:g} s '
                          f'(joints within {opts.still_tolerance:g} rad)')
     origin = min(times)
-    views = _image_views(reader, topics, rig, spans, opts)
+    views = _image_views(reader, in_bag, rig, spans, opts)
     if views is None:
-        views = _feature_views(reader, topics, spans, opts)
+        views = _feature_views(reader, in_bag, spans, opts)
     if views is None:
         ns = opts.stereo_namespace.rstrip('/')
         raise ValueError(f'bag {path} has neither stereo images ({ns}/left/image_raw[/compressed]'
@@ -136,7 +137,7 @@ def _span_of(stamp, spans, margin):
     return None
 
 
-def _image_views(reader, topics, rig, spans, opts):
+def _image_views(reader, in_bag, rig, spans, opts):
     """
     Return [(left corners, right corners, reason, (first, last) stamp s)] per span, or None.
 
@@ -148,7 +149,7 @@ def _image_views(reader, topics, rig, spans, opts):
     for suffix, decode in (('image_raw', ros.image_to_array),
                            ('image_raw/compressed', ros.compressed_to_array)):
         sides = {s: f'{ns}/{s}/{suffix}' for s in ('left', 'right')}
-        if all(t in topics for t in sides.values()):
+        if all(t in in_bag for t in sides.values()):
             break
     else:
         return None
@@ -177,10 +178,10 @@ def _image_views(reader, topics, rig, spans, opts):
     return views
 
 
-def _feature_views(reader, topics, spans, opts):
+def _feature_views(reader, in_bag, spans, opts):
     """Return [(left, right, reason, (first, last) stamp s)] per span from features, or None."""
     from vcs_ibvs.io import ros
-    if opts.features_topic not in topics:
+    if opts.features_topic not in in_bag:
         return None
     found = [[] for _ in spans]
     for _, _, msg in reader.read_messages(opts.features_topic):

@@ -44,7 +44,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from trajectory_msgs.msg import JointTrajectory
-from vcs_ibvs import stopping
+from vcs_ibvs import stopping, topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.calibration import hand_eye as he
@@ -52,11 +52,9 @@ from vcs_ibvs.cli import number
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagWriter
-from vcs_ibvs.nodes.joint_loop_params import REFERENCE_TOPIC
 from vcs_ibvs.vision.markers import MarkerDetector
 from vcs_ibvs.vision.render import DICTIONARIES
 
-STATUS_TOPICS = ('/ur_driver/status', '/sim_arm/status')
 ROLE = 'end_effector'
 FREEDRIVE_MOVE = 0.05     # rad: a freedrive pose counts once a joint moved this far
 POSITION_GAIN = 2.0       # 1/s, feedback on the profile's position
@@ -90,7 +88,7 @@ class PosesConfig:
     min_still: float = 1.0           # s, freedrive
     freedrive: bool = False
     dry_run: bool = False
-    stereo_namespace: str = '/stereo'
+    stereo_namespace: str = topics.STEREO_NAMESPACE
     image_transport: str = 'raw'
     dictionary: str = 'DICT_4X4_50'
     tf_prefix: str = ''
@@ -221,13 +219,13 @@ class PoseCollector(Node):
                                      lambda m, s=side: self._on_image(s, m), qos)
             self.create_subscription(CameraInfo, self.info_topics[side],
                                      lambda m, s=side: self.infos.__setitem__(s, m), qos)
-        self.create_subscription(JointState, '/joint_states', self._on_joints, 50)
-        for topic in STATUS_TOPICS:
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 50)
+        for topic in topics.ARM_STATUS_TOPICS:
             self.create_subscription(DiagnosticArray, topic, self._on_status, 10)
         # in freedrive nothing is commanded: no publisher, so the driver's commander guard
         # sees none from here
         self.pub = None if c.freedrive else \
-            self.create_publisher(JointTrajectory, REFERENCE_TOPIC, 10)
+            self.create_publisher(JointTrajectory, topics.JOINT_REFERENCE, 10)
         self.create_timer(1.0 / c.rate, self._tick)
 
     # inputs ----------------------------------------------------------------------------
@@ -243,7 +241,7 @@ class PoseCollector(Node):
         self.q, self.dq, self.joint_time = q, dq, self._now()
         self.recent.append((self.joint_time, q))
         if self.writer is not None:
-            self.writer.write('/joint_states', msg, self.get_clock().now().nanoseconds)
+            self.writer.write(topics.JOINT_STATES, msg, self.get_clock().now().nanoseconds)
 
     def _on_image(self, side, msg):
         self.images[side].append(msg)
@@ -326,10 +324,10 @@ class PoseCollector(Node):
 
     def _others_command(self):
         """Return why not to move if another node publishes joint references, else ''."""
-        others = self.count_publishers(REFERENCE_TOPIC) - 1
+        others = self.count_publishers(topics.JOINT_REFERENCE) - 1
         if others > 0 and not self.config.freedrive:
-            return (f'{others} other node(s) publish {REFERENCE_TOPIC} (visual_servo_controller?'
-                    '): the arm would get both; stop them first')
+            return (f'{others} other node(s) publish {topics.JOINT_REFERENCE} '
+                    '(visual_servo_controller?): the arm would get both; stop them first')
         return ''
 
     def _start(self, elapsed):

@@ -12,6 +12,7 @@ import os
 import sys
 
 import cv2
+from vcs_ibvs import topics
 from vcs_ibvs.calibration import rig_file
 from vcs_ibvs.calibration.stereo import (calibrate, CalibrationError, detect_views, Settings,
                                          SIDES)
@@ -42,7 +43,7 @@ def configure(parser):
     parser.add_argument('--out', required=True, metavar='RIG.yaml', help='rig file to write')
     parser.add_argument('--report', metavar='REPORT.json', help='JSON report to write')
     parser.add_argument('--name', help='rig name in the file (default: from --out)')
-    parser.add_argument('--namespace', default='/stereo', metavar='NS',
+    parser.add_argument('--namespace', default=topics.STEREO_NAMESPACE, metavar='NS',
                         help='bag: prefix of the left/ and right/ image topics (/stereo)')
     parser.add_argument('--every', type=number(low=1, integer=True), default=1, metavar='K',
                         help='bag: use every K-th stereo pair (1)')

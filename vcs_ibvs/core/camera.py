@@ -14,6 +14,17 @@ _NEWTON_ITERS = 20
 _NEWTON_TOL = 1e-15
 
 
+def camera_info_key(msg):
+    """
+    Return a hashable key of every CameraInfo field a :class:`PinholeCamera` is built from.
+
+    A cache of cameras built from camera_info must key on all of them (model, D, K, size):
+    an info that differs in any one must be rebuilt, or refused as a fresh one would be.
+    """
+    return tuple(v if isinstance(v, (str, int)) else tuple(v)
+                 for v in (getattr(msg, name) for name in CAMERA_INFO_FIELDS))
+
+
 def _positive_int(value, name):
     """Return ``value`` as a positive int, or raise ValueError naming it."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):

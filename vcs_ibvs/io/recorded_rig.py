@@ -13,6 +13,7 @@ look fine.
 import os
 
 import numpy as np
+from vcs_ibvs import topics
 from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.core.rotations import rotation_angle
 from vcs_ibvs.resources import config_path
@@ -20,7 +21,7 @@ import yaml
 
 NAME_KEY = 'vcs_ibvs.rig'
 YAML_KEY = 'vcs_ibvs.rig_yaml'
-TOPIC = '/vcs/recorded_rig'
+TOPIC = topics.RECORDED_RIG
 
 
 def rig_text(path):

@@ -1,9 +1,8 @@
 """
 ROS message <-> numpy conversions for the nodes (no cv_bridge: numpy and OpenCV only).
 
-The message contract is DESIGN.md section 3: features are PolygonStamped (4 left corners,
-then 4 right corners, undistorted pixels, z = 0), visual poses PoseStamped (X_s in pixels,
-R_s as a quaternion), Jacobians Float64MultiArray (row-major with a filled layout).
+The message conventions (features, visual poses, Jacobians, the joint reference and its
+hold mark) are written down once, in :mod:`vcs_ibvs.topics`.
 """
 
 import array
@@ -15,7 +14,7 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-from vcs_ibvs.core.camera import CAMERA_INFO_FIELDS
+from vcs_ibvs import topics
 from vcs_ibvs.core.rotations import matrix_from_quaternion, quaternion_from_matrix
 from vcs_ibvs.core.validation import as_array
 
@@ -90,17 +89,6 @@ def array_to_compressed(arr, stamp_ns, frame_id, fmt='png', quality=None):
                            format=f'{encoding}; {fmt} compressed {encoding}', data=buf.tobytes())
 
 
-def camera_info_key(msg):
-    """
-    Return a hashable key of every CameraInfo field a :class:`PinholeCamera` is built from.
-
-    A cache of cameras built from camera_info must key on all of them (model, D, K, size):
-    an info that differs in any one must be rebuilt, or refused as a fresh one would be.
-    """
-    return tuple(v if isinstance(v, (str, int)) else tuple(v)
-                 for v in (getattr(msg, name) for name in CAMERA_INFO_FIELDS))
-
-
 def camera_info_msg(camera, stamp_ns, frame_id):
     """Return the sensor_msgs/CameraInfo of a :class:`PinholeCamera`."""
     d = camera.to_camera_info_dict()
@@ -160,9 +148,6 @@ def joint_state_arrays(msg, names, velocities=True):
     return out[0], out[1] if velocities else None
 
 
-HOLD = 'hold'  # header.frame_id of a reference that ramps to zero: nothing to adapt on
-
-
 def joint_reference_msg(names, stamp_ns, dq_r, ddq_r, hold=False):
     """
     Return the joint reference as a one-point trajectory_msgs/JointTrajectory.
@@ -173,13 +158,13 @@ def joint_reference_msg(names, stamp_ns, dq_r, ddq_r, hold=False):
     """
     point = JointTrajectoryPoint(velocities=[float(v) for v in dq_r],
                                  accelerations=[float(v) for v in ddq_r])
-    return JointTrajectory(header=_header(stamp_ns, HOLD if hold else ''),
+    return JointTrajectory(header=_header(stamp_ns, topics.HOLD if hold else ''),
                            joint_names=list(names), points=[point])
 
 
 def reference_is_hold(msg):
     """Return whether a joint reference is the visual loop's hold (no adaptation on it)."""
-    return msg.header.frame_id == HOLD
+    return msg.header.frame_id == topics.HOLD
 
 
 def joint_reference_from_msg(msg, names):

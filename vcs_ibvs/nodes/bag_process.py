@@ -28,7 +28,7 @@ import time
 
 import cv2
 from rclpy.serialization import deserialize_message, serialize_message
-from vcs_ibvs import stopping
+from vcs_ibvs import stopping, topics
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.composite import ANGULAR_MODES
 from vcs_ibvs.io import recorded_rig, ros
@@ -167,14 +167,14 @@ class Processor:
             # the float64 values it was given until it is serialized)
             features = as_received(ros.features_msg(stamp_left, left.header.frame_id,
                                                     corners_l, corners_r))
-            out.append((f'/vcs/features/{role}', features))
+            out.append((topics.features(role), features))
             self.features[role] += 1
             try:
                 pose, jacobian = self.composite.messages(features)
             except ValueError as exc:
                 self._error(f'{role}: features refused by the composite model: {exc}')
                 continue
-            out += [(f'/vcs/visual_pose/{role}', pose), (f'/vcs/jacobian/{role}', jacobian)]
+            out += [(topics.visual_pose(role), pose), (topics.jacobian(role), jacobian)]
         return out
 
     def _error(self, text):
@@ -306,9 +306,9 @@ def parse(argv):
     t.add_argument('--image-transport', choices=('auto', 'raw', 'compressed'), default='auto',
                    help="'raw' (Image), 'compressed' (CompressedImage) or 'auto': the one the "
                         'bag holds (default)')
-    t.add_argument('--stereo-namespace', default='/stereo', type=checked(topic_prefix),
-                   metavar='NS', help='prefix of the left/ and right/ topics (default '
-                                      '%(default)s)')
+    t.add_argument('--stereo-namespace', default=topics.STEREO_NAMESPACE,
+                   type=checked(topic_prefix), metavar='NS',
+                   help='prefix of the left/ and right/ topics (default %(default)s)')
     t.add_argument('--role-names', nargs='+', default=['end_effector', 'target'],
                    metavar='ROLE', help='marker roles (default: end_effector target)')
     t.add_argument('--role-ids', nargs='+', type=number(low=0, integer=True), default=[1, 2],

@@ -492,7 +492,7 @@ def make_executor(kind='events', context=None, sim_time=False):
     Return the executor a node spins in: ``events`` (rclpy's EventsExecutor) or ``single``.
 
     The EventsExecutor dispatches in C++: 160-210 us of CPU per JointState message against
-    470-490 us for the SingleThreadedExecutor (``python -m vcs_ibvs.experiments.executor_cost``),
+    470-490 us for the SingleThreadedExecutor (``python -m vcs_ibvs.studies.executor_cost``),
     which in the UR demo's seven processes on two cores is the difference between a saturated and a
     loaded machine. ``single`` is used instead when the node runs on ``/clock``
     (``sim_time``): rclpy 7.1's EventsExecutor fired a 100 ms timer every 2 ms of simulated

@@ -1,22 +1,19 @@
 """The parameters of the joint loop (eq. 17), declared alike by sim_arm and ur_driver."""
 
+from vcs_ibvs import topics
 from vcs_ibvs.core.joint_loop import JointLoopSettings, MODES
 from vcs_ibvs.nodes.commander_guard import CommanderGuard
 from vcs_ibvs.nodes.common import declare
-
-REFERENCE_TOPIC = '/vcs/joint_reference'
-VELOCITY_TOPIC = '/forward_velocity_controller/commands'
-EFFORT_TOPIC = '/forward_effort_controller/commands'
-COMMAND_TOPICS = (REFERENCE_TOPIC, VELOCITY_TOPIC, EFFORT_TOPIC)
 
 
 def declare_commander(node):
     """Declare a robot driver's ``commander``; return a factory of its CommanderGuard."""
     commander = declare(node, 'commander', 'visual_servo_controller', 'the one node allowed to '
-                        f'publish {", ".join(COMMAND_TOPICS)} (its name, or /namespace/name); '
-                        "'': any one node. Another publisher stops the arm and latches a "
-                        'fault until ~/recover', True)
-    return lambda on_violation: CommanderGuard(node, COMMAND_TOPICS, commander, on_violation)
+                        f'publish {", ".join(topics.COMMAND_TOPICS)} (its name, or '
+                        "/namespace/name); '': any one node. Another publisher stops the arm and "
+                        'latches a fault until ~/recover', True)
+    return lambda on_violation: CommanderGuard(node, topics.COMMAND_TOPICS, commander,
+                                               on_violation)
 
 
 # ur_driver's defaults for a loop that meets CPU load (JointLoopSettings; issue 27, docs/ur.md)
@@ -61,8 +58,8 @@ def declare_joint_loop(node, robot, stop_deceleration, robot_gravity_compensatio
     degrade = degrade or OFF
     fastest = float(min(robot.velocity_limit))
     mode = declare(node, 'joint_loop_mode', 'velocity', f'how the joint reference on '
-                   f'{REFERENCE_TOPIC} is applied: velocity (the reference itself) or torque '
-                   '(eq. 17 beside the robot)', True, choices=MODES)
+                   f'{topics.JOINT_REFERENCE} is applied: velocity (the reference itself) or '
+                   'torque (eq. 17 beside the robot)', True, choices=MODES)
     max_velocity = declare(node, 'max_joint_velocity', 1.0, 'the joint reference is scaled '
                            'into this (rad/s, every joint)', True, above=0.0, high=fastest)
     timeout = declare(node, 'reference_timeout', 0.1, 'a joint reference older than this '

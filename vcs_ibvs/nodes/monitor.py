@@ -26,17 +26,15 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from vcs_ibvs import stopping
+from vcs_ibvs import stopping, topics
 from vcs_ibvs.cli import ArgumentParser, number
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import message_class
 from vcs_ibvs.nodes.common import init, RecentCounts, split_ros_args
 import yaml
 
-STATUS_TOPICS = ('/vcs/camera_sim/status', '/vcs/tracker/status', '/vcs/composite/status',
-                 '/vcs/controller/status', '/sim_arm/status', '/ur_driver/status')
 RATE_TOPICS = ('*/image_raw', '*/image_raw/compressed', '/vcs/features/*',
-               '/vcs/visual_pose/*', '/vcs/joint_reference', '/joint_states',
+               '/vcs/visual_pose/*', topics.JOINT_REFERENCE, topics.JOINT_STATES,
                '/forward_*_controller/commands')
 SHOWN = {  # the figures of each node's status on the screen (--all: every one)
     'stereo_camera_sim': ('frames', 'frames_without_arm', 'joint_states_refused'),
@@ -87,7 +85,7 @@ class Monitor(Node):
         self.last_seen = {}  # topic: arrival s of its last message
         self.since = {}      # topic: when its subscription was made (s)
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        for topic in STATUS_TOPICS:
+        for topic in topics.STATUS_TOPICS:
             self._listen_status(topic, qos)
         self.discover()
 

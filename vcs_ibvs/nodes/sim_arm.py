@@ -22,13 +22,13 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs import topics
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, \
-    EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
+from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop
 
 
 class SimArmNode(Node):
@@ -72,20 +72,20 @@ class SimArmNode(Node):
                                            if payload > 0 else None,
                                            gravity_compensation=gravity,
                                            friction_compensation=tuple(friction)))
-        self.pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.pub = self.create_publisher(JointState, topics.JOINT_STATES, 10)
         self.fault = None
         self.guard = commander_guard(self._latch)
         events = self.guard.events
-        self.create_subscription(Float64MultiArray, EFFORT_TOPIC,
+        self.create_subscription(Float64MultiArray, topics.EFFORT_COMMANDS,
                                  lambda m: self._command(m, self.sim.set_torque), 10,
                                  event_callbacks=events())
-        self.create_subscription(Float64MultiArray, VELOCITY_TOPIC,
+        self.create_subscription(Float64MultiArray, topics.VELOCITY_COMMANDS,
                                  lambda m: self._command(m, self.sim.set_velocity), 10,
                                  event_callbacks=events())
-        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._reference, 10,
+        self.create_subscription(JointTrajectory, topics.JOINT_REFERENCE, self._reference, 10,
                                  event_callbacks=events())
         self.create_service(Trigger, '~/recover', self._recover)
-        self.status_pub = self.create_publisher(DiagnosticArray, '/sim_arm/status', 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.SIM_ARM_STATUS, 10)
         self.create_timer(0.5, self._publish_status)
         self.last_joint = None
         self.names = [self.prefix + n for n in JOINT_NAMES]
@@ -96,8 +96,8 @@ class SimArmNode(Node):
         self.create_timer(1.0 / publish, self._tick)
         self.get_logger().info(
             f'simulated UR5 at {rate:g} Hz, joint loop ({settings.mode}) at {joint_rate:g} Hz; '
-            f'{REFERENCE_TOPIC} in, /joint_states out at {publish:g} Hz, status on '
-            '/sim_arm/status')
+            f'{topics.JOINT_REFERENCE} in, {topics.JOINT_STATES} out at {publish:g} Hz, status on '
+            f'{topics.SIM_ARM_STATUS}')
 
     def _seconds(self):
         return (self.get_clock().now().nanoseconds - self.t0) * 1e-9

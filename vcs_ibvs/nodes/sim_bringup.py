@@ -31,11 +31,10 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
-from vcs_ibvs import stopping
+from vcs_ibvs import stopping, topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.rig import load_yaml
-from vcs_ibvs.experiments.run_report import norms, TrueErrors
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.common import EXIT_REFUSED, refusal_line, warn_undeclared
@@ -45,19 +44,20 @@ from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
 from vcs_ibvs.resources import config_path
+from vcs_ibvs.sim.true_errors import norms, TrueErrors
 
 NODES = {'sim_arm': SimArmNode, 'stereo_camera_sim': StereoCameraSimNode,
          'stereo_tracker': StereoTrackerNode, 'virtual_composite': VirtualCompositeNode,
          'visual_servo_controller': VisualServoControllerNode}
-RECORDED = ['/joint_states', '/vcs/joint_reference', '/forward_velocity_controller/commands',
-            '/forward_effort_controller/commands', '/sim_arm/status', '/ur_driver/status',
-            '/vcs/features/end_effector',
-            '/vcs/features/target', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
-            '/vcs/jacobian/end_effector', '/vcs/ground_truth/end_effector',
-            '/vcs/ground_truth/target', '/vcs/controller/status', '/vcs/tracker/status',
-            '/vcs/composite/status', '/vcs/camera_sim/status']
-IMAGES = ['/stereo/left/image_raw', '/stereo/right/image_raw', '/stereo/left/camera_info',
-          '/stereo/right/camera_info']
+RECORDED = [topics.JOINT_STATES, topics.JOINT_REFERENCE, topics.VELOCITY_COMMANDS,
+            topics.EFFORT_COMMANDS, topics.SIM_ARM_STATUS, topics.UR_DRIVER_STATUS,
+            topics.features('end_effector'), topics.features('target'),
+            topics.visual_pose('end_effector'), topics.visual_pose('target'),
+            topics.jacobian('end_effector'), topics.ground_truth('end_effector'),
+            topics.ground_truth('target'), topics.CONTROLLER_STATUS, topics.TRACKER_STATUS,
+            topics.COMPOSITE_STATUS, topics.CAMERA_SIM_STATUS]
+IMAGES = [topics.image('left'), topics.image('right'), topics.camera_info('left'),
+          topics.camera_info('right')]
 
 
 def _flatten(params, prefix=''):
@@ -106,10 +106,10 @@ class Progress(Node):
         self.status = None
         self.truth = {}
         self.true_errors = TrueErrors(scene or load_scene(), offset_px)
-        self.create_subscription(DiagnosticArray, '/vcs/controller/status',
+        self.create_subscription(DiagnosticArray, topics.CONTROLLER_STATUS,
                                  lambda m: setattr(self, 'status', m), 10)
         for role in ('end_effector', 'target'):
-            self.create_subscription(PoseStamped, f'/vcs/ground_truth/{role}',
+            self.create_subscription(PoseStamped, topics.ground_truth(role),
                                      lambda m, r=role: self.truth.__setitem__(r, m), 10)
 
     def values(self):

@@ -20,6 +20,7 @@ from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
+from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene, PATH_KINDS, recorded_path
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
@@ -34,7 +35,7 @@ FRAME_IDS = {'left': 'left_camera_optical_frame', 'right': 'right_camera_optical
 GROUND_TRUTH_FRAME = 'vcs_0w'
 
 
-def bag_target_samples(path, topic='/vcs/ground_truth/target'):
+def bag_target_samples(path, topic=topics.ground_truth('target')):
     """Return [(time s, R, t)] of the PoseStamped messages of ``topic`` in a bag."""
     samples = []
     with BagReader(path) as reader:
@@ -69,8 +70,8 @@ class StereoCameraSimNode(Node):
         motion = declare(self, 'target_motion', 'scene', "'scene' (the scene file's path), "
                          f"one of {PATH_KINDS[:2]}, or 'bag:<path>' (its target ground truth)",
                          True, check=target_motion)
-        self.ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of left/ and right/',
-                          True, check=topic_prefix)
+        self.ns = declare(self, 'stereo_namespace', topics.STEREO_NAMESPACE,
+                          'prefix of left/ and right/', True, check=topic_prefix)
         transport = declare(self, 'image_transport', 'raw', "'raw' (Image) or 'compressed' "
                             '(CompressedImage)', True, choices=('raw', 'compressed'))
         self.jpeg_quality = declare(self, 'jpeg_quality', 0, 'compressed images: 0 for PNG '
@@ -112,10 +113,10 @@ class StereoCameraSimNode(Node):
                            for s in FRAME_IDS}
         self.info_pubs = {s: self.create_publisher(CameraInfo, f'{self.ns}/{s}/camera_info', 5)
                           for s in FRAME_IDS}
-        self.truth_pubs = {r: self.create_publisher(PoseStamped, f'/vcs/ground_truth/{r}', 10)
+        self.truth_pubs = {r: self.create_publisher(PoseStamped, topics.ground_truth(r), 10)
                            for r in ('end_effector', 'target')}
-        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/camera_sim/status', 10)
-        self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.CAMERA_SIM_STATUS, 10)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 10)
         self.create_timer(1.0 / rate, self._render)
         self.create_timer(1.0, self._publish_status)
         self.get_logger().info(

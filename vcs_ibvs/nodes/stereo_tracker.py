@@ -16,6 +16,7 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from vcs_ibvs import topics
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, distinct, Latencies, RecentCounts, \
     run, topic_names, topic_prefix
@@ -32,8 +33,8 @@ class StereoTrackerNode(Node):
         transport = declare(self, 'image_transport', 'raw',
                             "'raw' (sensor_msgs/Image) or 'compressed' (CompressedImage)", True,
                             choices=('raw', 'compressed'))
-        ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of left/ and right/ topics',
-                     True, check=topic_prefix)
+        ns = declare(self, 'stereo_namespace', topics.STEREO_NAMESPACE,
+                     'prefix of left/ and right/ topics', True, check=topic_prefix)
         names = declare(self, 'role_names', ['end_effector', 'target'], 'marker roles', True,
                         check=topic_names)
         dictionary = declare(self, 'dictionary', 'DICT_4X4_50', 'OpenCV ArUco dictionary', True,
@@ -87,10 +88,10 @@ class StereoTrackerNode(Node):
         self.arrival_s, self.latency_s = Latencies(), Latencies()
         self._stopping = False
         self._busy = False  # the worker is tracking a pair
-        self.pubs = {r: self.create_publisher(PolygonStamped, f'/vcs/features/{r}', 10)
+        self.pubs = {r: self.create_publisher(PolygonStamped, topics.features(r), 10)
                      for r in names}
-        self.debug_pub = self.create_publisher(Image, '/vcs/debug/image', 2)
-        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/tracker/status', 10)
+        self.debug_pub = self.create_publisher(Image, topics.DEBUG_IMAGE, 2)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.TRACKER_STATUS, 10)
         msg_type = Image if transport == 'raw' else CompressedImage
         suffix = 'image_raw' if transport == 'raw' else 'image_raw/compressed'
         self.decode = ros.image_to_array if transport == 'raw' else ros.compressed_to_array

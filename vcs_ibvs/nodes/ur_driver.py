@@ -32,11 +32,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs import topics
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
-from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, DEGRADE, \
-    EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
+from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, DEGRADE
 from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess, CommandRefused, Limits, resolve_host
 
 
@@ -114,20 +114,20 @@ class URDriverNode(Node):
         status_rate = declare(self, 'status_rate', 2.0, '/ur_driver/status rate (Hz), besides '
                               'every state change', True, above=0.0, high=100.0)
         self.names = [prefix + n for n in JOINT_NAMES]
-        self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
-        self.status_pub = self.create_publisher(DiagnosticArray, '/ur_driver/status', 10)
+        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.UR_DRIVER_STATUS, 10)
         self._last_published = None
         self.bridge = BridgeProcess(config, Limits.of(model), on_state=self._on_state,
                                     on_event=self._publish_status, log=self._log)
         self.guard = commander_guard(self.bridge.halt)
         events = self.guard.events
-        self.create_subscription(Float64MultiArray, VELOCITY_TOPIC,
+        self.create_subscription(Float64MultiArray, topics.VELOCITY_COMMANDS,
                                  lambda m: self._command('velocity', m), 10,
                                  event_callbacks=events())
-        self.create_subscription(Float64MultiArray, EFFORT_TOPIC,
+        self.create_subscription(Float64MultiArray, topics.EFFORT_COMMANDS,
                                  lambda m: self._command('torque', m), 10,
                                  event_callbacks=events())
-        self.create_subscription(JointTrajectory, REFERENCE_TOPIC, self._reference, 10,
+        self.create_subscription(JointTrajectory, topics.JOINT_REFERENCE, self._reference, 10,
                                  event_callbacks=events())
         self.create_service(Trigger, '~/recover', self._recover)
         self.create_service(Trigger, '~/reconnect', self._reconnect)

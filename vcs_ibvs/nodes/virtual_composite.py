@@ -19,7 +19,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float64MultiArray, String
-from vcs_ibvs.core.camera import PinholeCamera
+from vcs_ibvs import topics
+from vcs_ibvs.core.camera import camera_info_key, PinholeCamera
 from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import recorded_rig, ros
@@ -93,7 +94,7 @@ class Composite:
 
     def camera_info(self, side, msg):
         """Use a camera_info's K and distortion for ``side``; ValueError if it is refused."""
-        key = ros.camera_info_key(msg)  # all of it: any change is rebuilt, or refused
+        key = camera_info_key(msg)  # all of it: any change is rebuilt, or refused
         if self.infos.get(side) == key:
             return
         cam = PinholeCamera.from_camera_info(msg)
@@ -157,8 +158,8 @@ class VirtualCompositeNode(Node):
                                 'take K and distortion from camera_info', True)
         self.frame_id = declare(self, 'frame_id', 'vcs_visual_space', 'frame of the poses', True,
                                 check=frame_name)
-        ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of the camera_info topics', True,
-                     check=topic_prefix)
+        ns = declare(self, 'stereo_namespace', topics.STEREO_NAMESPACE,
+                     'prefix of the camera_info topics', True, check=topic_prefix)
         period = declare(self, 'diagnostics_period', 1.0, 'status period in s', True, low=0.05,
                          high=60.0)
         self.on_rig_mismatch = declare(
@@ -180,7 +181,7 @@ class VirtualCompositeNode(Node):
                           for r in roles}
         self.jac_pubs = {r: self.create_publisher(Float64MultiArray, f'/vcs/jacobian/{r}', 10)
                          for r in roles}
-        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/composite/status', 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.COMPOSITE_STATUS, 10)
         for r in roles:
             self.create_subscription(PolygonStamped, f'/vcs/features/{r}',
                                      lambda m, role=r: self._on_features(role, m), 10)
@@ -201,7 +202,7 @@ class VirtualCompositeNode(Node):
             f'rig {rig.name!r} ({rig_file}), 0_w {np.round(self.model.origin_in_left, 3).tolist()}'
             f', virtual camera {self.model.virtual_rotation_deg:g} deg; /vcs/features/<role> '
             f'in, /vcs/visual_pose/<role> and /vcs/jacobian/<role> out, status on '
-            '/vcs/composite/status')
+            f'{topics.COMPOSITE_STATUS}')
 
     def _on_recorded_rig(self, msg):
         """Compare the rig the images were recorded with (bag_play's) with this node's."""

@@ -32,6 +32,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import SetBool
 from trajectory_msgs.msg import JointTrajectory
+from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
@@ -39,9 +40,7 @@ from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.commander_guard import full_name, publishers
 from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, Latencies, run
-from vcs_ibvs.nodes.joint_loop_params import REFERENCE_TOPIC
 
-ARM_STATUS_TOPICS = ('/sim_arm/status', '/ur_driver/status')
 ARM_STATUS_FRESH_S = 3.0  # an arm driver's status older than this is not held against enable
 SKEW_MIN_SAMPLES = 30     # poses before a steady stamp lead warns
 
@@ -143,15 +142,15 @@ class VisualServoControllerNode(Node):
         self.last_stamp_used = None
         self.last = None
         self.stopped = False
-        self.pub = self.create_publisher(JointTrajectory, REFERENCE_TOPIC, 10)
-        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/controller/status', 10)
-        self.create_subscription(PoseStamped, '/vcs/visual_pose/end_effector',
+        self.pub = self.create_publisher(JointTrajectory, topics.JOINT_REFERENCE, 10)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.CONTROLLER_STATUS, 10)
+        self.create_subscription(PoseStamped, topics.visual_pose('end_effector'),
                                  self._on_end_effector, 10)
-        self.create_subscription(Float64MultiArray, '/vcs/jacobian/end_effector',
+        self.create_subscription(Float64MultiArray, topics.jacobian('end_effector'),
                                  self._on_jacobian, 10)
-        self.create_subscription(PoseStamped, '/vcs/visual_pose/target', self._on_target, 10)
-        self.create_subscription(JointState, '/joint_states', self._on_joints, 10)
-        for topic in ARM_STATUS_TOPICS:
+        self.create_subscription(PoseStamped, topics.visual_pose('target'), self._on_target, 10)
+        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 10)
+        for topic in topics.ARM_STATUS_TOPICS:
             self.create_subscription(DiagnosticArray, topic,
                                      lambda msg, topic=topic: self._on_arm_status(topic, msg),
                                      10)
@@ -162,7 +161,7 @@ class VisualServoControllerNode(Node):
             f"visual loop at {rate:g} Hz, scene {scene_file or 'config/sim_scene.yaml'}, "
             f"servoing {'enabled' if enabled else 'DISABLED (call ~/enable)'} at most "
             f'{np.max(settings.max_velocity):g} rad/s; /vcs/visual_pose/*, '
-            f'/vcs/jacobian/end_effector and /joint_states in, {REFERENCE_TOPIC} out')
+            f'/vcs/jacobian/end_effector and /joint_states in, {topics.JOINT_REFERENCE} out')
 
     def _now(self):
         return self.get_clock().now().nanoseconds * 1e-9
@@ -251,10 +250,10 @@ class VisualServoControllerNode(Node):
                 return f'{topic} reports {message!r}: recover the arm driver first'
         me = full_name(self.get_namespace(), self.get_name())
         others = [f'{full_name(ns, name)} (gid {gid})'
-                  for _, ns, name, gid in publishers(self, (REFERENCE_TOPIC,))
+                  for _, ns, name, gid in publishers(self, (topics.JOINT_REFERENCE,))
                   if full_name(ns, name) != me]
         if others:
-            return f'another node publishes {REFERENCE_TOPIC}: {", ".join(others)}'
+            return f'another node publishes {topics.JOINT_REFERENCE}: {", ".join(others)}'
         return ''
 
     def _tick(self):

@@ -3,6 +3,7 @@
 from typing import NamedTuple
 
 import numpy as np
+from vcs_ibvs import topics
 from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
@@ -21,7 +22,7 @@ class BagPair(NamedTuple):
     camera_right: PinholeCamera
 
 
-def stereo_pairs(bag, namespace='/stereo', transport=None):
+def stereo_pairs(bag, namespace=topics.STEREO_NAMESPACE, transport=None):
     """
     Return the bag's stereo pairs [BagPair] in recorded order, paired by exact stamp.
 

@@ -5,7 +5,7 @@ ArUco marker detection for the stereo tracker: detection, role binding, undistor
 refinement then fits a straight line to each of the four outer edges in undistorted
 coordinates (where edges are straight) and intersects them, which is several times more
 accurate than corner windows on small markers. Corners come out undistorted (same K), in
-ArUco order, as DESIGN.md's feature message wants.
+ArUco order, as the features message of :mod:`vcs_ibvs.topics` wants.
 """
 
 from dataclasses import dataclass

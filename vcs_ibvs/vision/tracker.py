@@ -1,8 +1,9 @@
 """
 The stereo tracker's work, without ROS: a stereo pair of images in, role features out.
 
-A marker's features are published only when both cameras see it (DESIGN.md section 3);
-every frame's outcome is counted so the node can report detection rates and drops.
+A marker's features are published only when both cameras see it (the features convention of
+:mod:`vcs_ibvs.topics`); every frame's outcome is counted so the node can report detection
+rates and drops.
 
 Tracking, not only detection: once every role has been found in a camera, the next image of
 that camera is searched only in a window around each role's last quad, moved by its last
@@ -16,8 +17,7 @@ from dataclasses import dataclass, field
 import time
 
 import numpy as np
-from vcs_ibvs.core.camera import PinholeCamera
-from vcs_ibvs.io import ros
+from vcs_ibvs.core.camera import camera_info_key, PinholeCamera
 from vcs_ibvs.vision.markers import MarkerDetector
 
 WINDOW_MARGIN_PX = 16.0   # beyond the quad: the quiet zone and the thresholding neighbourhood
@@ -107,7 +107,7 @@ class StereoTracker:
         Rebuilt when any field a camera is built from changes; the tracks are then dropped,
         as their windows were in the old camera's pixels.
         """
-        key = ros.camera_info_key(info)
+        key = camera_info_key(info)
         if self._cameras.get(side, (None,))[0] != key:
             if side in self._cameras:
                 self.reset()

@@ -8,7 +8,7 @@ paper plot these). The measured errors are the controller's own, from the tracke
 (``position_error_px`` and ``orientation_error_deg`` of ``/vcs/controller/status``). Writes
 summary.json (figures, units, the run's arguments, versions) and the plots of
 :data:`PLOTS`, linear and log scale. Usage:
-``python -m vcs_ibvs.experiments.run_report BAG [--out DIR] [--scene FILE]``.
+``python -m vcs_ibvs.demos.run_report BAG [--out DIR] [--scene FILE]``.
 """
 
 import argparse
@@ -23,72 +23,25 @@ import sys
 import time
 
 import numpy as np
+from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
-from vcs_ibvs.core.composite import VirtualCompositeCamera
-from vcs_ibvs.core.rotations import log_so3
-from vcs_ibvs.experiments.closed_loop import (GoalPoses, LoopLog, ORIENTATION_TOLERANCE_DEG,
-                                              POSITION_TOLERANCE_PX, summary)
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
-from vcs_ibvs.vision.render import Marker
+from vcs_ibvs.sim.closed_loop import (LoopLog, ORIENTATION_TOLERANCE_DEG, POSITION_TOLERANCE_PX,
+                                      summary)
+from vcs_ibvs.sim.true_errors import TrueErrors
 
-REFERENCE_TOPIC = '/vcs/joint_reference'
-ARM_STATUS = ('/sim_arm/status', '/ur_driver/status')   # whichever ran the joint loop
 # the image's way to the controller, each from the image stamp (ms): (status, key, figure);
 # the last stage, to the first joint reference, is the controller's visual_latency_ms
-STAGES = (('/vcs/camera_sim/status', 'publish_latency_ms', 'images_published'),
-          ('/vcs/tracker/status', 'features_latency_ms', 'features_published'),
-          ('/vcs/composite/status', 'pose_latency_ms', 'pose_published'))
+STAGES = ((topics.CAMERA_SIM_STATUS, 'publish_latency_ms', 'images_published'),
+          (topics.TRACKER_STATUS, 'features_latency_ms', 'features_published'),
+          (topics.COMPOSITE_STATUS, 'pose_latency_ms', 'pose_published'))
 
 
 def _read(reader, topic):
     """Return [(log time s, message)] of one topic."""
     return [(t * 1e-9, reader.deserialize(msg_type, data))
             for _, msg_type, t, data in reader.messages(topic)]
-
-
-class TrueErrors:
-    """
-    The true errors of one exposure from the camera simulator's ground-truth marker poses.
-
-    ``poses`` is {role: (t, R)} as ``/vcs/ground_truth/<role>`` carries them (t from the
-    composite camera's origin, in the left camera's axes). ``offset_px`` is the controller's
-    desired offset (default: the scene's).
-    """
-
-    def __init__(self, scene, offset_px=None):
-        self.camera = VirtualCompositeCamera.from_yaml(scene.rig_file)
-        self.offset_px = np.asarray(scene.desired_offset_px if offset_px is None
-                                    else offset_px, float)
-        self.sides = {'end_effector': scene.end_effector_side, 'target': scene.target_side}
-        self.goals = GoalPoses(self.camera, self.offset_px)
-
-    def markers(self, poses):
-        """Return {role: Marker} in the left camera frame."""
-        origin = self.camera.origin_in_left
-        return {r: Marker(0, side, poses[r][1], poses[r][0] + origin)
-                for r, side in self.sides.items()}
-
-    def visual(self, poses):
-        """Return dW = [X_s - X_sd (px), log(R_s R_sd^T) (rad)] of the exact corners."""
-        origin = self.camera.origin_in_left
-        v = {r: self.camera.visual_pose_of_corners(m.corners() - origin)
-             for r, m in self.markers(poses).items()}
-        return np.concatenate([
-            v['end_effector'].position - v['target'].position - self.offset_px,
-            log_so3(v['end_effector'].rotation @ v['target'].rotation.T)])
-
-    def cartesian(self, poses):
-        """Return the tool marker's [position (m), log rotation (rad)] from its goal pose."""
-        markers = self.markers(poses)
-        R_g, t_g = self.goals(markers['target'])
-        ee = markers['end_effector']
-        return np.concatenate([ee.t - t_g, log_so3(ee.R @ R_g.T)])
-
-
-def norms(error):
-    """Return (|position| px, rotation angle deg) of a visual error dW."""
-    return float(np.linalg.norm(error[:3])), float(np.degrees(np.linalg.norm(error[3:])))
 
 
 def log_from_bag(path, scene=None):
@@ -101,20 +54,21 @@ def log_from_bag(path, scene=None):
     truths = TrueErrors(scene or load_scene())
     log = LoopLog()
     with BagReader(path) as reader:
-        topics = reader.topics()
-        commands = _read(reader, REFERENCE_TOPIC) if REFERENCE_TOPIC in topics else []
-        arm = [ros.diagnostic_values(m) for topic in ARM_STATUS if topic in topics
+        in_bag = reader.topics()
+        commands = (_read(reader, topics.JOINT_REFERENCE) if topics.JOINT_REFERENCE in in_bag
+                    else [])
+        arm = [ros.diagnostic_values(m) for topic in topics.ARM_STATUS_TOPICS if topic in in_bag
                for _, m in _read(reader, topic)]
-        joints = _read(reader, '/joint_states')
+        joints = _read(reader, topics.JOINT_STATES)
         truth = {r: {ros.to_ns(m.header.stamp): ros.pose_from_msg(m)
-                     for _, m in _read(reader, f'/vcs/ground_truth/{r}')}
-                 for r in ('end_effector', 'target')}
+                     for _, m in _read(reader, topics.ground_truth(r))}
+                 for r in topics.ROLES}
         measured = {r: {ros.to_ns(m.header.stamp): ros.pose_from_msg(m)
-                        for _, m in _read(reader, f'/vcs/visual_pose/{r}')}
-                    for r in ('end_effector', 'target')}
-        status_msgs = _read(reader, '/vcs/controller/status')
+                        for _, m in _read(reader, topics.visual_pose(r))}
+                    for r in topics.ROLES}
+        status_msgs = _read(reader, topics.CONTROLLER_STATUS)
         stages = {topic: [ros.diagnostic_values(m) for _, m in _read(reader, topic)]
-                  for topic, _, _ in STAGES if topic in topics}
+                  for topic, _, _ in STAGES if topic in in_bag}
         status = [ros.diagnostic_values(m) for _, m in status_msgs]
     if not commands or not joints:
         raise ValueError(f'{path}: no joint references or joint states recorded')

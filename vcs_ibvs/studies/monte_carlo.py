@@ -1,7 +1,7 @@
 """
 Monte-Carlo convergence study of every method over random start/goal pairs on several rigs.
 
-Usage: ``python -m vcs_ibvs.experiments.monte_carlo --trials N --seed S
+Usage: ``python -m vcs_ibvs.studies.monte_carlo --trials N --seed S
 [--rigs paper,parallel,verged] [--sets nominal,large,noise,calibration] [--methods ...]
 [--json FILE] [--plots DIR] [--workers W] [--virtual-rotation DEG]``.
 
@@ -29,10 +29,10 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.pbvs import square_marker_model
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3
-from vcs_ibvs.experiments.kinematic_sim import (corners_of, finite_or_none, OUTCOMES, Settings,
-                                                simulate, visibility)
-from vcs_ibvs.experiments.methods import build_law, METHODS
 from vcs_ibvs.resources import config_path
+from vcs_ibvs.sim.kinematic_sim import (corners_of, finite_or_none, OUTCOMES, Settings, simulate,
+                                        visibility)
+from vcs_ibvs.sim.methods import build_law, METHODS
 
 SETS = {
     'nominal': {'max_angle_deg': 90.0},

@@ -1,7 +1,7 @@
 """
 CPU per message of rclpy's two executors, measured side by side.
 
-Usage: ``python -m vcs_ibvs.experiments.executor_cost [--rate HZ] [--seconds S] [--rounds N]``.
+Usage: ``python -m vcs_ibvs.studies.executor_cost [--rate HZ] [--seconds S] [--rounds N]``.
 A publisher process sends JointState messages at ``--rate`` Hz (the UR driver's
 /joint_states at an e-Series rate); a subscriber process spins one node with a 100 Hz timer
 (as the nodes have) in the executor under test and measures its own CPU time per message

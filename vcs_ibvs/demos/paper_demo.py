@@ -8,8 +8,9 @@ the paper simulation and writes its summary and plots to ``runs/paper`` (``--out
 import argparse
 import os
 
-from vcs_ibvs.experiments import paper_sim, start_pose
-from vcs_ibvs.experiments.scenario import load_scenario
+from vcs_ibvs.demos import start_pose
+from vcs_ibvs.sim.scenario import load_scenario
+from vcs_ibvs.studies import paper_sim
 
 
 def main(argv=None):

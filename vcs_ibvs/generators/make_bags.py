@@ -1,7 +1,7 @@
 """
 Regenerate the shipped rosbag2 MCAP bags of rendered stereo scenes with ground truth.
 
-Usage: ``python -m vcs_ibvs.experiments.make_bags [--out bags] [--rig FILE] [--only NAME]``.
+Usage: ``python -m vcs_ibvs.generators.make_bags [--out bags] [--rig FILE] [--only NAME]``.
 
 Each bag ``<out>/<name>/`` (``metadata.yaml`` and ``<name>_0.mcap``, zstd chunks) holds 30
 stereo pairs at 10 Hz (3 s) rendered by :class:`StereoRenderer` from the rig file (default
@@ -46,6 +46,7 @@ import shutil
 import tempfile
 
 import numpy as np
+from vcs_ibvs import topics
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rotations import exp_so3, rot_y
 from vcs_ibvs.io.bag import BagReader, BagWriter
@@ -85,12 +86,12 @@ def info_topic(side):
 
 def pose_topic(role):
     """Return the ground-truth pose topic of a role."""
-    return f'/vcs/ground_truth/{role}'
+    return topics.ground_truth(role)
 
 
 def corners_topic(role):
     """Return the ground-truth corners topic of a role."""
-    return f'/vcs/ground_truth/{role}/corners'
+    return topics.ground_truth_corners(role)
 
 
 TOPICS = {**{image_topic(s): 'sensor_msgs/msg/CompressedImage' for s in ('left', 'right')},

@@ -10,7 +10,7 @@ spread: ``sim_arm`` (torque and velocity) and ``ur_driver`` on the UR stand-in (
 the fault; a second node publishing 0.3 rad/s on wrist 3 to ``/vcs/joint_reference``: how far
 wrist 3 moved, and the fault's text.
 
-Usage: ``python -m vcs_ibvs.experiments.hold_figures [--runs 5] [--in-process-only]``
+Usage: ``python -m vcs_ibvs.studies.hold_figures [--runs 5] [--in-process-only]``
 """
 
 import argparse
@@ -26,6 +26,7 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from vcs_ibvs import topics
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
@@ -82,7 +83,7 @@ def stranger(seconds=20.0):
     from vcs_ibvs.io import ros
     rclpy.init()
     node = Node('stranger')
-    pub = node.create_publisher(JointTrajectory, '/vcs/joint_reference', 10)
+    pub = node.create_publisher(JointTrajectory, topics.JOINT_REFERENCE, 10)
     end = time.monotonic() + seconds
     while time.monotonic() < end:  # a 100 Hz stream, as a controller sends
         pub.publish(ros.joint_reference_msg(JOINT_NAMES, node.get_clock().now().nanoseconds,
@@ -102,7 +103,7 @@ class Cell:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.probe)
         self.states, self.status = [], []
-        self.probe.create_subscription(JointState, '/joint_states', self._joints, 100)
+        self.probe.create_subscription(JointState, topics.JOINT_STATES, self._joints, 100)
         self.probe.create_subscription(DiagnosticArray, status_topic, self._status, 10)
         self.model = UR5Model()
 
@@ -211,7 +212,7 @@ def occlusion(start=3.0, seconds=1.0, payload=1.5):
     Return the marker's largest displacement while hidden (and 0.2 s after), and the visual
     error 2 s after it is seen again (px, deg).
     """
-    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig
+    from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig
     loop = ClosedLoop(LoopConfig(mode='torque', seconds=start + seconds + 3.0, render=False,
                                  payload=(payload, [0.0, 0.0, 0.05])))
     corners, step, model, marks = loop._corners, loop.sim.step, loop.sim.arm, []
@@ -245,7 +246,7 @@ def holding_controller(c):
 
 def sim_arm_hold(tmp, mode, payload, seconds=3.0):
     """Hold ``sim_arm`` (``mode``) with ``payload`` kg for ``seconds``; return the figures."""
-    with Cell('/sim_arm/status', tmp) as c:
+    with Cell(topics.SIM_ARM_STATUS, tmp) as c:
         c.node('nodes.sim_arm', f'initial_positions:={START_ARG}',
                f'joint_loop_mode:={mode}', f'payload_mass:={payload}')
         holding_controller(c)
@@ -261,7 +262,7 @@ def ur_driver_hold(tmp, payload, seconds=3.0):
     standin = spawn(STANDIN_HOST, '--version', '5.26.0', '--q0', ','.join(map(str, START)),
                     '--payload-mass', str(payload), stderr=subprocess.DEVNULL)
     try:
-        with Cell('/ur_driver/status', tmp) as c:
+        with Cell(topics.UR_DRIVER_STATUS, tmp) as c:
             c.node('nodes.ur_driver', f'robot_ip:={STANDIN_HOST}', 'joint_loop_mode:=torque',
                    *QUIET_WATCHDOG)
             holding_controller(c)
@@ -302,7 +303,7 @@ def second_commander(tmp, arm):
             c.spin_until(lambda: 'position_hold' in (c.state(), c.state('joint_state')), 30.0,
                          'the hold')
             q0 = c.states[-1][1][WRIST_3]
-            c.start('-m', 'vcs_ibvs.experiments.hold_figures', '--stranger')
+            c.start('-m', 'vcs_ibvs.studies.hold_figures', '--stranger')
             c.spin_until(lambda: 'stranger' in (c.state(key) or ''), 15.0,
                          'the fault naming the stranger')
             c.spin_for(1.0)

@@ -1,15 +1,15 @@
 """
 Print the visual pose and 6x6 visual Jacobian of the Sec. IV-A start pose (``make demo``).
 
-Usage: ``python -m vcs_ibvs.experiments.start_pose [--scenario FILE] [--rig FILE]``.
+Usage: ``python -m vcs_ibvs.demos.start_pose [--scenario FILE] [--rig FILE]``.
 """
 
 import argparse
 
 import numpy as np
 from vcs_ibvs.core.laws import condition_number
-from vcs_ibvs.experiments.kinematic_sim import observe
-from vcs_ibvs.experiments.scenario import load_scenario
+from vcs_ibvs.sim.kinematic_sim import observe
+from vcs_ibvs.sim.scenario import load_scenario
 
 
 def report(scenario):

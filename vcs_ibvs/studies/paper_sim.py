@@ -1,7 +1,7 @@
 """
 Reproduce the simulation of Sec. IV-A: every method from the paper's start to its goal pose.
 
-Usage: ``python -m vcs_ibvs.experiments.paper_sim [--rig FILE] [--scenario FILE]
+Usage: ``python -m vcs_ibvs.studies.paper_sim [--rig FILE] [--scenario FILE]
 [--json FILE] [--plots DIR] [--gain L] [--dt S] [--t-max S]``. Prints one row per method
 (final Cartesian and image errors, control norm, outcome, time to converge) and writes Fig.
 3/4-style plots (visual errors, control inputs, Cartesian errors against time).
@@ -12,9 +12,9 @@ import json
 import os
 
 import numpy as np
-from vcs_ibvs.experiments.kinematic_sim import finite_or_none, Settings, simulate
-from vcs_ibvs.experiments.methods import build_law, METHODS
-from vcs_ibvs.experiments.scenario import load_scenario
+from vcs_ibvs.sim.kinematic_sim import finite_or_none, Settings, simulate
+from vcs_ibvs.sim.methods import build_law, METHODS
+from vcs_ibvs.sim.scenario import load_scenario
 
 
 def run_methods(scenario, methods=tuple(METHODS), gain=1.0, settings=Settings(dt=0.04,

@@ -1,7 +1,7 @@
 """
 Command-to-state latency through the UR controller stand-in and the ur_driver node.
 
-Usage: ``python -m vcs_ibvs.experiments.ur_latency [--trials N] [--host 127.0.0.48]
+Usage: ``python -m vcs_ibvs.studies.ur_latency [--trials N] [--host 127.0.0.48]
 [--version 5.11.1] [--json FILE]``. Starts a stand-in (a subprocess) and the ``ur_driver`` node
 with a probe node in this process, then steps the wrist-3 velocity command between +-0.1 rad/s
 (re-published every 10 ms, as a controller does). Each trial times, on one clock, the first
@@ -24,6 +24,7 @@ import numpy as np
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
+from vcs_ibvs import topics
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
 from vcs_ibvs.ur_standin.ur_controller_sim import spawn
@@ -39,9 +40,9 @@ def measure(host, trials=100, hold=0.12):
     h = Harness(lambda ctx, _: URDriverNode(context=ctx, parameter_overrides=params))
     samples = []
     h.probe.create_subscription(
-        JointState, '/joint_states',
+        JointState, topics.JOINT_STATES,
         lambda m: samples.append((time.perf_counter(), m.velocity[5])), 10)
-    pub = h.publisher(Float64MultiArray, '/forward_velocity_controller/commands')
+    pub = h.publisher(Float64MultiArray, topics.VELOCITY_COMMANDS)
     bridge = h.nodes[0].bridge
     try:
         if not h.spin_until(lambda: bridge.state == 'running', 10.0):

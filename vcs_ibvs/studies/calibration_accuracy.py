@@ -1,7 +1,7 @@
 """
 Stereo calibration accuracy on rendered ChArUco views of each shipped rig, against the truth.
 
-Usage: ``python -m vcs_ibvs.experiments.calibration_accuracy [--views 24] [--seeds 1]
+Usage: ``python -m vcs_ibvs.studies.calibration_accuracy [--views 24] [--seeds 1]
 [--rigs paper,parallel,verged] [--modes refine,fix]``; ``--compare RIG.yaml --rigs verged``
 prints the errors of a calibrated rig file against a shipped rig.
 

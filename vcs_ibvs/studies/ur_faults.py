@@ -1,7 +1,7 @@
 """
 Faults of a UR cell across processes, measured: what the driver does, and how fast.
 
-Usage: ``python -m vcs_ibvs.experiments.ur_faults [--kills N] [--host 127.0.0.36]
+Usage: ``python -m vcs_ibvs.studies.ur_faults [--kills N] [--host 127.0.0.36]
 [--json FILE]``. Each figure comes from the real ur_rtde client against the UR controller
 stand-in (subprocesses), side by side with its reference where it has one:
 
@@ -130,7 +130,7 @@ def kill_soak(variant, host, kills):
 
 def soak(variant, host, kills):
     """Run ``kill_soak`` in a child interpreter; return (kills survived, crashes contained)."""
-    proc = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.experiments.ur_faults',
+    proc = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.studies.ur_faults',
                              '--worker', variant, '--kills', str(kills), '--host', host],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     survived, contained = 0, 0

@@ -1,7 +1,7 @@
 """
 What a crash of ``bag_record`` loses, and what a truncated bag still holds.
 
-Usage: ``python -m vcs_ibvs.experiments.bag_crash [--seconds 10] [--rate 20] [--payload 12000]
+Usage: ``python -m vcs_ibvs.studies.bag_crash [--seconds 10] [--rate 20] [--payload 12000]
 [--max-chunk-interval 0.5]``. Starts ``bag_record`` as a subprocess, publishes
 ``sensor_msgs/CompressedImage`` messages (``--payload`` random bytes, the stamp numbering
 them) at ``--rate`` Hz for ``--seconds``, ``kill -9``s the recorder right after the last one

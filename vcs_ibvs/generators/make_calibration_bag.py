@@ -1,11 +1,11 @@
 """
 Write the shipped stereo calibration bag: rendered ChArUco board pairs for ``--bag``.
 
-Usage: ``python -m vcs_ibvs.experiments.make_calibration_bag [--out bags/calibration]
+Usage: ``python -m vcs_ibvs.generators.make_calibration_bag [--out bags/calibration]
 [--rig FILE] [--views 12]``.
 
 The bag (``metadata.yaml`` and ``calibration_0.mcap``, zstd chunks) holds ``--views`` stereo
-pairs, one per second, of the board of :mod:`vcs_ibvs.experiments.calibration_accuracy`
+pairs, one per second, of the board of :mod:`vcs_ibvs.studies.calibration_accuracy`
 (9x6 squares of 80 mm, markers 56 mm, DICT_5X5_100) at the first poses of its protocol
 (seed 1) in front of the rig (default ``config/stereo_verged.yaml``), with its blur and noise,
 on ``/stereo/{left,right}/image_raw/compressed`` (mono8 JPEG, quality 70)
@@ -20,11 +20,11 @@ import shutil
 import tempfile
 
 from vcs_ibvs.core.rig import StereoRig
-from vcs_ibvs.experiments import calibration_accuracy as accuracy
-from vcs_ibvs.experiments.make_bags import default_rig, FRAME_IDS, image_topic, START_NS
+from vcs_ibvs.generators.make_bags import default_rig, FRAME_IDS, image_topic, START_NS
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.io.ros import array_to_compressed
 from vcs_ibvs.resources import SOURCE_ROOT
+from vcs_ibvs.studies import calibration_accuracy as accuracy
 from vcs_ibvs.vision.render import StereoRenderer
 
 NAME = 'calibration'

@@ -10,13 +10,9 @@ reference reaches the :class:`JointLoop` (eq. 17) ``command_delay_s`` later; the
 steps beside the arm at ``joint_rate_hz`` on its current state. With ``render=False`` the
 exact projected corners replace rendering and tracking (optionally with pixel noise): the
 same loop, faster.
-
-Usage: ``python -m vcs_ibvs.experiments.closed_loop [--mode torque] [--seconds 10]``
-``[--no-render] [--moving] [--payload 1.5] [--theta-scale 0.8] [--gamma 2]``
-``[--command-delay 0.004] [--settle-from S]``.
+Run it: ``python -m vcs_ibvs.studies.closed_loop``.
 """
 
-import argparse
 from collections import deque
 from dataclasses import dataclass, field, replace
 import math
@@ -303,31 +299,3 @@ def summary(log, settle_from=None):
 def moving_path(scene):
     """Return the scene with its lissajous target path switched on (Fig. 6 style)."""
     return scene.with_target_path(replace(scene.target_path, kind='lissajous'))
-
-
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity')
-    parser.add_argument('--seconds', type=float, default=10.0)
-    parser.add_argument('--no-render', action='store_true')
-    parser.add_argument('--moving', action='store_true', help='target on its scene path')
-    parser.add_argument('--payload', type=float, default=0.0, help='unknown payload (kg)')
-    parser.add_argument('--theta-scale', type=float, default=1.0)
-    parser.add_argument('--gamma', type=float, default=0.0, help='adaptation gain')
-    parser.add_argument('--command-delay', type=float, default=0.004, help='s')
-    parser.add_argument('--settle-from', type=float, help='start of the RMS windows (s)')
-    args = parser.parse_args(argv)
-    scene = load_scene()
-    if args.moving:
-        scene = moving_path(scene)
-    config = LoopConfig(mode=args.mode, seconds=args.seconds, render=not args.no_render,
-                        payload=(args.payload, [0.0, 0.0, 0.05]) if args.payload else None,
-                        theta_scale=args.theta_scale, joint=JointLoopSettings(gamma=args.gamma),
-                        command_delay_s=args.command_delay)
-    log = ClosedLoop(config, scene).run()
-    for key, value in summary(log, args.settle_from).items():
-        print(f'{key:24s} {value:.4g}' if isinstance(value, float) else f'{key:24s} {value}')
-
-
-if __name__ == '__main__':
-    main()

@@ -1,7 +1,7 @@
 """
 Replay the shipped bags through the perception nodes and compare with their ground truth.
 
-Usage: ``python -m vcs_ibvs.experiments.bag_accuracy [--bags DIR] [--rig FILE]``. Each bag is
+Usage: ``python -m vcs_ibvs.studies.bag_accuracy [--bags DIR] [--rig FILE]``. Each bag is
 played by ``bag_play`` into ``stereo_tracker`` (compressed images) and ``virtual_composite``
 in one process; features are matched by stamp with ``/vcs/ground_truth/<role>/corners`` and
 the visual poses with the model evaluated on ``/vcs/ground_truth/<role>``. Prints one row
@@ -14,6 +14,7 @@ import os
 from geometry_msgs.msg import PolygonStamped, PoseStamped
 import numpy as np
 from rclpy.parameter import Parameter
+from vcs_ibvs import topics
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.pbvs import square_marker_model
 from vcs_ibvs.core.rotations import rotation_angle
@@ -44,8 +45,8 @@ def replay(bag, rig_file, refine_edges=True, rate=1.0):
         lambda ctx, _: VirtualCompositeNode(context=ctx, parameter_overrides=[
             Parameter('rig_config', value=rig_file)]))
     for role in ROLES:
-        h.listen(PolygonStamped, f'/vcs/features/{role}')
-        h.listen(PoseStamped, f'/vcs/visual_pose/{role}')
+        h.listen(PolygonStamped, topics.features(role))
+        h.listen(PoseStamped, topics.visual_pose(role))
     try:
         player = h.nodes[0]
         h.spin_until(lambda: player.done, 120.0)
@@ -61,7 +62,7 @@ def ground_truth(bag):
     reader = BagReader(bag)
     truth = {}
     for topic, msg_type, _, data in reader.messages():
-        if topic.startswith('/vcs/ground_truth/'):
+        if topic.startswith(topics.GROUND_TRUTH_PREFIX):
             msg = reader.deserialize(msg_type, data)
             truth.setdefault(topic, {})[ros.to_ns(msg.header.stamp)] = msg
     return truth
@@ -74,14 +75,14 @@ def evaluate(bag, rig_file, refine_edges=True, rate=1.0):
     truth = ground_truth(bag)
     out = {}
     for role in ROLES:
-        true_corners = truth.get(f'/vcs/ground_truth/{role}/corners', {})
-        features = got[f'/vcs/features/{role}']
+        true_corners = truth.get(topics.ground_truth_corners(role), {})
+        features = got[topics.features(role)]
         errors = [np.vstack(ros.features_from_msg(msg))
                   - np.vstack(ros.features_from_msg(true_corners[stamp]))
                   for stamp, msg in features.items() if stamp in true_corners]
         positions, rotations = [], []
-        for stamp, msg in got[f'/vcs/visual_pose/{role}'].items():
-            t, R = ros.pose_from_msg(truth[f'/vcs/ground_truth/{role}'][stamp])
+        for stamp, msg in got[topics.visual_pose(role)].items():
+            t, R = ros.pose_from_msg(truth[topics.ground_truth(role)][stamp])
             expected = model.visual_pose_of_corners(square_marker_model(MARKER_SIDE) @ R.T + t)
             position, rotation = ros.pose_from_msg(msg)
             positions.append(np.abs(position - expected.position).max())

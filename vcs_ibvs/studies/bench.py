@@ -1,7 +1,7 @@
 """
 Timing benchmarks, each stage beside its reference in the same run (``make bench``).
 
-Usage: ``python -m vcs_ibvs.experiments.bench [--repeat N] [--json FILE]``. Prints a table of
+Usage: ``python -m vcs_ibvs.studies.bench [--repeat N] [--json FILE]``. Prints a table of
 median and p90 times per call and writes them as JSON.
 """
 
@@ -15,10 +15,10 @@ import numpy as np
 from vcs_ibvs.core import classical
 from vcs_ibvs.core.composite import paper_points, VirtualCompositeCamera
 from vcs_ibvs.core.laws import CompositeLaw, StereoObservation
-from vcs_ibvs.experiments import executor_cost
-from vcs_ibvs.experiments.kinematic_sim import observe
-from vcs_ibvs.experiments.scenario import load_scenario
 from vcs_ibvs.resources import config_path, SOURCE_ROOT
+from vcs_ibvs.sim.kinematic_sim import observe
+from vcs_ibvs.sim.scenario import load_scenario
+from vcs_ibvs.studies import executor_cost
 
 
 BATCH = 1000
@@ -217,7 +217,7 @@ def closed_loop_figures(seconds=3.0):
     approach): the visual loop's tick against its 10 ms period (100 Hz), the joint loop's
     step against the 2 ms period of a 500 Hz e-Series RTDE loop.
     """
-    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig
+    from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig
     out = {}
     for mode in ('velocity', 'torque'):
         loop = ClosedLoop(LoopConfig(mode=mode, seconds=seconds, render=False))

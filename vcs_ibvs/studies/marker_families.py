@@ -1,7 +1,7 @@
 """
 Marker families side by side: 4x4 ArUco and AprilTag 36h11 on the same poses and renders.
 
-Usage: ``python -m vcs_ibvs.experiments.marker_families [--scenes N] [--supersample S]
+Usage: ``python -m vcs_ibvs.studies.marker_families [--scenes N] [--supersample S]
 [--threads T] [--repeat R] [--json FILE]``. Each scene is a seeded pair of markers (the two
 roles) about the rig's workspace centre, with random tilts, rendered for each family by
 :class:`StereoRenderer` with the same background, poses and noise seeds (only the marker

@@ -16,7 +16,7 @@ the shipped cell only: in a random cell the tool marker may pass in front of the
 which the exact corners ignore and a rendered loop does not (``--shipped --render``: the
 shipped cell, calibrated the same way, on rendered images).
 
-Usage: ``python -m vcs_ibvs.experiments.hand_eye_cells [--cells 5] [--seed 1] [--count 10]
+Usage: ``python -m vcs_ibvs.studies.hand_eye_cells [--cells 5] [--seed 1] [--count 10]
 [--render] [--shipped] [--out DIR]``; ``--compare CALIBRATION CELL`` prints the errors of a
 calibration file (hand-eye's) against a cell's scene file.
 """
@@ -167,7 +167,7 @@ def run_cell(rng, folder, k, count=10, seed=0, shipped=False):
 
 def closed_loop(scene, result, render=False, seconds=8.0):
     """Return the closed loop's summary in the true cell (shipped target) with the result."""
-    from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, summary
+    from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig, summary
     ship = load_scene()
     true = dataclasses.replace(scene, target_R=ship.target_R, target_t=ship.target_t)
     known = dataclasses.replace(scene, base_R=result.base_in_left[:3, :3],

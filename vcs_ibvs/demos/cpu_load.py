@@ -1,7 +1,7 @@
 """
 A calibrated CPU load beside the cell: busy ``fraction`` of every 10 ms, for the whole run.
 
-``python -m vcs_ibvs.experiments.cpu_load --fraction 0.5`` spins for 5 ms of CPU in every
+``python -m vcs_ibvs.demos.cpu_load --fraction 0.5`` spins for 5 ms of CPU in every
 10 ms window (by its thread's CPU time, within the window) and sleeps the rest, as another
 process on a control PC would: what it takes from the cell is a share of one core,
 arriving in bursts of up to ``fraction`` x 10 ms. A fraction above 1 runs ceil(fraction)
@@ -48,7 +48,7 @@ def start_load(fraction):
     if not fraction:
         return []
     n = max(1, math.ceil(fraction - 1e-9))
-    return [subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.experiments.cpu_load',
+    return [subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.demos.cpu_load',
                               '--fraction', repr(fraction / n)], preexec_fn=die_with_parent)
             for _ in range(n)]
 

@@ -16,7 +16,7 @@ import os
 import sys
 
 from vcs_ibvs.cli import ArgumentParser, checked, number
-from vcs_ibvs.experiments import run_report
+from vcs_ibvs.demos import run_report
 from vcs_ibvs.nodes import sim_bringup
 from vcs_ibvs.nodes.stereo_camera_sim import target_motion
 

@@ -30,8 +30,8 @@ import rclpy
 from std_srvs.srv import SetBool, Trigger
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, number
-from vcs_ibvs.experiments import run_report
-from vcs_ibvs.experiments.cpu_load import start_load, stop_load
+from vcs_ibvs.demos import run_report
+from vcs_ibvs.demos.cpu_load import start_load, stop_load
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.common import make_executor

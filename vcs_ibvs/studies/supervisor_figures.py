@@ -7,7 +7,7 @@ bound on the rate limit, no Theta box, one sign layer for all rows, the joint lo
 on holds, the constant K_p), else the figure measured on the code before the fix (commit
 842465e), marked "old code".
 
-Usage: ``python -m vcs_ibvs.experiments.supervisor_figures``
+Usage: ``python -m vcs_ibvs.studies.supervisor_figures``
 """
 
 from dataclasses import replace
@@ -20,7 +20,7 @@ from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualSample, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
-from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, moving_path, summary
+from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig, moving_path, summary
 
 Q0 = np.array([0.1, -1.4, 1.6, -1.7, -1.5, 0.2])
 ELBOW_LIMIT = 1.3   # rad: where the elbow passes at ~0.95 rad/s on the way to the goal

@@ -1,0 +1,1 @@
+"""What ``make demo`` and ``make paper`` run (python -m), and the report of a recorded run."""

@@ -1,1 +1,0 @@
-"""Experiments: paper reproduction, studies and benchmarks, runnable with python -m."""

@@ -1,0 +1,1 @@
+"""Generators of the shipped data: the bags under bags/ (python -m)."""

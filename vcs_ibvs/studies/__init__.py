@@ -1,0 +1,1 @@
+"""Measurements and figures of docs/, each runnable with python -m, and ``make bench``."""
