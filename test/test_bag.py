@@ -357,14 +357,14 @@ def wait_past(since, seconds, timeout=5.0):
 def test_chunks_reach_the_file_within_chunk_interval(tmp_path):
     path = tmp_path / 'b'
     writer = BagWriter(path, chunk_interval=0.05)
+    writer.write('/s', String(data='a'), T0)  # the chunk opens (the first write imports rclpy)
     written = time.monotonic()
-    writer.write('/s', String(data='a'), T0)
     assert strings(path) == []  # in the chunk being built (unless this machine stalled)
     wait_past(written, 0.05)
     assert writer.flush_if_due() and not writer.flush_if_due()
     assert strings(path) == ['a']  # what a crash now leaves
-    written = time.monotonic()
     writer.write('/s', String(data='b'), T0 + 1)
+    written = time.monotonic()
     wait_past(written, 0.05)
     writer.write('/s', String(data='c'), T0 + 2)  # the chunk is due: written with this one
     assert strings(path) == ['a', 'b', 'c']

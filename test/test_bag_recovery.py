@@ -9,8 +9,8 @@ import warnings
 from mcap.reader import make_reader
 import pytest
 from std_msgs.msg import String
-from vcs_ibvs.io import bag as bag_io
-from vcs_ibvs.io.bag import BagReader, BagWriter, reindex
+from vcs_ibvs import atomic
+from vcs_ibvs.io.bag import BagReader, BagWriter, reindex, repair
 from vcs_ibvs.nodes import bag_info, bag_reindex
 from vcs_ibvs.studies.bag_crash import kill_recording
 import yaml
@@ -123,8 +123,8 @@ def test_an_interrupted_reindex_loses_nothing(killed, monkeypatch):
             raise KeyboardInterrupt
         return inner(*args, **kwargs)
 
-    inner = bag_io.Writer.add_message
-    monkeypatch.setattr(bag_io.Writer, 'add_message', interrupted)
+    inner = repair.Writer.add_message
+    monkeypatch.setattr(repair.Writer, 'add_message', interrupted)
     with pytest.raises(KeyboardInterrupt):
         reindex(killed)
     monkeypatch.undo()
@@ -132,7 +132,7 @@ def test_an_interrupted_reindex_loses_nothing(killed, monkeypatch):
     assert (killed / 'killed_0.mcap').read_bytes() == original
     # a reindex killed outright leaves its temporary file: the next one replaces it
     (killed / 'killed_0.mcap.reindex').write_bytes(original[:100])
-    monkeypatch.setattr(bag_io, '_write_atomic', lambda *a: (_ for _ in ()).throw(OSError(28)))
+    monkeypatch.setattr(atomic, 'write_text', lambda *a: (_ for _ in ()).throw(OSError(28)))
     with pytest.raises(OSError):  # the file is repaired, then the disk is full
         reindex(killed)
     monkeypatch.undo()

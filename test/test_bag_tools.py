@@ -10,9 +10,8 @@ import time
 from geometry_msgs.msg import PoseStamped
 import pytest
 import rclpy
-from vcs_ibvs.io import bag as bag_io
 from vcs_ibvs.io import ros
-from vcs_ibvs.io.bag import BagReader, BagWriter
+from vcs_ibvs.io.bag import BagReader, BagWriter, writer as bag_writer
 from vcs_ibvs.nodes import bag_info, bag_record
 from vcs_ibvs.nodes.bag_play import BagPlayer, main, parse
 from vcs_ibvs.nodes.inprocess import Harness
@@ -91,8 +90,8 @@ def test_bag_info_summary(bag, capsys):
 def unknown_type_bag(tmp_path, monkeypatch):
     """Return a bag of /poses and a topic /foo of a type that is not installed."""
     path = str(tmp_path / 'mixed')
-    known = bag_io.message_definition
-    monkeypatch.setattr(bag_io, 'message_definition', lambda t: (
+    known = bag_writer.message_definition
+    monkeypatch.setattr(bag_writer, 'message_definition', lambda t: (
         ('ros2msg', 'int32 x') if t.startswith('foo_msgs/') else known(t)))
     with BagWriter(path) as writer:
         writer.add_topic('/foo', 'foo_msgs/msg/Bar')
