@@ -109,3 +109,15 @@ def test_the_libraries_import_no_ros_however_deep(library):
     ros = sorted(f'{m}: {n}' for m in reached for n in imports(known[m])
                  if n.split('.')[0] in ROS or n.split('.')[0].endswith(('_msgs', '_srvs')))
     assert not ros, f'{library} reaches ROS:\n' + '\n'.join(ros)
+
+
+LONG = 600  # lines; a longer module mixes concerns (issue 21)
+LONG_BECAUSE = {}  # module path: why it may be longer
+
+
+def test_no_module_is_longer_than_a_concern():
+    lines = {os.path.relpath(p, ROOT): sum(1 for _ in open(p)) for p in modules().values()}
+    long = sorted(f'{path}: {n} lines' for path, n in lines.items()
+                  if n > LONG and path not in LONG_BECAUSE)
+    assert not long, f'modules over {LONG} lines (split them, or say why in LONG_BECAUSE):\n' \
+        + '\n'.join(long)

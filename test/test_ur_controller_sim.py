@@ -19,6 +19,8 @@ from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.ur_standin import ur_controller_sim as ucs
 from vcs_ibvs.ur_standin.control_script import Motion
+from vcs_ibvs.ur_standin.controller import Controller
+from vcs_ibvs.ur_standin.motion import ArmDriver
 
 pytestmark = pytest.mark.process
 
@@ -219,7 +221,7 @@ def test_arm_driver_torque_mode_knows_no_payload():
     sims = [ArmSim(Q0, ArmSimConfig(rate_hz=1000, payload=p)) for p in (None, (2.0, (0, 0, .05)))]
     moved = []
     for sim in sims:
-        driver = ucs.ArmDriver(sim, UR5Model())
+        driver = ArmDriver(sim, UR5Model())
         motion = Motion('torque', torque=(0.0,) * 6, viscous=(1.0,) * 6, coulomb=(1.0,) * 6)
         for _ in range(200):
             driver.apply(motion, 0.002)
@@ -421,7 +423,7 @@ out(pose=r.getActualTCPPose())
 
 
 def test_the_torque_hold_counts_the_ticks_one_torque_stays_applied():
-    controller = ucs.Controller((5, 26, 0, 0))
+    controller = Controller((5, 26, 0, 0))
     controller.motion = Motion('torque', torque=(0.0,) * 6)
     for ticks in (1, 1, 5, 2):  # a new torque command, then held for this many ticks
         controller.inputs_received += 1

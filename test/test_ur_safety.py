@@ -11,6 +11,9 @@ import math
 import numpy as np
 import pytest
 from vcs_ibvs.ur_standin import ur_controller_sim as ucs
+from vcs_ibvs.ur_standin.controller import Controller
+from vcs_ibvs.ur_standin.dashboard import parse_version
+from vcs_ibvs.ur_standin.safety import SafetyLimits
 
 pytestmark = pytest.mark.process
 
@@ -231,8 +234,7 @@ out(stopped=stopped, later=c.directTorque([0, 0, 0, 0, 0, 1.5]), state=ctl('stat
 
 
 def test_controller_trips_once_and_brakes_without_tripping_again():
-    c = ucs.Controller(ucs.parse_version('5.11.1'),
-                       limits=ucs.SafetyLimits(joint_speed=(math.pi / 2,) * 6))
+    c = Controller(parse_version('5.11.1'), limits=SafetyLimits(joint_speed=(math.pi / 2,) * 6))
     c.sim.dq[5] = c.driver.ref[5] = 1.6  # above 90 deg/s + 1.15 deg/s
     c.tick()
     v = c.state()['last_safety_violation']
