@@ -7,7 +7,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from vcs_ibvs.core.camera import camera_info_key
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import Latencies, RecentCounts
+from vcs_ibvs.nodes.status import Latencies, RecentCounts
 
 pytestmark = pytest.mark.unit
 

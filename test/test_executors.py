@@ -8,7 +8,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from vcs_ibvs import topics
-from vcs_ibvs.nodes.common import make_executor
+from vcs_ibvs.nodes.executors import make_executor
 
 pytestmark = pytest.mark.ros
 

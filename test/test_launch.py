@@ -148,7 +148,7 @@ def test_the_real_robot_launch_refuses_to_start_without_rig_and_scene():
 
 @pytest.mark.unit
 def test_the_controller_starts_disabled_unless_its_parameters_say_otherwise():
-    from vcs_ibvs.nodes.common import declarations
+    from vcs_ibvs.nodes.introspection import declarations
     from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
     defaults = {p[0]: p[1] for p in declarations(VisualServoControllerNode)[1]}
     assert defaults['start_enabled'] is False

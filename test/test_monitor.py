@@ -13,9 +13,9 @@ import pytest
 from sensor_msgs.msg import CameraInfo, Image
 from vcs_ibvs import topics
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import diagnostics
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.monitor import Monitor, to_yaml
+from vcs_ibvs.nodes.status import diagnostics
 import yaml
 
 pytestmark = pytest.mark.process

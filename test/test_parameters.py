@@ -10,7 +10,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from vcs_ibvs import topics
 from vcs_ibvs.nodes import common
-from vcs_ibvs.nodes.common import declare, ParameterError
+from vcs_ibvs.nodes.parameters import declare, ParameterError
 from vcs_ibvs.nodes.sim_arm import SimArmNode
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
 from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode

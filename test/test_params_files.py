@@ -6,7 +6,7 @@ import sys
 
 import pytest
 from rclpy.node import Node
-from vcs_ibvs.nodes import common, params_files
+from vcs_ibvs.nodes import common, introspection, params_files
 
 pytestmark = pytest.mark.unit
 
@@ -64,7 +64,7 @@ def test_the_package_nodes_are_those_run_starts():
     from vcs_ibvs.nodes.ur_driver import URDriverNode
     from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
     from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
-    names = {common.declarations(cls)[0] for cls in (
+    names = {introspection.declarations(cls)[0] for cls in (
         SimArmNode, StereoCameraSimNode, StereoTrackerNode, URDriverNode,
         VirtualCompositeNode, VisualServoControllerNode)}
     assert set(params_files.PACKAGE_NODES) == names

@@ -34,7 +34,7 @@ from vcs_ibvs.demos import run_report
 from vcs_ibvs.demos.cpu_load import start_load, stop_load
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
-from vcs_ibvs.nodes.common import make_executor
+from vcs_ibvs.nodes.executors import make_executor
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, control, \

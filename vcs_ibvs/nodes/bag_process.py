@@ -33,7 +33,7 @@ from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.composite import ANGULAR_MODES
 from vcs_ibvs.io import recorded_rig, ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
-from vcs_ibvs.nodes.common import distinct, frame_name, topic_names, topic_prefix
+from vcs_ibvs.nodes.parameters import distinct, frame_name, topic_names, topic_prefix
 from vcs_ibvs.nodes.virtual_composite import Composite, composite_model, origin_choice
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.vision.render import DICTIONARIES

@@ -3,7 +3,7 @@
 from vcs_ibvs import topics
 from vcs_ibvs.core.joint_loop import JointLoopSettings, MODES
 from vcs_ibvs.nodes.commander_guard import CommanderGuard
-from vcs_ibvs.nodes.common import declare
+from vcs_ibvs.nodes.parameters import declare
 
 
 def declare_commander(node):

@@ -30,7 +30,8 @@ from vcs_ibvs import stopping, topics
 from vcs_ibvs.cli import ArgumentParser, number
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import message_class
-from vcs_ibvs.nodes.common import init, RecentCounts, split_ros_args
+from vcs_ibvs.nodes.common import init, split_ros_args
+from vcs_ibvs.nodes.status import RecentCounts
 import yaml
 
 RATE_TOPICS = ('*/image_raw', '*/image_raw/compressed', '/vcs/features/*',

@@ -37,7 +37,8 @@ from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.rig import load_yaml
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
-from vcs_ibvs.nodes.common import EXIT_REFUSED, refusal_line, warn_undeclared
+from vcs_ibvs.nodes.common import EXIT_REFUSED, refusal_line
+from vcs_ibvs.nodes.parameters import warn_undeclared
 from vcs_ibvs.nodes.sim_arm import SimArmNode
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode, target_motion
 from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode

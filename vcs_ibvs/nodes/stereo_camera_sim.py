@@ -26,8 +26,9 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
-from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, Latencies, run, \
-    topic_prefix
+from vcs_ibvs.nodes.common import run
+from vcs_ibvs.nodes.parameters import declare, existing_file, topic_prefix
+from vcs_ibvs.nodes.status import diagnostics, Latencies
 from vcs_ibvs.vision.families import check_ids
 from vcs_ibvs.vision.render import DICTIONARIES, Effects, StereoRenderer
 

@@ -18,8 +18,9 @@ from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, Reliab
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from vcs_ibvs import topics
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import declare, diagnostics, distinct, Latencies, RecentCounts, \
-    run, topic_names, topic_prefix
+from vcs_ibvs.nodes.common import run
+from vcs_ibvs.nodes.parameters import declare, distinct, topic_names, topic_prefix
+from vcs_ibvs.nodes.status import diagnostics, Latencies, RecentCounts
 from vcs_ibvs.vision.render import DICTIONARIES
 from vcs_ibvs.vision.sync import CameraInfoCache, stamp_of, StereoSynchronizer
 from vcs_ibvs.vision.tracker import StereoTracker

@@ -24,8 +24,9 @@ from vcs_ibvs.core.camera import camera_info_key, PinholeCamera
 from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import recorded_rig, ros
-from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, frame_name, \
-    Latencies, RecentCounts, run, topic_names, topic_prefix
+from vcs_ibvs.nodes.common import run
+from vcs_ibvs.nodes.parameters import declare, existing_file, frame_name, topic_names, topic_prefix
+from vcs_ibvs.nodes.status import diagnostics, Latencies, RecentCounts
 from vcs_ibvs.resources import config_path
 
 # a camera_info K that moves no pixel of the image by more than this from where the rig file's

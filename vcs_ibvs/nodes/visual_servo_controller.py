@@ -39,7 +39,9 @@ from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.commander_guard import full_name, publishers
-from vcs_ibvs.nodes.common import declare, diagnostics, existing_file, Latencies, run
+from vcs_ibvs.nodes.common import run
+from vcs_ibvs.nodes.parameters import declare, existing_file
+from vcs_ibvs.nodes.status import diagnostics, Latencies
 
 ARM_STATUS_FRESH_S = 3.0  # an arm driver's status older than this is not held against enable
 SKEW_MIN_SAMPLES = 30     # poses before a steady stamp lead warns

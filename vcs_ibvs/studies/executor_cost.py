@@ -46,7 +46,7 @@ def _publish(rate, seconds, ready):
 def _subscribe(kind, seconds, ready, out):
     import rclpy
     from sensor_msgs.msg import JointState
-    from vcs_ibvs.nodes.common import make_executor
+    from vcs_ibvs.nodes.executors import make_executor
     context = rclpy.Context()
     rclpy.init(context=context)
     node = rclpy.create_node('executor_cost_subscriber', context=context)
