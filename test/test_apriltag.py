@@ -8,13 +8,14 @@ import pytest
 from rclpy.parameter import Parameter
 from vcs_ibvs.arm.scene import scene_data
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.studies import marker_families as mf
 from vcs_ibvs.vision import families
 from vcs_ibvs.vision.markers import MarkerDetector
-from vcs_ibvs.vision.render import Effects, Marker
+from vcs_ibvs.vision.render import Effects
 from vcs_ibvs.vision.tracker import StereoTracker
 import yaml
 

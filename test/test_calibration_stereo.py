@@ -10,6 +10,7 @@ import pytest
 from vcs_ibvs.calibration import cli
 from vcs_ibvs.calibration.stereo import calibrate, CalibrationError, detect_views, Settings, View
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3, rotation_angle
 from vcs_ibvs.generators import make_calibration_bag as mcb
@@ -18,7 +19,7 @@ from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.resources import SOURCE_ROOT
 from vcs_ibvs.studies import calibration_accuracy as ca
 from vcs_ibvs.vision.charuco import CharucoBoardSpec
-from vcs_ibvs.vision.render import Marker, StereoRenderer
+from vcs_ibvs.vision.render import StereoRenderer
 import yaml
 
 pytestmark = pytest.mark.unit

@@ -1,11 +1,11 @@
-"""One home per contract: topic names are written in vcs_ibvs/topics.py and nowhere else."""
+"""One home per contract: topic names in vcs_ibvs/topics.py, atomic writes in vcs_ibvs/atomic."""
 
 import ast
 import glob
 import os
 
 import pytest
-from vcs_ibvs import topics
+from vcs_ibvs import atomic, topics
 
 pytestmark = pytest.mark.unit
 
@@ -48,3 +48,26 @@ def test_topic_names_are_spelled_only_in_the_topics_module():
                and not f.endswith(os.path.join('vcs_ibvs', 'topics.py'))
                for line, value in string_constants(f) if value in names]
     assert not spelled, 'write these as names of vcs_ibvs.topics:\n' + '\n'.join(spelled)
+
+
+def test_an_atomic_write_refused_by_its_check_touches_nothing(tmp_path):
+    (tmp_path / 'a.yaml').write_text('old\n')
+
+    def refuse(path, tmp):
+        if path.endswith('b.yaml'):
+            assert open(tmp).read() == 'new b\n'
+            raise ValueError('not a rig')
+    with pytest.raises(ValueError, match='not a rig'):
+        atomic.write_files({str(tmp_path / 'a.yaml'): 'new a\n',
+                            str(tmp_path / 'b.yaml'): 'new b\n'}, check=refuse)
+    assert os.listdir(tmp_path) == ['a.yaml'] and (tmp_path / 'a.yaml').read_text() == 'old\n'
+
+
+def test_an_atomic_write_replaces_the_whole_file_with_the_umask_applied(tmp_path):
+    path = tmp_path / 'metadata.yaml'
+    path.write_text('a longer old text\n')
+    atomic.write_text(str(path), 'new\n')
+    mask = os.umask(0)
+    os.umask(mask)
+    assert os.listdir(tmp_path) == ['metadata.yaml'] and path.read_text() == 'new\n'
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask

@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.generators import make_bags as mb
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
-from vcs_ibvs.vision.render import Marker
 
 pytestmark = pytest.mark.unit
 

@@ -10,12 +10,13 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Float64MultiArray
 from vcs_ibvs import topics
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rotations import exp_so3, rot_y, rotation_angle
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
-from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
+from vcs_ibvs.vision.render import Effects, StereoRenderer
 
 pytestmark = pytest.mark.ros
 

@@ -4,12 +4,13 @@ import os
 
 import numpy as np
 import pytest
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.vision import markers
 from vcs_ibvs.vision.bag_images import stereo_pairs
 from vcs_ibvs.vision.markers import MarkerDetector, merge_boxes
-from vcs_ibvs.vision.render import Marker, StereoRenderer
+from vcs_ibvs.vision.render import StereoRenderer
 from vcs_ibvs.vision.tracker import StereoTracker
 
 pytestmark = pytest.mark.unit

@@ -22,15 +22,15 @@ from dataclasses import dataclass
 import os
 
 import numpy as np
-from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, UR5Model
+from vcs_ibvs.arm.cell import read_cell, read_marker, read_pose
+from vcs_ibvs.arm.ur5 import UR5Model
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rig import load_yaml, require
 from vcs_ibvs.core.rotations import exp_so3
 from vcs_ibvs.core.validation import as_array, as_rotation
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.vision.render import Marker
 
 PATH_KINDS = ('static', 'lissajous', 'recorded')
-BASE_FRAMES = ('base_link', 'base')
 SIMULATION_KEYS = ('target', 'initial_positions', 'desired_offset_px')
 
 
@@ -133,42 +133,6 @@ class Scene:
         return Scene(**{**self.__dict__, 'target_path': path})
 
 
-def _transform(block, source):
-    R = as_rotation(require(block, 'R', source), f'{source}.R')
-    t = as_array(require(block, 't', source), (3,), f'{source}.t')
-    return R, t
-
-
-def _base_link(block, source):
-    """
-    Return the URDF ``base_link`` pose in the left frame from a block naming its ``frame``.
-
-    A pose of the controller's ``base`` is turned into ``base_link``'s: R_left_base_link =
-    R_left_base Rz(pi) (Rz(pi) is its own inverse), same origin. There is no default: a pose
-    read in the wrong one of the two frames would put the arm 180 deg off without an error.
-    """
-    if not isinstance(block, dict):
-        raise ValueError(f'{source}: must be a mapping with frame, R and t, got {block!r}')
-    frame = block.get('frame')
-    if frame not in BASE_FRAMES:
-        got = 'missing' if frame is None else f'got {frame!r}'
-        raise ValueError(f"{source}: robot_base_in_left.frame must be 'base_link' (the URDF's) "
-                         "or 'base' (the UR controller's, as RTDE and the teach pendant give "
-                         f'poses; Rz(pi) from base_link), {got}')
-    R, t = _transform(block, source)
-    if frame == 'base':
-        R = R @ BASE_IN_BASE_LINK
-    return R, t
-
-
-def _marker(block, source):
-    marker_id = int(require(block, 'marker_id', source))
-    side = float(require(block, 'side', source))
-    if marker_id < 0 or not side > 0:
-        raise ValueError(f'{source}: marker_id must be >= 0 and side > 0')
-    return marker_id, side
-
-
 def _path(block, source):
     if block is None:
         return TargetPath()
@@ -227,25 +191,19 @@ def load_scene(path=None, require_simulation=True):
     """
     path = path or config_path('sim_scene.yaml')
     data = scene_data(path)
-    base_R, base_t = _base_link(require(data, 'robot_base_in_left', path),
-                                f'{path} [robot_base_in_left]')
-    ee = require(data, 'end_effector', path)
-    ee_id, ee_side = _marker(ee, f'{path} [end_effector]')
-    R_m, t_m = _transform(require(ee, 'in_tool0', f'{path} [end_effector]'),
-                          f'{path} [end_effector.in_tool0]')
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R_m, t_m
-    rig = require(data, 'rig', path)
+    cell = read_cell(data, path)
+    base_R, base_t = cell.base_link_in_left()
+    ee_id, ee_side, T, rig = cell.marker_id, cell.marker_side, cell.marker_in_tool0, cell.rig
     if not require_simulation and not any(k in data for k in SIMULATION_KEYS):
         return Scene(rig_file=rig, base_R=base_R, base_t=base_t, end_effector_id=ee_id,
                      end_effector_side=ee_side, marker_in_tool0=T, target_id=None,
                      target_side=None, target_R=None, target_t=None, target_path=TargetPath(),
                      initial_positions=None, desired_offset_px=None)
     target = require(data, 'target', path)
-    target_id, target_side = _marker(target, f'{path} [target]')
+    target_id, target_side = read_marker(target, f'{path} [target]')
     if target_id == ee_id:
         raise ValueError(f'{path}: the target and the end effector share marker id {ee_id}')
-    target_R, target_t = _transform(target, f'{path} [target]')
+    target_R, target_t = read_pose(target, f'{path} [target]')
     return Scene(rig_file=rig, base_R=base_R, base_t=base_t, end_effector_id=ee_id,
                  end_effector_side=ee_side, marker_in_tool0=T, target_id=target_id,
                  target_side=target_side, target_R=target_R, target_t=target_t,

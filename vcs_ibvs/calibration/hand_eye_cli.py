@@ -15,12 +15,11 @@ require_simulation=False)`` and by ``visual_servo_controller``'s ``scene_config`
 import json
 import os
 import sys
-import tempfile
 import time
 
 import numpy as np
-from vcs_ibvs import topics
-from vcs_ibvs.arm.scene import BASE_FRAMES
+from vcs_ibvs import atomic, topics
+from vcs_ibvs.arm.cell import BASE_FRAMES, Cell, cell_text
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.cli import number
@@ -79,9 +78,9 @@ def run(opts):
     report = result.report()
     report.update(bag=os.path.abspath(opts.bag), rig=os.path.abspath(opts.rig),
                   marker_id=opts.marker_id, marker_size=opts.marker_size)
-    _write(opts.out, scene_text(result, opts))
+    atomic.write_text(opts.out, scene_text(result, opts))
     if opts.report:
-        _write(opts.report, json.dumps(report, indent=1) + '\n')
+        atomic.write_text(opts.report, json.dumps(report, indent=1) + '\n')
     print(f'wrote {opts.out}' + (f' and {opts.report}' if opts.report else ''))
     return 0
 
@@ -213,51 +212,24 @@ def summary(result):
     return '\n'.join(lines)
 
 
-def _numbers(values):
-    return '[' + ', '.join(f'{float(v):.12g}' for v in values) + ']'
-
-
-def _matrix(R):
-    return '[' + ', '.join(_numbers(row) for row in R) + ']'
-
-
 def scene_text(result, opts):
-    """Return the cell calibration file's text (YAML with the figures as comments)."""
-    T_lb, T_tm = result.base_in_left, result.marker_in_tool0
+    """Return the cell calibration file's text (:func:`vcs_ibvs.arm.cell.cell_text`)."""
+    T_lb = result.base_in_left
     R_base = T_lb[:3, :3] @ BASE_IN_BASE_LINK if opts.frame == 'base' else T_lb[:3, :3]
     rig = os.path.relpath(os.path.abspath(opts.rig), os.path.dirname(os.path.abspath(opts.out)))
     s = result.sigma
-    return f"""# Cell calibration: vcs_ibvs_calibrate hand-eye, {time.strftime('%Y-%m-%d %H:%M')}
-# bag {os.path.abspath(opts.bag)}
-# {result.used} of {len(result.poses)} poses used; reprojection RMS {result.rms_px:.3f} px
-# marker pose residual RMS {result.position_mm_rms:.3f} mm, {result.rotation_deg_rms:.3f} deg
-# expected error (1 sigma): robot base {s['base_mm']:.3f} mm, {s['base_deg']:.4f} deg;
-# marker on tool0 {s['marker_mm']:.3f} mm, {s['marker_deg']:.4f} deg
-# For visual_servo_controller's scene_config; a simulation also needs target,
-# initial_positions and desired_offset_px (see config/sim_scene.yaml).
-rig: {rig}
-robot_base_in_left:               # p_left = R p_base + t (m)
-  frame: {opts.frame}
-  R: {_matrix(R_base)}
-  t: {_numbers(T_lb[:3, 3])}
-end_effector:
-  marker_id: {opts.marker_id}
-  side: {opts.marker_size:.12g}
-  in_tool0:
-    R: {_matrix(T_tm[:3, :3])}
-    t: {_numbers(T_tm[:3, 3])}
-"""
-
-
-def _write(path, text):
-    """Write ``text`` to ``path`` atomically (a temporary file in its folder, then renamed)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix='.' + os.path.basename(path))
-    try:
-        with os.fdopen(fd, 'w', encoding='utf-8') as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    cell = Cell(rig=rig, frame=opts.frame, base_R=R_base, base_t=T_lb[:3, 3],
+                marker_id=opts.marker_id, marker_side=opts.marker_size,
+                marker_in_tool0=result.marker_in_tool0)
+    return cell_text(cell, [
+        f"Cell calibration: vcs_ibvs_calibrate hand-eye, {time.strftime('%Y-%m-%d %H:%M')}",
+        f'bag {os.path.abspath(opts.bag)}',
+        f'{result.used} of {len(result.poses)} poses used; reprojection RMS '
+        f'{result.rms_px:.3f} px',
+        f'marker pose residual RMS {result.position_mm_rms:.3f} mm, '
+        f'{result.rotation_deg_rms:.3f} deg',
+        f"expected error (1 sigma): robot base {s['base_mm']:.3f} mm, {s['base_deg']:.4f} deg;",
+        f"marker on tool0 {s['marker_mm']:.3f} mm, {s['marker_deg']:.4f} deg",
+        "For visual_servo_controller's scene_config; a simulation also needs target,",
+        'initial_positions and desired_offset_px (see config/sim_scene.yaml).',
+        'robot_base_in_left: p_left = R p_base + t (m), of the base frame named'])

@@ -1,9 +1,8 @@
 """Writing rig files (the format config/stereo_*.yaml and StereoRig.from_yaml share)."""
 
 import json
-import os
-import tempfile
 
+from vcs_ibvs import atomic
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 import yaml
@@ -44,28 +43,13 @@ def write_files(files):
     """
     Write ``{path: text}`` all or nothing; a rig file must load as a rig and composite camera.
 
-    Each text goes to a temporary file beside its path; only when all are written (and every
-    ``.yaml`` among them loads with StereoRig.from_yaml and VirtualCompositeCamera.from_yaml)
-    are they renamed into place. Raises OSError or ValueError otherwise, leaving no file.
+    Each text goes to a temporary file beside its path (:func:`vcs_ibvs.atomic.write_files`);
+    only when all are written (and every ``.yaml`` among them loads with StereoRig.from_yaml
+    and VirtualCompositeCamera.from_yaml) are they renamed into place. Raises OSError or
+    ValueError otherwise, leaving no file.
     """
-    temps = {}
-    try:
-        for path, text in files.items():
-            folder = os.path.dirname(os.path.abspath(path))
-            fd, tmp = tempfile.mkstemp(dir=folder, prefix='.' + os.path.basename(path) + '-',
-                                       suffix=os.path.splitext(path)[1])
-            temps[path] = tmp
-            with os.fdopen(fd, 'w', encoding='utf-8') as stream:
-                stream.write(text)
-            if path.endswith(('.yaml', '.yml')):
-                StereoRig.from_yaml(tmp)
-                VirtualCompositeCamera.from_yaml(tmp)
-        for path, tmp in temps.items():
-            os.replace(tmp, path)
-        temps.clear()
-    finally:
-        for tmp in temps.values():
-            try:
-                os.remove(tmp)
-            except OSError:
-                pass
+    def loads(path, tmp):
+        if path.endswith(('.yaml', '.yml')):
+            StereoRig.from_yaml(tmp)
+            VirtualCompositeCamera.from_yaml(tmp)
+    atomic.write_files(files, check=loads)

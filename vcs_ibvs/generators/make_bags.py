@@ -48,11 +48,12 @@ import tempfile
 import numpy as np
 from vcs_ibvs import topics
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rotations import exp_so3, rot_y
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.io.ros import array_to_compressed, camera_info_msg, features_msg, pose_msg
 from vcs_ibvs.resources import config_path, SOURCE_ROOT
-from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
+from vcs_ibvs.vision.render import Effects, StereoRenderer
 
 BAGS = ('static', 'moving_target', 'blur_noise_occlusion')
 ROLES = {'end_effector': 1, 'target': 2}

@@ -8,9 +8,9 @@ paper plot these). ``vcs_ibvs_sim`` reports them live, the run report from a rec
 
 import numpy as np
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rotations import log_so3
 from vcs_ibvs.sim.closed_loop import GoalPoses
-from vcs_ibvs.vision.render import Marker
 
 
 class TrueErrors:

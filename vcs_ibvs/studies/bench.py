@@ -109,7 +109,8 @@ def textured_sequence(rig, count=90):
     along a circle and turns, the target is still. Rendered once per process.
     """
     from vcs_ibvs.core.rotations import exp_so3, rot_y
-    from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
+    from vcs_ibvs.core.marker import Marker
+    from vcs_ibvs.vision.render import Effects, StereoRenderer
     key = (id(rig), count)
     if key not in _SEQUENCES:
         renderer = StereoRenderer(rig, supersample=2)

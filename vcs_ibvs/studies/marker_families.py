@@ -32,11 +32,12 @@ import time
 import cv2
 import numpy as np
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rotations import exp_so3, rot_y
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.vision import families
 from vcs_ibvs.vision.markers import MarkerDetector
-from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
+from vcs_ibvs.vision.render import Effects, StereoRenderer
 
 ROLES = ('end_effector', 'target')
 # role ids per family: AprilTag's above 50, outside any 4x4 dictionary, so that id binding

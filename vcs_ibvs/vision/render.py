@@ -14,26 +14,11 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from vcs_ibvs.core.marker import Marker  # noqa: F401 (render.Marker, as before)
 from vcs_ibvs.vision.boxes import merge_overlapping
 
 DICTIONARIES = {name: getattr(cv2.aruco, name) for name in dir(cv2.aruco)
                 if name.startswith('DICT_')}
-
-
-@dataclass(frozen=True)
-class Marker:
-    """An ArUco marker: id, side (m, outer black border) and pose in the left camera frame."""
-
-    marker_id: int
-    side: float
-    R: np.ndarray
-    t: np.ndarray
-
-    def corners(self):
-        """Return the four corner points in the left camera frame in ArUco order, (4, 3)."""
-        h = 0.5 * self.side
-        local = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
-        return local @ np.asarray(self.R, float).T + np.asarray(self.t, float)
 
 
 @dataclass(frozen=True)
