@@ -10,6 +10,7 @@ on holds, the constant K_p), else the figure measured on the code before the fix
 Usage: ``python -m vcs_ibvs.studies.supervisor_figures``
 """
 
+import argparse
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -280,6 +281,7 @@ def rows():
 
 def main(argv=None):
     """Print the table."""
+    argparse.ArgumentParser(description=__doc__.strip().splitlines()[0]).parse_args(argv)
     print(f'{"figure":58s} {"before":>11s} {"after":>11s}  before from')
     for name, before, after, how in rows():
         cells = [f'{v:11.4g}' if isinstance(v, (float, int)) else f'{v:>11s}'
