@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROS_ENV := AMENT_PREFIX_PATH=$(abspath $(VENV)) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} \
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
-.PHONY: all venv demo paper test bench lint clean
+.PHONY: all venv demo paper test test-fast bench lint clean
 
 all: test
 
@@ -24,16 +24,20 @@ venv: $(STAMP)
 DEMO := $(if $(filter ur,$(ROBOT)),ur_demo,demo)
 
 demo: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.$(DEMO) $(DEMO_ARGS)
+	$(ROS_ENV) $(PY) -m vcs_ibvs.demos.$(DEMO) $(DEMO_ARGS)
 
 paper: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.paper_demo
+	$(ROS_ENV) $(PY) -m vcs_ibvs.demos.paper_demo
 
 test: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q
 
+# the unit and in-process ROS tests under a second each (markers: test/conftest.py)
+test-fast: $(STAMP)
+	$(ROS_ENV) $(PY) -m pytest test -q -m "not process and not slow"
+
 bench: $(STAMP)
-	$(ROS_ENV) $(PY) -m vcs_ibvs.experiments.bench --json runs/bench.json
+	$(ROS_ENV) $(PY) -m vcs_ibvs.studies.bench --json runs/bench.json
 
 lint: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q -m linter

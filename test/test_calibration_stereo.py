@@ -8,19 +8,21 @@ import cv2
 import numpy as np
 import pytest
 from vcs_ibvs.calibration import cli
-from vcs_ibvs.calibration.stereo import (calibrate, CalibrationError, detect_views, Settings,
-                                         View)
+from vcs_ibvs.calibration.stereo import calibrate, CalibrationError, detect_views, Settings, View
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3, rotation_angle
-from vcs_ibvs.experiments import calibration_accuracy as ca
-from vcs_ibvs.experiments import make_calibration_bag as mcb
+from vcs_ibvs.generators import make_calibration_bag as mcb
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.resources import SOURCE_ROOT
+from vcs_ibvs.studies import calibration_accuracy as ca
 from vcs_ibvs.vision.charuco import CharucoBoardSpec
-from vcs_ibvs.vision.render import Marker, StereoRenderer
+from vcs_ibvs.vision.render import StereoRenderer
 import yaml
+
+pytestmark = pytest.mark.unit
 
 VIEWS, SEED = 24, 1
 SHIPPED_BAG = os.path.join(SOURCE_ROOT, 'bags', mcb.NAME)
@@ -31,6 +33,7 @@ def verged():
     return StereoRig.from_yaml(ca.rig_path('verged'))
 
 
+@pytest.mark.slow
 def test_board_renders_where_its_corners_project(verged):
     renderer = StereoRenderer(verged, **ca.RENDERER)
     (R, t), = ca.board_poses(verged, 1, seed=4)
@@ -83,6 +86,7 @@ def rendered():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', ca.RIGS)
 def test_calibration_meets_the_accuracy_of_the_issue(rendered, name):
     truth, _, views, sizes, notes = rendered[name]
@@ -110,6 +114,7 @@ def test_calibration_meets_the_accuracy_of_the_issue(rendered, name):
         assert np.linalg.norm(center[:2]) < 0.01 and s > 1.0
 
 
+@pytest.mark.slow
 def test_pairs_out_of_sync_are_dropped_and_named(rendered):
     truth, _, views, sizes, _ = rendered['verged']
     views = [View(v.name, v.left, v.right) for v in views]
@@ -269,6 +274,7 @@ def test_cli_on_a_bag_of_raw_images_every_second_pair(tmp_path, capsys, rendered
     check_rig(tmp_path / 'rig.yaml', truth, 2.0, 0.1)
 
 
+@pytest.mark.slow
 def test_shipped_calibration_bag_is_small_and_regenerates(tmp_path):
     reader = BagReader(SHIPPED_BAG)
     assert reader.topics() == mcb.TOPICS

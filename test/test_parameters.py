@@ -8,14 +8,17 @@ import sys
 import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from vcs_ibvs import topics
 from vcs_ibvs.nodes import common
-from vcs_ibvs.nodes.common import declare, ParameterError
+from vcs_ibvs.nodes.parameters import declare, ParameterError
 from vcs_ibvs.nodes.sim_arm import SimArmNode
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode
 from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.ur_driver import URDriverNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+
+pytestmark = pytest.mark.ros
 
 
 @pytest.fixture
@@ -290,6 +293,7 @@ def test_run_prints_a_bad_setting_as_one_line_and_exits_2(capsys):
     assert 'Traceback' not in err
 
 
+@pytest.mark.process
 def test_a_console_script_refuses_a_bad_parameter_with_exit_code_2():
     script = os.path.join(os.path.dirname(sys.executable), 'visual_servo_controller')
     out = subprocess.run([script, '--ros-args', '-p', 'control_rate:=0.0'],
@@ -302,6 +306,7 @@ def test_a_console_script_refuses_a_bad_parameter_with_exit_code_2():
                         'in [1, 1000]')
 
 
+@pytest.mark.process
 def test_sigint_while_messages_flood_in_stops_the_node_cleanly():
     """SIGINT must not raise inside rclpy's C++ while a message is being taken (a traceback)."""
     import signal
@@ -311,7 +316,7 @@ def test_sigint_while_messages_flood_in_stops_the_node_cleanly():
     ctx = _rclpy.Context()
     _rclpy.init(context=ctx)
     probe = Node('flood', context=ctx)
-    pub = probe.create_publisher(JointState, '/joint_states', 10)
+    pub = probe.create_publisher(JointState, topics.JOINT_STATES, 10)
     msg = JointState(name=['shoulder_pan_joint'], position=[0.0], velocity=[0.0])
     try:
         for _ in range(3):

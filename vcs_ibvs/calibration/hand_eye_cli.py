@@ -15,11 +15,11 @@ require_simulation=False)`` and by ``visual_servo_controller``'s ``scene_config`
 import json
 import os
 import sys
-import tempfile
 import time
 
 import numpy as np
-from vcs_ibvs.arm.scene import BASE_FRAMES
+from vcs_ibvs import atomic, topics
+from vcs_ibvs.arm.cell import BASE_FRAMES, Cell, cell_text
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.cli import number
@@ -44,7 +44,7 @@ def configure(parser):
                              "(default) or the UR controller's base (Rz(pi) from base_link)")
     parser.add_argument('--dictionary', default='DICT_4X4_50', choices=sorted(DICTIONARIES),
                         metavar='DICT', help='ArUco dictionary (default %(default)s)')
-    parser.add_argument('--stereo-namespace', default='/stereo', metavar='NS',
+    parser.add_argument('--stereo-namespace', default=topics.STEREO_NAMESPACE, metavar='NS',
                         help='prefix of the left/ and right/ image topics')
     parser.add_argument('--features-topic', default=f'/vcs/features/{ROLE}',
                         help='stereo_tracker features, used when the bag has no images')
@@ -78,9 +78,9 @@ def run(opts):
     report = result.report()
     report.update(bag=os.path.abspath(opts.bag), rig=os.path.abspath(opts.rig),
                   marker_id=opts.marker_id, marker_size=opts.marker_size)
-    _write(opts.out, scene_text(result, opts))
+    atomic.write_text(opts.out, scene_text(result, opts))
     if opts.report:
-        _write(opts.report, json.dumps(report, indent=1) + '\n')
+        atomic.write_text(opts.report, json.dumps(report, indent=1) + '\n')
     print(f'wrote {opts.out}' + (f' and {opts.report}' if opts.report else ''))
     return 0
 
@@ -90,10 +90,10 @@ def read_bag(path, rig, opts):
     from vcs_ibvs.io import ros
     from vcs_ibvs.io.bag import BagReader
     reader = BagReader(path)
-    topics = reader.topics()
+    in_bag = reader.topics()
     names = [opts.tf_prefix + n for n in JOINT_NAMES]
     times, q, dq = [], [], []
-    for _, _, msg in reader.read_messages('/joint_states'):
+    for _, _, msg in reader.read_messages(topics.JOINT_STATES):
         positions, velocities = ros.joint_state_arrays(msg, names, velocities=False)
         times.append(ros.to_ns(msg.header.stamp) * 1e-9)
         q.append(positions)
@@ -103,16 +103,16 @@ def read_bag(path, rig, opts):
             dq = None
     if not times:
         raise ValueError(f'bag {path} has no /joint_states messages (it has '
-                         f'{sorted(topics) or "no topics"}): record the joint states with the '
+                         f'{sorted(in_bag) or "no topics"}): record the joint states with the '
                          'images, as vcs_ibvs_calibrate poses does')
     spans = he.still_intervals(times, q, opts.still_tolerance, opts.min_still, velocities=dq)
     if not spans:
         raise ValueError(f'bag {path}: the arm never stood still for {opts.min_still:g} s '
                          f'(joints within {opts.still_tolerance:g} rad)')
     origin = min(times)
-    views = _image_views(reader, topics, rig, spans, opts)
+    views = _image_views(reader, in_bag, rig, spans, opts)
     if views is None:
-        views = _feature_views(reader, topics, spans, opts)
+        views = _feature_views(reader, in_bag, spans, opts)
     if views is None:
         ns = opts.stereo_namespace.rstrip('/')
         raise ValueError(f'bag {path} has neither stereo images ({ns}/left/image_raw[/compressed]'
@@ -136,7 +136,7 @@ def _span_of(stamp, spans, margin):
     return None
 
 
-def _image_views(reader, topics, rig, spans, opts):
+def _image_views(reader, in_bag, rig, spans, opts):
     """
     Return [(left corners, right corners, reason, (first, last) stamp s)] per span, or None.
 
@@ -148,7 +148,7 @@ def _image_views(reader, topics, rig, spans, opts):
     for suffix, decode in (('image_raw', ros.image_to_array),
                            ('image_raw/compressed', ros.compressed_to_array)):
         sides = {s: f'{ns}/{s}/{suffix}' for s in ('left', 'right')}
-        if all(t in topics for t in sides.values()):
+        if all(t in in_bag for t in sides.values()):
             break
     else:
         return None
@@ -177,10 +177,10 @@ def _image_views(reader, topics, rig, spans, opts):
     return views
 
 
-def _feature_views(reader, topics, spans, opts):
+def _feature_views(reader, in_bag, spans, opts):
     """Return [(left, right, reason, (first, last) stamp s)] per span from features, or None."""
     from vcs_ibvs.io import ros
-    if opts.features_topic not in topics:
+    if opts.features_topic not in in_bag:
         return None
     found = [[] for _ in spans]
     for _, _, msg in reader.read_messages(opts.features_topic):
@@ -212,51 +212,24 @@ def summary(result):
     return '\n'.join(lines)
 
 
-def _numbers(values):
-    return '[' + ', '.join(f'{float(v):.12g}' for v in values) + ']'
-
-
-def _matrix(R):
-    return '[' + ', '.join(_numbers(row) for row in R) + ']'
-
-
 def scene_text(result, opts):
-    """Return the cell calibration file's text (YAML with the figures as comments)."""
-    T_lb, T_tm = result.base_in_left, result.marker_in_tool0
+    """Return the cell calibration file's text (:func:`vcs_ibvs.arm.cell.cell_text`)."""
+    T_lb = result.base_in_left
     R_base = T_lb[:3, :3] @ BASE_IN_BASE_LINK if opts.frame == 'base' else T_lb[:3, :3]
     rig = os.path.relpath(os.path.abspath(opts.rig), os.path.dirname(os.path.abspath(opts.out)))
     s = result.sigma
-    return f"""# Cell calibration: vcs_ibvs_calibrate hand-eye, {time.strftime('%Y-%m-%d %H:%M')}
-# bag {os.path.abspath(opts.bag)}
-# {result.used} of {len(result.poses)} poses used; reprojection RMS {result.rms_px:.3f} px
-# marker pose residual RMS {result.position_mm_rms:.3f} mm, {result.rotation_deg_rms:.3f} deg
-# expected error (1 sigma): robot base {s['base_mm']:.3f} mm, {s['base_deg']:.4f} deg;
-# marker on tool0 {s['marker_mm']:.3f} mm, {s['marker_deg']:.4f} deg
-# For visual_servo_controller's scene_config; a simulation also needs target,
-# initial_positions and desired_offset_px (see config/sim_scene.yaml).
-rig: {rig}
-robot_base_in_left:               # p_left = R p_base + t (m)
-  frame: {opts.frame}
-  R: {_matrix(R_base)}
-  t: {_numbers(T_lb[:3, 3])}
-end_effector:
-  marker_id: {opts.marker_id}
-  side: {opts.marker_size:.12g}
-  in_tool0:
-    R: {_matrix(T_tm[:3, :3])}
-    t: {_numbers(T_tm[:3, 3])}
-"""
-
-
-def _write(path, text):
-    """Write ``text`` to ``path`` atomically (a temporary file in its folder, then renamed)."""
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix='.' + os.path.basename(path))
-    try:
-        with os.fdopen(fd, 'w', encoding='utf-8') as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    cell = Cell(rig=rig, frame=opts.frame, base_R=R_base, base_t=T_lb[:3, 3],
+                marker_id=opts.marker_id, marker_side=opts.marker_size,
+                marker_in_tool0=result.marker_in_tool0)
+    return cell_text(cell, [
+        f"Cell calibration: vcs_ibvs_calibrate hand-eye, {time.strftime('%Y-%m-%d %H:%M')}",
+        f'bag {os.path.abspath(opts.bag)}',
+        f'{result.used} of {len(result.poses)} poses used; reprojection RMS '
+        f'{result.rms_px:.3f} px',
+        f'marker pose residual RMS {result.position_mm_rms:.3f} mm, '
+        f'{result.rotation_deg_rms:.3f} deg',
+        f"expected error (1 sigma): robot base {s['base_mm']:.3f} mm, {s['base_deg']:.4f} deg;",
+        f"marker on tool0 {s['marker_mm']:.3f} mm, {s['marker_deg']:.4f} deg",
+        "For visual_servo_controller's scene_config; a simulation also needs target,",
+        'initial_positions and desired_offset_px (see config/sim_scene.yaml).',
+        'robot_base_in_left: p_left = R p_base + t (m), of the base frame named'])

@@ -10,7 +10,7 @@ are the node's own delay, not the age of the recording. A jump of the offset by 
 ``REPLAY_OFFSET_S`` (another bag, a replay started again) takes the new one.
 """
 
-from vcs_ibvs.nodes.common import Latencies
+from vcs_ibvs.nodes.status import Latencies
 
 REPLAY_OFFSET_S = 5.0   # s: a stamp this far from the clock is not a live one
 

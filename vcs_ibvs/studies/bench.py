@@ -1,0 +1,292 @@
+"""
+Timing benchmarks, each stage beside its reference in the same run (``make bench``).
+
+Usage: ``python -m vcs_ibvs.studies.bench [--repeat N] [--json FILE]``. Prints a table of
+median and p90 times per call and writes them as JSON.
+"""
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import numpy as np
+from vcs_ibvs.core import classical
+from vcs_ibvs.core.composite import paper_points, VirtualCompositeCamera
+from vcs_ibvs.core.laws import CompositeLaw, StereoObservation
+from vcs_ibvs.resources import config_path, SOURCE_ROOT
+from vcs_ibvs.sim.kinematic_sim import observe
+from vcs_ibvs.sim.scenario import load_scenario
+from vcs_ibvs.studies import executor_cost
+
+
+BATCH = 1000
+
+
+def time_call(fn, repeat, inner=20, budget_s=2.0):
+    """
+    Return per-call times (seconds) of up to ``repeat`` batches of ``inner`` calls each.
+
+    Slow stages get fewer batches so that each stage takes about ``budget_s``.
+    """
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    repeat = int(max(5, min(repeat, budget_s / max(first * inner, 1e-9))))
+    out = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(inner):
+            fn()
+        out.append((time.perf_counter() - t0) / inner)
+    return np.array(out)
+
+
+def core_stages(scenario):
+    """Return {stage: (callable, reference stage or None)} for the core math."""
+    camera = scenario.camera
+    R, t = scenario.start
+    obs = observe(camera.rig, camera.origin_in_left, scenario.model @ R.T + t)
+    pts = paper_points(scenario.model @ R.T + t)
+
+    def composite(mode):
+        def run():
+            camera.jacobian(camera.visual_pose(obs.left, obs.right), mode)
+        return run
+
+    def classical_matrix():
+        classical.stereo_interaction_matrix(camera.rig, camera.origin_in_left, pts)
+
+    law = CompositeLaw(camera, 1.0, 'exact', 'axis_angle')
+    R_g, t_g = scenario.goal
+    goal = observe(camera.rig, camera.origin_in_left, scenario.model @ R_g.T + t_g)
+    law.set_desired(goal)
+    batch = StereoObservation(np.repeat(obs.left[None], BATCH, 0),
+                              np.repeat(obs.right[None], BATCH, 0))
+    desired = law.measure(StereoObservation(np.repeat(goal.left[None], BATCH, 0),
+                                            np.repeat(goal.right[None], BATCH, 0)))
+
+    def law_single():
+        law.command(obs)
+
+    def law_batch():  # reported per trial
+        law.command(batch, desired)
+
+    return {
+        'classical stacked L (16x6)': (classical_matrix, None),
+        'composite pose + J_img (paper)': (composite('paper'), 'classical stacked L (16x6)'),
+        'composite pose + J_img (exact)': (composite('exact'), 'classical stacked L (16x6)'),
+        'composite law step, one trial': (law_single, None),
+        f'composite law step, per trial of {BATCH}': (law_batch, 'composite law step, one trial'),
+    }
+
+
+def perception_stages(camera):
+    """Return the composite node's work per features message (the tracker: tracker_figures)."""
+    from vcs_ibvs.io import ros
+    first = textured_sequence(camera.rig)[0][4]['end_effector']  # exact corners of a pair
+    feature = ros.features_msg(0, 'left', *first)
+
+    def composite_node_work():
+        cl, cr = ros.features_from_msg(feature)
+        pose = camera.visual_pose(cl, cr)
+        ros.pose_msg(0, 'v', pose.position, pose.rotation)
+        ros.matrix_msg(camera.jacobian(pose, 'exact'))
+
+    return {'composite node work per features msg': (composite_node_work, None)}
+
+
+_SEQUENCES = {}
+
+
+def textured_sequence(rig, count=90):
+    """
+    Return ``count`` rendered pairs [(left, right, camera_left, camera_right, exact corners)].
+
+    The issue's test scene: two 4x4 markers over the renderer's textured background, 30 fps,
+    Gaussian noise sigma 2 and blur 0.6 px; the end effector moves 0.1 m/s (3 mm per frame)
+    along a circle and turns, the target is still. Rendered once per process.
+    """
+    from vcs_ibvs.core.rotations import exp_so3, rot_y
+    from vcs_ibvs.core.marker import Marker
+    from vcs_ibvs.vision.render import Effects, StereoRenderer
+    key = (id(rig), count)
+    if key not in _SEQUENCES:
+        renderer = StereoRenderer(rig, supersample=2)
+        facing = rot_y(np.radians(-22.5)) @ np.diag([1.0, -1.0, -1.0])  # between the cameras
+        center = np.asarray(rig.workspace_center, float)
+        rng = np.random.default_rng(0)
+        pairs = []
+        for k in range(count):
+            phase = 2.0 * np.pi * k / count
+            moving = Marker(1, 0.1, exp_so3([0.0, 0.0, 0.3 * np.sin(phase)]) @ facing,
+                            center + [0.05 * np.cos(phase), 0.12 + 0.05 * np.sin(phase), 0.0])
+            still = Marker(2, 0.1, facing, center + [0.0, -0.12, 0.0])
+            left, right, truth = renderer.render(
+                [moving, still], Effects(blur_sigma=0.6, noise_sigma=2.0), rng=rng)
+            exact = {role: (rig.left.undistort_pixels(truth[i][0]),
+                            rig.right.undistort_pixels(truth[i][1]))
+                     for role, i in (('end_effector', 1), ('target', 2))}
+            pairs.append((left, right, rig.left, rig.right, exact))
+        _SEQUENCES[key] = pairs
+    return _SEQUENCES[key]
+
+
+def bag_sequence(bag):
+    """Return a shipped bag's stereo pairs [(left, right, camera_left, camera_right, {})]."""
+    from vcs_ibvs.vision.bag_images import stereo_pairs
+    return [(p.left, p.right, p.camera_left, p.camera_right, {}) for p in stereo_pairs(bag)]
+
+
+def tracker_figures(sequences, rounds=7, threads=1):
+    """
+    Return, per image sequence, the tracker's time per pair beside two bare detectMarkers.
+
+    Each round runs a fresh :class:`StereoTracker` (as the node: windows, a whole-image
+    search every 10 images, refinement) over every pair, then two bare full-frame
+    ``detectMarkers`` (OpenCV's default parameters) on the same images; the medians over
+    the rounds are compared, with OpenCV at ``threads`` threads as in the nodes. Corner RMS
+    is against the exact corners where the sequence has them.
+    """
+    import cv2
+    from vcs_ibvs.vision.tracker import StereoTracker
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(threads)
+    roles = {'end_effector': 1, 'target': 2}
+    out = {}
+    try:
+        for name, pairs in sequences.items():
+            bare = cv2.aruco.ArucoDetector(
+                cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
+                cv2.aruco.DetectorParameters())
+            tracked, reference = [], []
+            for _ in range(rounds):
+                tracker = StereoTracker(roles)
+                errors = []
+                t0 = time.perf_counter()
+                for left, right, cam_l, cam_r, exact in pairs:
+                    found, _ = tracker.process(left, right, cam_l, cam_r)
+                    errors += [np.vstack(found[r]) - np.vstack(exact[r])
+                               for r in exact if r in found]
+                tracked.append((time.perf_counter() - t0) / len(pairs))
+                t0 = time.perf_counter()
+                for left, right, *_ in pairs:
+                    bare.detectMarkers(left)
+                    bare.detectMarkers(right)
+                reference.append((time.perf_counter() - t0) / len(pairs))
+            tracker_ms, bare_ms = np.median(tracked) * 1e3, np.median(reference) * 1e3
+            out[name] = {'pairs': len(pairs), 'tracker_ms_per_pair': float(tracker_ms),
+                         'two_bare_detect_markers_ms': float(bare_ms),
+                         'ratio': float(tracker_ms / bare_ms),
+                         'searches': dict(tracker.stats.searches),
+                         'corner_rms_px': float(np.sqrt(np.mean(np.square(errors))))
+                         if errors else None, 'opencv_threads': threads}
+    finally:
+        cv2.setNumThreads(before)
+    return out
+
+
+def print_tracker_figures(figures):
+    """Print the tracker table."""
+    print(f'{"images (640x480 pairs)":34s} {"pairs":>5s} {"tracker ms":>10s} '
+          f'{"2x bare ms":>10s} {"ratio":>6s} {"corner RMS px":>13s}  searches')
+    for name, r in figures.items():
+        rms = f'{r["corner_rms_px"]:.4f}' if r['corner_rms_px'] is not None else '-'
+        print(f'{name:34s} {r["pairs"]:5d} {r["tracker_ms_per_pair"]:10.2f} '
+              f'{r["two_bare_detect_markers_ms"]:10.2f} {r["ratio"]:6.2f} {rms:>13s}  '
+              + ', '.join(f'{k} {v}' for k, v in sorted(r['searches'].items())))
+
+
+def _timed(obj, name, times):
+    """Wrap ``obj.name`` so that each call's duration is appended to ``times``."""
+    fn = getattr(obj, name)
+
+    def timed(*args):
+        t0 = time.perf_counter()
+        out = fn(*args)
+        times.append(time.perf_counter() - t0)
+        return out
+    setattr(obj, name, timed)
+
+
+def closed_loop_figures(seconds=3.0):
+    """
+    Return the cascade's step times per mode and the lockstep loop's real-time factors.
+
+    Timed inside a lockstep run (exact corners, so the loops see the states of a real
+    approach): the visual loop's tick against its 10 ms period (100 Hz), the joint loop's
+    step against the 2 ms period of a 500 Hz e-Series RTDE loop.
+    """
+    from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig
+    out = {}
+    for mode in ('velocity', 'torque'):
+        loop = ClosedLoop(LoopConfig(mode=mode, seconds=seconds, render=False))
+        ticks, steps = [], []
+        _timed(loop.servo, 'tick', ticks)
+        _timed(loop.joint_loop, 'step', steps)
+        log = loop.run()
+        for name, times, period in ((f'visual loop tick ({mode} run)', ticks, 10.0),
+                                    (f'joint loop step, {mode} mode', steps, 2.0)):
+            ms = np.array(times) * 1e3
+            out[name] = {'median_ms': float(np.median(ms)),
+                         'p99_ms': float(np.percentile(ms, 99)),
+                         f'share_of_{period:g}ms_period_p99': float(np.percentile(ms, 99)
+                                                                    / period)}
+        if mode == 'velocity':
+            out['lockstep loop without rendering'] = {
+                'real_time_factor': float(log.t[-1] / log.wall_s)}
+    log = ClosedLoop(LoopConfig(seconds=seconds, render=True)).run()
+    out['lockstep loop with rendering and tracking (30 Hz)'] = {
+        'real_time_factor': float(log.t[-1] / log.wall_s)}
+    return out
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--repeat', type=int, default=200, help='batches per stage')
+    parser.add_argument('--json', help='write the figures to this JSON file')
+    args = parser.parse_args(argv)
+    results = {}
+    scenario = load_scenario()
+    camera = VirtualCompositeCamera.from_yaml(config_path('stereo_verged.yaml'))
+    stages = {**core_stages(scenario), **perception_stages(camera)}
+    for name, (fn, ref) in stages.items():
+        per_trial = BATCH if 'per trial' in name else 1
+        times = time_call(fn, args.repeat, inner=1 if per_trial > 1 else 20) / per_trial
+        results[name] = {'median_us': float(np.median(times) * 1e6),
+                         'p90_us': float(np.percentile(times, 90) * 1e6), 'reference': ref}
+    print(f'{"stage":38s} {"median us":>10s} {"p90 us":>10s} {"x reference":>12s}')
+    for name, r in results.items():
+        ratio = (f'{r["median_us"] / results[r["reference"]]["median_us"]:.2f}'
+                 if r['reference'] else '-')
+        print(f'{name:38s} {r["median_us"]:10.2f} {r["p90_us"]:10.2f} {ratio:>12s}')
+    print()
+    sequences = {'textured render, moving marker': textured_sequence(camera.rig)}
+    sequences.update({f'bag {name}': bag_sequence(os.path.join(SOURCE_ROOT, 'bags', name))
+                      for name in ('static', 'moving_target', 'blur_noise_occlusion')})
+    tracking = tracker_figures(sequences)
+    print_tracker_figures(tracking)
+    loop = closed_loop_figures()
+    print()
+    executors = executor_cost.compare()
+    executor_cost.print_figures(executors)
+    print()
+    for name, r in loop.items():
+        if 'median_ms' in r:
+            print(f'{name:38s} median {r["median_ms"]:.3f} ms, p99 {r["p99_ms"]:.3f} ms '
+                  + ''.join(f'({v * 100:.0f} % of a {k[9:-13]}ms period)'
+                            for k, v in r.items() if k.startswith('share_of_')))
+        else:
+            print(f'{name:52s} real-time factor {r["real_time_factor"]:.2f}')
+    if args.json:
+        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+        with open(args.json, 'w', encoding='utf-8') as f:
+            json.dump({'machine': platform.platform(), 'cpus': os.cpu_count(),
+                       'stages': results, 'tracker': tracking, 'closed_loop': loop,
+                       'executors': executors}, f, indent=2)
+        print(f'wrote {args.json}')
+
+
+if __name__ == '__main__':
+    main()
