@@ -111,6 +111,7 @@ def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
         parent.wait()
 
 
+@pytest.mark.process
 def test_the_ur_demo_spawns_every_runs_nodes_at_the_niceness_of_the_first():
     """The recording nices the demo after start-up; the next run's nodes inherited it (10, 19)."""
     snippet = ('import os, subprocess, sys\n'
