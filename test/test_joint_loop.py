@@ -341,8 +341,12 @@ def wrist_oscillation(ur5, hold_ticks=1, **settings):
 
 
 def test_a_torque_that_would_pass_the_envelope_latches_before_it_is_sent(ur5):
-    """The measured ddq of a torque flipping each period points the wrong way; the command's
-    own acceleration does not (without the guard the wrist reaches the robot's limit)."""
+    """
+    Latch on the command's own acceleration, which a torque flipping each period has right.
+
+    The measured ddq of such a torque points the wrong way (without the guard the wrist
+    reaches the robot's limit).
+    """
     cmd, fastest = wrist_oscillation(ur5, hold_ticks=5)
     assert fastest > 3.0 and 'commanded' not in cmd.reason  # no guard on the command: the
     # measured speed latches once the wrist is past the robot's limit (3.14 rad/s)
@@ -352,8 +356,11 @@ def test_a_torque_that_would_pass_the_envelope_latches_before_it_is_sent(ur5):
 
 
 def test_a_torque_held_for_a_late_step_stays_within_the_envelope(ur5):
-    """Near the envelope the command is scaled back so that speed_guard_holds worst periods
-    of it do not pass the envelope; reported as limited by 'speed'."""
+    """
+    Scale a command near the envelope back, reported as limited by 'speed'.
+
+    So that speed_guard_holds worst periods of it do not pass the envelope.
+    """
     j = loop(ur5, mode='torque', speed_envelope=1.5, max_velocity=1.5, speed_guard_holds=3.0)
     dq = np.array([0, 0, 0, 0, 0, 1.45])
     for k in range(600):  # 1.2 s of steps at 2 ms: the worst period is known

@@ -24,11 +24,34 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
-from vcs_ibvs.core.joint_loop import JointLoop, LoopTiming
+from vcs_ibvs.core.joint_loop import JointLoop
+from vcs_ibvs.core.joint_loop_host import JointLoopHost, RobotState
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, run
 from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, \
     EFFORT_TOPIC, REFERENCE_TOPIC, VELOCITY_TOPIC
+
+
+class ArmSimRobot:
+    """The simulated arm as the joint-loop host's robot (``vcs_ibvs.core.joint_loop_host``)."""
+
+    def __init__(self, sim, stop_deceleration):
+        self.sim, self.stop_deceleration = sim, stop_deceleration
+
+    def read(self):
+        """Return the simulator's joint state, on its own clock."""
+        return RobotState(self.sim.t, self.sim.q, self.sim.dq, self.sim.tau)
+
+    def apply(self, mode, values):
+        """Command the simulated joints' torques or speeds."""
+        if mode == 'velocity':
+            self.sim.set_velocity(values)
+        else:
+            self.sim.set_torque(values)
+
+    def stop(self):
+        """Ramp the arm to rest in its velocity loop."""
+        self.sim.stop(self.stop_deceleration)
 
 
 class SimArmNode(Node):
@@ -64,17 +87,18 @@ class SimArmNode(Node):
                              '(a UR: 500)', True, low=10.0, high=rate)
         settings, theta0 = declare_joint_loop(self, limits, self.stop_deceleration, gravity)
         commander_guard = declare_commander(self)
-        self.joint_loop = JointLoop(limits, settings, theta0)  # the nominal model: no payload
         self.joint_every = max(1, int(round(rate / joint_rate)))
         self.steps = 0
-        self.joint_timing = LoopTiming()
         self.sim = ArmSim(q0, ArmSimConfig(rate_hz=rate, payload=(payload, com)
                                            if payload > 0 else None,
                                            gravity_compensation=gravity,
                                            friction_compensation=tuple(friction)))
+        # the nominal model: no payload
+        self.host = JointLoopHost(JointLoop(limits, settings, theta0),
+                                  ArmSimRobot(self.sim, self.stop_deceleration), self._report)
+        self.joint_loop = self.host.loop
         self.pub = self.create_publisher(JointState, '/joint_states', 10)
-        self.fault = None
-        self.guard = commander_guard(self._latch)
+        self.guard = commander_guard(self.host.latch)
         events = self.guard.events
         self.create_subscription(Float64MultiArray, EFFORT_TOPIC,
                                  lambda m: self._command(m, self.sim.set_torque), 10,
@@ -87,24 +111,37 @@ class SimArmNode(Node):
         self.create_service(Trigger, '~/recover', self._recover)
         self.status_pub = self.create_publisher(DiagnosticArray, '/sim_arm/status', 10)
         self.create_timer(0.5, self._publish_status)
-        self.last_joint = None
         self.names = [self.prefix + n for n in JOINT_NAMES]
         self.t0 = self.get_clock().now().nanoseconds
         self.command_time = None   # node clock (ns) of the live command; None once stopped
-        self.tracking = False      # the joint loop drives the arm
-        self.timeouts = 0
+        self.command_timeouts = 0  # commands timed out (the host counts stale references)
         self.create_timer(1.0 / publish, self._tick)
         self.get_logger().info(
             f'simulated UR5 at {rate:g} Hz, joint loop ({settings.mode}) at {joint_rate:g} Hz; '
             f'{REFERENCE_TOPIC} in, /joint_states out at {publish:g} Hz, status on '
             '/sim_arm/status')
 
+    @property
+    def tracking(self):
+        """Return True while the joint loop drives the arm."""
+        return self.host.tracking
+
+    @property
+    def timeouts(self):
+        """Return how many commands and joint references timed out (the arm was stopped)."""
+        return self.command_timeouts + self.host.reference_timeouts
+
+    @property
+    def fault(self):
+        """Return the text of the latched fault, or None."""
+        return self.host.fault
+
     def _seconds(self):
         return (self.get_clock().now().nanoseconds - self.t0) * 1e-9
 
     def _command(self, msg, apply):
-        if self.fault:
-            self.get_logger().error(f'command refused: {self.fault} (call ~/recover)',
+        if self.host.fault:
+            self.get_logger().error(f'command refused: {self.host.fault} (call ~/recover)',
                                     throttle_duration_sec=1.0)
             return
         try:
@@ -113,84 +150,59 @@ class SimArmNode(Node):
             self.get_logger().warn(f'command dropped: {exc}', throttle_duration_sec=2.0)
             return
         self.command_time = self.get_clock().now().nanoseconds
-        self.tracking = False
+        self.host.release()
 
     def _reference(self, msg):
-        if self.fault:
-            self.get_logger().error(f'joint reference refused: {self.fault} (call ~/recover)',
-                                    throttle_duration_sec=1.0)
+        if self.host.fault:
+            self.get_logger().error(f'joint reference refused: {self.host.fault} (call '
+                                    '~/recover)', throttle_duration_sec=1.0)
             return
         try:
             stamp_ns, dq_r, ddq_r = ros.joint_reference_from_msg(msg, self.names)
-            self.joint_loop.set_reference(self._seconds(), dq_r, ddq_r, stamp_ns * 1e-9,
-                                          adapt=not ros.reference_is_hold(msg))
+            self.host.set_reference(self._seconds(), dq_r, ddq_r, stamp_ns * 1e-9,
+                                    adapt=not ros.reference_is_hold(msg))
         except ValueError as exc:
             self.get_logger().warn(f'joint reference dropped: {exc}', throttle_duration_sec=2.0)
             return
-        self.tracking = True
         self.command_time = None
 
     def _recover(self, request, response):
         still = self.guard.recover()
-        if self.fault is None:
+        if self.host.fault is None:
             response.success, response.message = True, 'nothing to recover'
         elif still:
             response.success, response.message = False, f'{still}: stop the other node first'
         elif max(abs(v) for v in self.sim.dq) > 1e-3:
             response.success, response.message = False, 'the arm is still moving'
         else:
-            response.success, response.message = True, f'recovered from {self.fault}'
-            self.fault = None
-            self.joint_loop.clear_fault()
+            response.success, response.message = True, f'recovered from {self.host.fault}'
+            self.host.clear_fault()
         return response
 
-    def _latch(self, fault):
-        self.fault = fault
-        self.tracking = False
-        self.command_time = None
-        self.sim.stop(self.stop_deceleration)
-        self.get_logger().error(f'{fault}: arm stopped, nothing moves it until ~/recover')
-
-    def _watch(self):
-        """Latch 'overspeed' on a joint beyond the envelope, whatever commands the arm."""
-        fast = self.joint_loop.overspeed(self.sim.dq)
-        if fast and self.fault is None:
-            self._latch(fast)
-
-    def _joint_step(self):
-        """One step of the joint loop on the current state; stop and latch on its fault."""
-        cmd = self.joint_loop.step(self.sim.t, self.sim.q, self.sim.dq, self.sim.tau)
-        self.joint_timing.mark(self.sim.t)
-        self.last_joint = cmd
-        if cmd.state == 'fault':
-            self._latch(self.joint_loop.fault)
-        elif cmd.state == 'holding':  # stale reference ramped to zero: the velocity loop holds
-            self.tracking = False
-            self.timeouts += 1
-            self.joint_loop.clear_reference()
-            self.sim.stop(self.stop_deceleration)
-            self.get_logger().warning(f'{cmd.reason}: arm stopped')
-        elif self.joint_loop.settings.mode == 'velocity':
-            self.sim.set_velocity(cmd.values)
-        else:
-            self.sim.set_torque(cmd.values)
+    def _report(self, kind, text):
+        """Log what the joint-loop host did (it has stopped the arm)."""
+        if kind == 'fault':
+            self.command_time = None
+            self.get_logger().error(f'{text}: arm stopped, nothing moves it until ~/recover')
+        else:  # a stale reference ramped to zero: the velocity loop holds
+            self.get_logger().warning(text)
 
     def _publish_status(self):
-        cmd = self.last_joint
-        state = 'fault' if self.fault else cmd.state if self.tracking and cmd else \
-            'commanded' if self.command_time is not None else 'idle'
-        timing = self.joint_timing.figures()
-        values = {'state': state, 'fault': self.fault or '',
-                  'joint_loop_mode': self.joint_loop.settings.mode,
-                  'joint_loop_rate': f"{timing['rate_hz']:.1f}",
-                  'joint_loop_period_ms_median': f"{timing['period_ms_median']:.3f}",
-                  'joint_loop_period_ms_p99': f"{timing['period_ms_p99']:.3f}",
-                  'timeouts': self.timeouts}
-        if cmd is not None:
-            values['S_q'] = f'{float(abs(cmd.S_q).max()):.4f}'
-            values['reference_age_ms'] = f'{cmd.reference_age * 1e3:.1f}'
-        self.status_pub.publish(diagnostics(self, 'sim_arm', 'error' if self.fault else 'ok',
-                                            self.fault or state, values))
+        host, fault = self.host, self.host.fault
+        joint = host.figures()
+        state = 'fault' if fault else joint['joint_state'] or \
+            ('commanded' if self.command_time is not None else 'idle')
+        values = {'state': state, 'fault': fault or '',
+                  'joint_loop_mode': host.loop.settings.mode,
+                  'joint_loop_rate': f"{joint['joint_loop_rate']:.1f}",
+                  'joint_loop_period_ms_median': f"{joint['joint_loop_period_ms_median']:.3f}",
+                  'joint_loop_period_ms_p99': f"{joint['joint_loop_period_ms_p99']:.3f}",
+                  'timeouts': self.command_timeouts + joint['reference_timeouts']}
+        if host.last is not None:
+            values['S_q'] = f"{joint['S_q']:.4f}"
+            values['reference_age_ms'] = f"{joint['reference_age_ms']:.1f}"
+        self.status_pub.publish(diagnostics(self, 'sim_arm', 'error' if fault else 'ok',
+                                            fault or state, values))
 
     def _tick(self):
         """Stop on a stale command, catch the simulation up with the clock, publish."""
@@ -198,7 +210,7 @@ class SimArmNode(Node):
         if self.command_time is not None and \
                 (now - self.command_time) * 1e-9 > self.command_timeout:
             self.command_time = None
-            self.timeouts += 1
+            self.command_timeouts += 1
             self.sim.stop(self.stop_deceleration)
             self.get_logger().warning(f'no command for {self.command_timeout:g} s: stopping '
                                       f'the arm at {self.stop_deceleration:g} rad/s^2')
@@ -206,10 +218,10 @@ class SimArmNode(Node):
         steps = int((target - self.sim.t) / self.sim.dt)
         for _ in range(min(max(steps, 0), 200)):  # never more than 0.2 s of catch-up per tick
             self.steps += 1
-            if self.tracking and self.steps % self.joint_every == 0:
-                self._joint_step()
+            if self.host.active and self.steps % self.joint_every == 0:
+                self.host.step()
             self.sim.step()
-        self._watch()
+        self.host.watch(self.sim.dq, ahead=False)  # the loop predicts in its own steps
         msg = JointState(name=self.names,
                          position=self.sim.q.tolist(), velocity=self.sim.dq.tolist(),
                          effort=self.sim.tau.tolist())
