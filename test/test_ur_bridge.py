@@ -4,6 +4,7 @@ import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 from vcs_ibvs.ur_driver import BridgeConfig, CommandRefused, Limits, probe_controller, \
     torque_refusal, URBridge, validate_command
@@ -479,3 +480,62 @@ def test_a_diverging_torque_loop_latches_runaway(bridge):
         time.sleep(0.01)
     assert b.state == 'runaway' and 'diverged' in b.status()['last_error']
     assert 'directTorque' in robot.names()
+
+
+def test_both_bridges_implement_the_bridge_protocol():
+    import inspect
+    from vcs_ibvs.ur_driver import Bridge, BridgeProcess
+
+    def methods(cls):
+        return {n for n, v in vars(cls).items() if not n.startswith('_') and callable(v)}
+
+    def shape(fn):  # parameter names and kinds; the defaults are each class's own
+        return [(p.name, p.kind) for p in inspect.signature(fn).parameters.values()]
+    wanted = methods(Bridge)
+    assert wanted == {'start', 'close', 'submit', 'submit_reference', 'halt', 'recover',
+                      'reconnect_now', 'status', 'log'}
+    assert methods(URBridge) == wanted and methods(BridgeProcess) == wanted | {'status_now'}
+    for name in wanted:
+        assert shape(getattr(URBridge, name)) == shape(getattr(Bridge, name)), name
+        assert shape(getattr(BridgeProcess, name)) == shape(getattr(Bridge, name)), name
+    config = BridgeConfig('127.0.0.1')
+    for bridge in (URBridge(config, LIMITS), BridgeProcess(config, LIMITS)):
+        assert isinstance(bridge, Bridge) and bridge.state == 'connecting'
+        assert bridge.sample is None
+
+
+def test_the_parts_are_composed_and_touch_no_private_name_of_another():
+    """No mixins; no ``x.y._z`` (a part reaching into another) in ur_driver/."""
+    import ast
+    import pathlib
+    import vcs_ibvs.ur_driver as package
+    from vcs_ibvs.core.joint_loop_host import Robot
+    assert URBridge.__bases__ == (object,)
+    found = []
+    for path in sorted(pathlib.Path(package.__file__).parent.glob('*.py')):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Attribute) and node.attr.startswith('_') and \
+                    not node.attr.startswith('__') and \
+                    not (isinstance(node.value, ast.Name) and node.value.id in ('self', 'cls')):
+                found.append(f'{path.name}:{node.lineno} .{node.attr}')
+    assert found == []
+    b = URBridge(BridgeConfig('127.0.0.1', joint_loop={'mode': 'velocity'}), LIMITS,
+                 FakeFactory(FakeRobot()))
+    assert isinstance(b.robot, Robot) and b.joint_loop is b.host.loop
+
+
+def test_the_rtde_robot_reads_the_newest_sample_and_sends_through_the_connection(bridge):
+    b, robot = joint_loop_bridge(bridge)
+    assert wait_for(lambda: b.state == 'running')
+    robot.speed_scaling = 0.5
+    assert wait_for(lambda: b.sample.speed_scaling == 0.5)
+    state = b.robot.read()
+    assert tuple(state.q) == tuple(robot.q) and state.stamp == b.sample.timestamp
+    assert 0.0 <= state.age < 1.0 and state.speed_scaling == 0.5
+    sent = b.status()['commands_sent']
+    b.robot.apply('velocity', np.array([0.0] * 5 + [0.1]))
+    assert ('speedJ', ((0.0,) * 5 + (0.1,), 10.0)) in robot.calls and b.motion == 'velocity'
+    assert b.status()['commands_sent'] == sent + 1
+    b.robot.stop()
+    assert b.motion == 'stopping'  # the loop ramps it to rest
+    assert wait_for(lambda: 'speedStop' in robot.names() and b.motion == 'idle')

@@ -59,9 +59,13 @@ One concern a module, the public names importable from this package: ``controlle
 ``probe_controller``, what a controller version offers), ``config`` (``BridgeConfig``),
 ``commands`` (``Limits``, ``CommandRefused``, the checks and the intake), ``connection``
 (ur_rtde's interfaces: connect, reconnect, lose, close), ``health`` (states, latched faults,
-recovery), ``loop`` (the RTDE loop with the joint loop), ``bridge`` (``URBridge``, which joins
-them), ``supervisor`` (``BridgeProcess``: the bridge in a child process) and ``client`` (that
-child's side).
+recovery), ``rtde_robot`` (the UR as the joint-loop host's robot: speedJ, directTorque),
+``loop`` (the RTDE loop, which steps the joint-loop host), ``state`` (what the parts share:
+the state machine, the command path, the callbacks, the requests), ``bridge`` (``URBridge``,
+which composes them), ``interface`` (``Bridge``, the protocol ``URBridge`` and
+``BridgeProcess`` implement), ``supervisor`` (``BridgeProcess``: the bridge in a child
+process) and ``client`` (that child's side). The parts are objects handed what they work on;
+none calls another's private method.
 """
 
 from vcs_ibvs.ur_driver.bridge import URBridge
@@ -74,10 +78,12 @@ from vcs_ibvs.ur_driver.controller import DASHBOARD_PORT, default_frequency, for
     generation, probe_controller, resolve_host, RTDE_PORT, SCRIPT_PORT, TORQUE_MIN_VERSION, \
     torque_refusal
 from vcs_ibvs.ur_driver.health import AT_REST, FAULTS, HOLDS, Sample, STATES
+from vcs_ibvs.ur_driver.interface import Bridge
 from vcs_ibvs.ur_driver.supervisor import BridgeProcess
 
 __all__ = [
-    'AT_REST', 'BLOCKING_TIMEOUT', 'BridgeConfig', 'BridgeProcess', 'Command', 'CommandRefused',
+    'AT_REST', 'BLOCKING_TIMEOUT', 'Bridge', 'BridgeConfig', 'BridgeProcess', 'Command',
+    'CommandRefused',
     'DASHBOARD_PORT', 'FAULTS', 'HOLDS', 'Limits', 'RECEIVE_VARIABLES', 'RECONNECT_TIMEOUT',
     'REFUSAL_REASONS', 'RTDE_PORT', 'RtdeFactory', 'SCRIPT_PORT', 'STATES', 'Sample',
     'TORQUE_MIN_VERSION', 'URBridge', 'default_frequency', 'format_version', 'generation',

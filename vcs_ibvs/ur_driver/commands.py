@@ -2,11 +2,13 @@
 Command checks: the joint limits, why a command is refused, and the bridge's intake.
 
 A command is checked when it arrives (``submit``, in the caller's thread: its shape and
-limits, the bridge's state, the last joint positions) and again in every cycle that
-sends it (a held command that has reached a position limit is dropped).
+limits, the bridge's state, the last joint positions; ``check_command``, which
+``BridgeProcess`` uses too) and again in every cycle that sends it (a held command that has
+reached a position limit is dropped).
 """
 
 from dataclasses import dataclass
+import threading
 import time
 
 import numpy as np
@@ -116,12 +118,64 @@ def refuse_unless_running(what, state, reason, torque_error=''):
         raise CommandRefused('torque_unsupported', torque_error)
 
 
+def check_command(kind, values, limits, margin, running, what=None, q=None):
+    """
+    Return the checked values of a command, or raise CommandRefused.
+
+    Its shape and limits first, then the bridge's state: ``running`` is (state, reason,
+    torque_error or '' when the command needs no directTorque), as ``refuse_unless_running``
+    takes them; with the joint positions ``q``, the position limits (``validate_command``).
+    """
+    what = what or f'{kind} command'
+    arr = validate_command(kind, values, limits, None, margin)
+    refuse_unless_running(what, *running)
+    if q is not None:
+        validate_command(kind, arr, limits, q, margin)
+    return arr
+
+
+def require_joint_loop(settings):
+    """Raise CommandRefused('no_joint_loop') unless a joint loop is configured (``settings``)."""
+    if settings is None:
+        raise CommandRefused('no_joint_loop', 'joint reference refused: no joint loop is '
+                             'configured (BridgeConfig.joint_loop)')
+
+
+class Refusals:
+    """The commands refused, by reason, and the last one (its text, when)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.counts = dict.fromkeys(REFUSAL_REASONS, 0)
+        self.last = ('', None)   # (text, monotonic time) of the last refused command
+
+    def count(self, refusal):
+        """Count the CommandRefused ``refusal``."""
+        with self._lock:
+            self.counts[refusal.reason] = self.counts.get(refusal.reason, 0) + 1
+            self.last = (str(refusal), time.monotonic())
+
+    def figures(self):
+        """Return 'refused_total' and 'refused_<reason>' for every reason."""
+        with self._lock:
+            counts = dict(self.counts)
+        return {'refused_total': sum(counts.values()),
+                **{f'refused_{k}': v for k, v in counts.items()}}
+
+
 class CommandIntake:
     """
-    The caller side of commands: check, refuse or hand over.
+    The caller side of commands: check, refuse (counted in ``refusals``) or hand over.
 
-    A mixin of ``URBridge``, whose ``__init__`` sets the state these methods use.
+    A command goes to ``drive`` (the Drive's held command), a joint reference to ``host``
+    (the JointLoopHost, None without a joint loop); ``shared`` (the BridgeState) and ``link``
+    (the RtdeLink: whether directTorque acts) tell whether the bridge can apply them.
     """
+
+    def __init__(self, config, limits, shared, drive, link, host, refusals):
+        self.config, self.limits = config, limits
+        self.shared, self.drive, self.link, self.host = shared, drive, link, host
+        self.refusals = refusals
 
     def submit(self, kind, values):
         """
@@ -136,10 +190,10 @@ class CommandIntake:
                 raise ValueError(f'unknown command kind {kind!r}')
             arr = self._check(kind, values, kind == 'torque')
         except CommandRefused as refusal:
-            self._command = None
-            self._refuse(refusal)
+            self.drive.command = None
+            self.refusals.count(refusal)
             raise
-        self._command = Command(kind, arr, time.monotonic())
+        self.drive.command = Command(kind, arr, time.monotonic())
         return arr
 
     def submit_reference(self, dq_r, ddq_r, stamp=float('nan'), adapt=True):
@@ -151,34 +205,25 @@ class CommandIntake:
         ``adapt=False``: a hold of the visual loop, tracked without adapting Theta.
         """
         try:
-            if self.joint_loop is None:
-                raise CommandRefused('no_joint_loop', 'joint reference refused: no joint loop '
-                                     'is configured (BridgeConfig.joint_loop)')
-            dq_r = self._check('velocity', dq_r, self.joint_loop.settings.mode == 'torque',
+            require_joint_loop(self.config.joint_loop)
+            dq_r = self._check('velocity', dq_r, self.config.joint_loop.mode == 'torque',
                                what='joint reference')
             ddq_r = np.asarray(ddq_r, float).reshape(-1)
             if ddq_r.shape != (6,) or not np.all(np.isfinite(ddq_r)):
                 raise CommandRefused('non_finite', f'joint reference: ddq_r must be 6 finite '
                                      f'values, got {ddq_r.tolist()}')
         except CommandRefused as refusal:
-            self._refuse(refusal)
+            self.refusals.count(refusal)
             raise
-        with self._lock:
-            self._pending_reference = (time.monotonic(), dq_r, ddq_r, float(stamp), bool(adapt))
+        self.host.set_reference(time.monotonic(), dq_r, ddq_r, float(stamp), bool(adapt))
         return dq_r
 
     def _check(self, kind, values, needs_torque, what=None):
         """Return the checked values of a command, or raise CommandRefused."""
-        what = what or f'{kind} command'
-        arr = validate_command(kind, values, self.limits, None, self.config.joint_limit_margin)
-        with self._lock:
-            state, sample, torque_error = self.state, self.sample, self.torque_error
-        refuse_unless_running(what, state, self.state_reason, needs_torque and torque_error)
-        validate_command(kind, arr, self.limits, sample.q if sample else None,
-                         self.config.joint_limit_margin)
-        return arr
-
-    def _refuse(self, refusal):
-        with self._lock:
-            self.refused[refusal.reason] = self.refused.get(refusal.reason, 0) + 1
-            self.last_refusal = (str(refusal), time.monotonic())
+        with self.shared.lock:
+            state, reason, sample = self.shared.state, self.shared.state_reason, \
+                self.shared.sample
+            torque_error = self.link.torque_error
+        return check_command(kind, values, self.limits, self.config.joint_limit_margin,
+                             (state, reason, needs_torque and torque_error), what,
+                             sample.q if sample else None)

@@ -1,17 +1,18 @@
 """
-ur_rtde's interfaces: probe, construct once, reconnect with back-off, mark lost, close.
+ur_rtde's interfaces: construct once, reconnect with back-off, mark lost, close (``RtdeLink``).
 
 ur_rtde's non-real-time calls can block for 300 s on a dead connection, so each runs in a
-helper thread with a deadline (``_blocking``); one that overruns it marks the connection
-lost, and reconnection is retried with back-off.
+helper thread with a deadline (``RtdeLink.blocking``); one that overruns it marks the
+connection lost, and reconnection is retried with back-off. The probe before an attempt and
+what follows a connection (the health check, the hold after a reconnect) are the loop's
+(loop.py).
 """
 
 import threading
 import time
 
 import numpy as np
-from vcs_ibvs.ur_driver.controller import default_frequency, format_version, generation, \
-    probe_controller, torque_refusal
+from vcs_ibvs.ur_driver.controller import default_frequency, probe_controller, torque_refusal
 from vcs_ibvs.ur_driver.health import AT_REST
 
 RECEIVE_VARIABLES = ['timestamp', 'actual_q', 'actual_qd', 'target_moment', 'robot_mode',
@@ -55,114 +56,116 @@ class RtdeFactory:
             client.disconnect()
 
 
-class RtdeConnection:
+class RtdeLink:
     """
-    Connect, reconnect with back-off, lose and close the connection.
+    ur_rtde's two interfaces (``rx``, ``cx``): open, reconnect with back-off, lose, close.
 
-    A mixin of ``URBridge``, whose ``__init__`` sets the state these methods use.
+    Shares ``shared`` (a BridgeState: the state, the counts, the lock the status reads
+    ``version``, ``frequency`` and ``torque_error`` under) and ``drive`` (a Drive: a lost
+    connection drops the held command). With ``reconnected`` the first connection counts as
+    a reconnect (a restarted client process).
     """
 
-    def _do_reconnect(self):
-        if self._connected:
+    def __init__(self, config, factory, shared, drive, outlets, reconnected=False):
+        self.config, self.factory = config, factory
+        self.shared, self.drive, self.outlets = shared, drive, outlets
+        self.rx = self.cx = None
+        self.connected = False
+        self.version = self.frequency = self.torque_error = None
+        self.delay = config.reconnect_min_delay
+        self.next_attempt = 0.0
+        self._reconnected = bool(reconnected)
+
+    def reconnect_now(self):
+        """Skip the back-off: the next attempt is due at once; return (success, message)."""
+        if self.connected:
             return False, 'already connected'
-        self._next_attempt = 0.0
-        self._delay = self.config.reconnect_min_delay
+        self.next_attempt = 0.0
+        self.delay = self.config.reconnect_min_delay
         return True, 'reconnecting now'
 
-    def _connect_when_due(self):
-        wait = self._next_attempt - time.monotonic()
+    def due(self, wake):
+        """Return True if an attempt is due, else wait a little on ``wake`` (False)."""
+        wait = self.next_attempt - time.monotonic()
         if wait > 0:
-            self._wake.wait(min(wait, 0.05))
-            self._wake.clear()
-            return
-        host, cfg = self.config.robot_ip, self.config
-        with self._lock:
-            self.counts['connect_attempts'] += 1
-        if self.state not in ('disconnected', 'connecting'):
-            self._set_state('connecting')
-        try:
-            version = tuple(self.factory.probe(host, cfg.connect_timeout))
-            self._open(version)
-        except Exception as error:  # the robot may refuse in many ways: report, retry
-            self._next_attempt = time.monotonic() + self._delay
-            message = f'cannot connect to the robot at {host}: {error}; retrying in ' \
-                f'{self._delay:g} s'
-            self._delay = min(self._delay * 2.0, cfg.reconnect_max_delay)
-            self._set_state('disconnected', message)
-            return
-        self._delay = cfg.reconnect_min_delay
-        with self._lock:
-            reconnect = self._reconnected or self.counts['connects'] > 0
-            self.counts['connects'] += 1
-        self._connected = True
-        self._command = None
-        self._stop_started = None
-        self.motion = 'idle'
-        if self.fault == 'program_stopped':
-            self.fault = None  # the (re)connect started the control script again
-        self._read_sample()
-        self._stop_if_moving()
-        if self._check_health() and reconnect and not cfg.resume_after_reconnect:
-            self.fault = 'reconnected'
-            self._set_state('reconnected', f'reconnected to the robot at {host}: holding, '
-                            'nothing is sent until ~/recover (resume_after_reconnect is false)')
-        if self.fault is None:
-            self._set_state('running')
-            self.log('info', f'connected to {host}: PolyScope {format_version(version)} '
-                     f'({generation(version)}), RTDE {self.frequency:g} Hz'
-                     + (f'; {self.torque_error}' if self.torque_error else ''))
+            wake.wait(min(wait, 0.05))
+            wake.clear()
+            return False
+        return True
 
-    def _open(self, version):
-        """Construct (first time) or reconnect the interfaces; start the script, arm watchdog."""
+    def failed(self, error):
+        """Back off after the failed attempt ``error``; return the message saying so."""
+        self.next_attempt = time.monotonic() + self.delay
+        message = f'cannot connect to the robot at {self.config.robot_ip}: {error}; ' \
+            f'retrying in {self.delay:g} s'
+        self.delay = min(self.delay * 2.0, self.config.reconnect_max_delay)
+        return message
+
+    def connected_now(self):
+        """Count the connection made; return True if it is a reconnect."""
+        self.delay = self.config.reconnect_min_delay
+        with self.shared.lock:
+            reconnect = self._reconnected or self.shared.counts['connects'] > 0
+            self.shared.counts['connects'] += 1
+        self.connected = True
+        return reconnect
+
+    def connect(self, version):
+        """
+        Construct (first time) or reconnect the interfaces; start the script, arm the watchdog.
+
+        Return the stop that keeps the script from starting now ('emergency_stop' or
+        'protective_stop': the control interface connects on recovery), or None.
+        """
         host, cfg = self.config.robot_ip, self.config
         maximum = default_frequency(version)
         frequency = min(cfg.rtde_frequency, maximum) if cfg.rtde_frequency else maximum
-        with self._lock:
+        with self.shared.lock:
             self.version, self.frequency = version, frequency
             self.torque_error = torque_refusal(version)
-        if self._rx is None:
-            self._rx = self.factory.receive(host, frequency)
-        elif not self._rx.isConnected():
-            self._blocking('receive reconnect', self._rx.reconnect, RECONNECT_TIMEOUT)
+        if self.rx is None:
+            self.rx = self.factory.receive(host, frequency)
+        elif not self.rx.isConnected():
+            self.blocking('receive reconnect', self.rx.reconnect, RECONNECT_TIMEOUT)
             if self.frequency != maximum:
-                with self._lock:
+                with self.shared.lock:
                     self.frequency = maximum  # ur_rtde's reconnect() uses the version default
-        rx = self._rx
+        rx = self.rx
         if not rx.isConnected():
             raise ConnectionError('the receive interface did not connect')
         if rx.isEmergencyStopped() or rx.isProtectiveStopped():
-            # The script cannot start now: connect the control interface on recovery.
-            self.fault = 'emergency_stop' if rx.isEmergencyStopped() else 'protective_stop'
-            return
-        self._open_control()
+            return 'emergency_stop' if rx.isEmergencyStopped() else 'protective_stop'
+        self.open_control()
+        return None
 
-    def _open_control(self):
+    def open_control(self):
+        """Connect the control interface and start the control script (cleared first)."""
         host = self.config.robot_ip
-        if self._cx is None:
-            self._cx = self.factory.control(host, self.frequency)
-        elif not self._cx.isConnected():
-            self._blocking('control reconnect', self._cx.reconnect, RECONNECT_TIMEOUT)
-        if not self._cx.isConnected():
+        if self.cx is None:
+            self.cx = self.factory.control(host, self.frequency)
+        elif not self.cx.isConnected():
+            self.blocking('control reconnect', self.cx.reconnect, RECONNECT_TIMEOUT)
+        if not self.cx.isConnected():
             raise ConnectionError('the control interface did not connect')
-        if not self._cx.isProgramRunning():
+        if not self.cx.isProgramRunning():
             # the registers still hold the last command: make it the no-op before the script
             # starts and reads it (ur_rtde clears instead of kicking while the program is off)
-            self._cx.kickWatchdog()
-            self._blocking('reuploadScript', self._cx.reuploadScript, RECONNECT_TIMEOUT)
+            self.cx.kickWatchdog()
+            self.blocking('reuploadScript', self.cx.reuploadScript, RECONNECT_TIMEOUT)
             deadline = time.monotonic() + 5.0
-            while not self._cx.isProgramRunning() and time.monotonic() < deadline:
+            while not self.cx.isProgramRunning() and time.monotonic() < deadline:
                 time.sleep(0.01)
-            if not self._cx.isProgramRunning():
+            if not self.cx.isProgramRunning():
                 raise ConnectionError('the control script did not start')
         self._arm_watchdog()
 
     def _arm_watchdog(self):
         if self.config.watchdog_frequency > 0:
-            if not self._blocking('setWatchdog', self._cx.setWatchdog, BLOCKING_TIMEOUT,
-                                  self.config.watchdog_frequency):
+            if not self.blocking('setWatchdog', self.cx.setWatchdog, BLOCKING_TIMEOUT,
+                                 self.config.watchdog_frequency):
                 raise ConnectionError('setWatchdog failed')
 
-    def _blocking(self, name, fn, timeout, *args):
+    def blocking(self, name, fn, timeout, *args):
         """
         Call a blocking ur_rtde method in a helper thread; return its result.
 
@@ -179,34 +182,32 @@ class RtdeConnection:
             done.set()
         threading.Thread(target=call, name=f'ur_bridge {name}', daemon=True).start()
         if not done.wait(timeout):
-            _RETIRED.append((self._rx, self._cx))
-            self._rx = self._cx = None
-            self._lost(f'{name} did not return within {timeout:g} s: connection abandoned')
+            _RETIRED.append((self.rx, self.cx))
+            self.rx = self.cx = None
+            self.lose(f'{name} did not return within {timeout:g} s: connection abandoned')
             raise TimeoutError(f'{name} did not return within {timeout:g} s')
         ok, value = result[0]
         if not ok:
             raise value
         return value
 
-    def _lost(self, message):
+    def lose(self, message):
         """Mark the connection lost: nothing more is sent until a reconnect."""
-        was = self._connected
-        self._connected = False
-        self._command = None
-        self.motion = 'idle'
-        self._next_attempt = time.monotonic() + self._delay
+        was = self.connected
+        self.connected = False
+        self.drive.idle()
+        self.next_attempt = time.monotonic() + self.delay
         if was:
-            with self._lock:
-                self.counts['disconnects'] += 1
-            self._set_state('disconnected', f'{message}; reconnecting (first attempt in '
-                            f'{self._delay:g} s)')
+            self.shared.count('disconnects')
+            self.shared.enter('disconnected', f'{message}; reconnecting (first attempt in '
+                              f'{self.delay:g} s)')
 
-    def _shutdown(self):
+    def shutdown(self):
         """Bring the arm to rest and end the control script if the connection is healthy."""
-        rx, cx = self._rx, self._cx
-        self._command = None
+        rx, cx = self.rx, self.cx
+        self.drive.command = None
         try:
-            healthy = self._connected and cx is not None and rx.isConnected() and \
+            healthy = self.connected and cx is not None and rx.isConnected() and \
                 cx.isConnected() and cx.isProgramRunning() and not rx.isProtectiveStopped() \
                 and not rx.isEmergencyStopped()
             if healthy:
@@ -216,21 +217,20 @@ class RtdeConnection:
                         and cx.isConnected():
                     cx.speedJ([0.0] * 6, self.config.stop_deceleration, period)
                     time.sleep(period)
-                self._blocking('speedStop', cx.speedStop, BLOCKING_TIMEOUT,
-                               self.config.stop_deceleration)
-                with self._lock:
-                    self.counts['speed_stops'] += 1
-            if self._cx is not None and self._cx.isConnected():
-                self._blocking('stopScript', self._cx.stopScript, BLOCKING_TIMEOUT)
+                self.blocking('speedStop', cx.speedStop, BLOCKING_TIMEOUT,
+                              self.config.stop_deceleration)
+                self.shared.count('speed_stops')
+            if self.cx is not None and self.cx.isConnected():
+                self.blocking('stopScript', self.cx.stopScript, BLOCKING_TIMEOUT)
         except Exception as error:  # shutting down: report and go on disconnecting
-            self.log('error', f'shutdown stop failed: {error}')
-        for obj in (self._cx, self._rx):
+            self.outlets.log('error', f'shutdown stop failed: {error}')
+        for obj in (self.cx, self.rx):
             if obj is not None:
                 try:
                     obj.disconnect()
                 except Exception as error:  # already gone
-                    self.log('warn', f'disconnect: {error}')
+                    self.outlets.log('warn', f'disconnect: {error}')
                 _RETIRED.append(obj)
-        self._rx = self._cx = None
-        self._connected = False
-        self._set_state('stopped')
+        self.rx = self.cx = None
+        self.connected = False
+        self.shared.enter('stopped')

@@ -3,7 +3,8 @@ The robot's health as the bridge watches it: its states, latched faults, recover
 
 Each cycle reads the safety bits and the program state (the return values of ur_rtde's
 real-time calls are not trusted); a fault latches until ``recover()``. With a joint loop,
-a joint that leaves its speed envelope, whatever commands it, latches ``runaway``.
+a joint that leaves its speed envelope, whatever commands it, latches ``runaway`` (the
+joint-loop host's watch, reported to ``HealthWatch.on_joint_loop``).
 """
 
 from dataclasses import dataclass
@@ -21,6 +22,14 @@ FAULTS = ('emergency_stop', 'protective_stop', 'program_stopped', 'runaway', 'co
 # faults in which the script keeps running: stop, then idle
 HOLDS = ('runaway', 'commander', 'reconnected')
 AT_REST = 0.01            # rad/s: below this on every joint the arm counts as still
+MESSAGES = {
+    'emergency_stop': 'emergency stop: commands refused; release it, power on and release the '
+                      'brakes, then call ~/recover',
+    'protective_stop': 'protective stop: commands refused until ~/recover (after the cause '
+                       'is cleared)',
+    'program_stopped': 'the control script stopped (watchdog expired, stopped from the '
+                       'pendant, or a program was started): commands refused until ~/recover',
+}
 
 
 @dataclass
@@ -39,34 +48,44 @@ class Sample:
 
 class HealthWatch:
     """
-    Read samples, latch faults, stop a runaway arm, recover.
+    Read samples, latch faults, stop a runaway arm, halt, recover.
 
-    A mixin of ``URBridge``, whose ``__init__`` sets the state these methods use.
+    Works on ``link`` (the RtdeLink: its interfaces, and the control script on recovery),
+    ``shared`` (the BridgeState: the fault it latches, the sample it reads), ``drive`` (the
+    Drive: a fault drops the held command and stops the arm) and ``host`` (the joint loop's
+    JointLoopHost, None without one). ``factory`` unlocks a protective stop.
     """
 
-    def _read_sample(self):
-        rx = self._rx
+    def __init__(self, config, factory, link, shared, drive, host=None):
+        self.config, self.factory, self.link = config, factory, link
+        self.shared, self.drive, self.host = shared, drive, host
+
+    def read_sample(self):
+        """Read a new RTDE sample into the shared state; return it (None if none is new)."""
+        rx, last = self.link.rx, self.shared.sample
         timestamp = rx.getTimestamp()
-        if self.sample is not None and timestamp == self.sample.timestamp:
+        if last is not None and timestamp == last.timestamp:
             return None
         scaling = float(rx.getSpeedScalingCombined())
         sample = Sample(timestamp, tuple(rx.getActualQ()), tuple(rx.getActualQd()),
                         tuple(rx.getTargetMoment()), int(rx.getSafetyMode()),
                         int(rx.getRuntimeState()), time.monotonic(),
                         min(max(scaling, 0.0), 1.0) if math.isfinite(scaling) else 0.0)
-        with self._lock:
-            self.sample = sample
+        with self.shared.lock:
+            self.shared.sample = sample
         return sample
 
-    def _stop_if_moving(self):
+    def stop_if_moving(self):
         """After a (re)start, ramp an arm that is found moving to rest (nothing commands it)."""
-        if self.sample is not None and np.abs(self.sample.qd).max() > AT_REST:
-            self.motion, self._stop_started = 'stopping', None
-            self.log('warn', 'the arm moves although nothing commands it: stopping it')
+        sample = self.shared.sample
+        if sample is not None and np.abs(sample.qd).max() > AT_REST:
+            self.drive.motion, self.drive.stop_started = 'stopping', None
+            self.shared.outlets.log('warn', 'the arm moves although nothing commands it: '
+                                    'stopping it')
 
-    def _check_health(self):
+    def check(self):
         """Latch a fault from the safety bits and the program state; return True if healthy."""
-        rx, cx = self._rx, self._cx
+        rx, cx, shared = self.link.rx, self.link.cx, self.shared
         fault = None
         if rx.isEmergencyStopped():
             fault = 'emergency_stop'
@@ -74,61 +93,62 @@ class HealthWatch:
             fault = 'protective_stop'
         elif cx is None or not cx.isProgramRunning():
             fault = 'program_stopped'
-        if fault and (self.fault is None or FAULTS.index(fault) < FAULTS.index(self.fault)):
+        if fault and (shared.fault is None or FAULTS.index(fault) < FAULTS.index(shared.fault)):
             # a stop's safety bits may arrive a sample after the program's end: upgrade
-            self.fault = fault
-            self._command = None
-            self.motion = 'idle'
-            message = {
-                'emergency_stop': 'emergency stop: commands refused; release it, power on and '
-                                  'release the brakes, then call ~/recover',
-                'protective_stop': 'protective stop: commands refused until ~/recover (after '
-                                   'the cause is cleared)',
-                'program_stopped': 'the control script stopped (watchdog expired, stopped '
-                                   'from the pendant, or a program was started): commands '
-                                   'refused until ~/recover',
-                'reconnected': 'reconnected: commands refused until ~/recover',
-            }[fault]
-            self._set_state(fault, message)
-        elif self.fault and self.state != self.fault:
-            self._set_state(self.fault)
-        return self.fault is None
+            shared.fault = fault
+            self.drive.idle()
+            shared.enter(fault, MESSAGES[fault])
+        elif shared.fault and shared.state != shared.fault:
+            shared.enter(shared.fault)
+        return shared.fault is None
 
-    def _watch_speed(self):
+    def watch_speed(self):
         """Latch 'runaway' when a joint leaves, or will leave, the joint loop's speed envelope."""
-        if self.joint_loop is None or self.fault is not None:
-            return
-        loop = self.joint_loop  # predictive while it tracks in torque mode (JointLoop)
-        torque = self._tracking and loop.mode == 'torque'
-        fast = loop.overspeed(self.sample.qd, loop.ddq if torque else None)
-        if fast:
-            self._runaway(fast)
+        if self.host is not None and self.shared.fault is None:
+            self.host.watch(self.shared.sample.qd)  # its report latches (on_joint_loop)
 
-    def _runaway(self, reason, fault='runaway'):
+    def on_joint_loop(self, kind, text):
+        """Act on what the joint-loop host reports (its ``report``)."""
+        if kind == 'fault':  # the host has stopped tracking and started the stop ramp
+            self.runaway(text)
+        elif kind == 'fallback':
+            self.shared.outlets.log('warn', text)
+            self.shared.report()
+        else:
+            self.shared.outlets.log('warn', text)
+
+    def runaway(self, reason, fault='runaway'):
         """Stop the arm (ramp, speedStop), latch ``fault`` until recover()."""
-        self.fault = fault
-        self._command, self._tracking, self._pending_reference = None, False, None
-        if self.motion != 'idle':
-            self.motion, self._stop_started = 'stopping', None
-        self._set_state(fault, f'{reason}: arm stopped, commands refused until ~/recover')
+        self.shared.fault = fault
+        self.drive.command = None
+        self._release()
+        self.drive.stop()
+        self.shared.enter(fault, f'{reason}: arm stopped, commands refused until ~/recover')
 
-    def _do_halt(self, reason):
+    def _release(self):
+        if self.host is not None:
+            self.host.release()
+
+    def halt(self, reason):
         """Latch 'commander' (unless a more severe fault is latched already), or restate it."""
-        if self.fault is None or FAULTS.index(self.fault) >= FAULTS.index('commander'):
-            self._runaway(reason, 'commander')
-        return True, self.fault
+        fault = self.shared.fault
+        if fault is None or FAULTS.index(fault) >= FAULTS.index('commander'):
+            self.runaway(reason, 'commander')
+        return True, self.shared.fault
 
-    def _do_recover(self):
-        if self.fault is None:
-            return (True, 'nothing to recover: running') if self._connected else \
-                (False, f'not connected: {self.last_error}')
-        if not self._connected:
-            return False, f'not connected to the robot: {self.last_error}'
-        rx, fault = self._rx, self.fault
+    def recover(self):
+        """Clear a latched fault (unlock a protective stop, restart the script)."""
+        link, shared = self.link, self.shared
+        if shared.fault is None:
+            return (True, 'nothing to recover: running') if link.connected else \
+                (False, f'not connected: {shared.last_error}')
+        if not link.connected:
+            return False, f'not connected to the robot: {shared.last_error}'
+        rx, fault = link.rx, shared.fault
         if rx.isEmergencyStopped():
             return False, ('the emergency stop is active: release it, power on and release '
                            'the brakes on the pendant, then call ~/recover again')
-        self._set_state('recovering')
+        shared.enter('recovering')
         try:
             if rx.isProtectiveStopped():
                 self.factory.unlock_protective_stop(self.config.robot_ip,
@@ -138,22 +158,17 @@ class HealthWatch:
                     time.sleep(0.01)
                 if rx.isProtectiveStopped():
                     raise RuntimeError('the protective stop is still active after the unlock')
-            self._open_control()
+            link.open_control()
         except Exception as error:  # reported to the caller; the fault stays latched
             message = f'recovery from {fault} failed: {error}'
-            self._set_state(fault, message)
-            if not self._connected:
-                return False, message
+            shared.enter(fault, message)
             return False, message
-        self.fault = None
-        self._command = None  # only a command newer than the recovery moves the arm
-        self._tracking, self._pending_reference = False, None
-        if self.joint_loop is not None:
-            self.joint_loop.clear_fault()
-        self.motion = 'idle'
-        self._read_sample()
-        self._stop_if_moving()
-        with self._lock:
-            self.counts['recoveries'] += 1
-        self._set_state('running')
+        shared.fault = None
+        self.drive.idle()  # only a command newer than the recovery moves the arm
+        if self.host is not None:
+            self.host.clear_fault()
+        self.read_sample()
+        self.stop_if_moving()
+        shared.count('recoveries')
+        shared.enter('running')
         return True, f'recovered from {fault}: control script running'

@@ -34,32 +34,30 @@ import threading
 import time
 
 from vcs_ibvs.lifetime import die_with_parent
-from vcs_ibvs.ur_driver.commands import CommandRefused, Limits, refusal_age, \
-    REFUSAL_REASONS, refuse_unless_running, validate_command
+from vcs_ibvs.ur_driver.commands import check_command, CommandRefused, Limits, refusal_age, \
+    Refusals, require_joint_loop
+from vcs_ibvs.ur_driver.state import Outlets
 
 KINDS = ('velocity', 'torque')
 REPLY_TIMEOUT = 1.0  # s a status request may take before the last known status is used
 
 
 class BridgeProcess:
-    """``URBridge``'s interface, with the bridge itself in a supervised child process."""
+    """``URBridge``'s interface (``interface.Bridge``), with the bridge in a child process."""
 
     def __init__(self, config, limits=None, on_state=None, on_event=None, log=None):
         config.validate()
         self.config = config
         self.limits = limits or Limits.ur5()
-        self.on_state = on_state or (lambda sample: None)
-        self.on_event = on_event or (lambda status: None)
-        self._log_callback = log or (lambda level, message: None)
+        self.outlets = Outlets(on_state, on_event, log)
         self._send_lock = threading.Lock()
         self._lock = threading.Lock()
         self._closing = threading.Event()
         self._ids = itertools.count(1)
         self._replies = {}
         self._proc = self._conn = self._thread = None
-        self._refused = dict.fromkeys(REFUSAL_REASONS, 0)  # refused here, before the child
+        self.refusals = Refusals()  # refused here, before the child
         self._last_refusal_log = {}
-        self._last_refusal = ('', None)  # refused here: (text, monotonic time)
         self.restarts = 0
         self.last_exit = ''
         self.state = 'connecting'
@@ -106,7 +104,7 @@ class BridgeProcess:
                 raise ValueError(f'unknown command kind {kind!r}')
             arr = self._check_running(kind, values, f'{kind} command', kind == 'torque')
         except CommandRefused as refusal:
-            self._count_refusal(refusal)
+            self.refusals.count(refusal)
             raise
         self._send(('submit', kind, arr.tolist()))
         return arr
@@ -114,21 +112,14 @@ class BridgeProcess:
     def submit_reference(self, dq_r, ddq_r, stamp=float('nan'), adapt=True):
         """Check a joint reference as ``URBridge.submit_reference`` does; hand it over."""
         try:
-            if self.config.joint_loop is None:
-                raise CommandRefused('no_joint_loop', 'joint reference refused: no joint loop '
-                                     'is configured (BridgeConfig.joint_loop)')
+            require_joint_loop(self.config.joint_loop)
             self._check_running('velocity', dq_r, 'joint reference',
                                 self.config.joint_loop.mode == 'torque')
         except CommandRefused as refusal:
-            self._count_refusal(refusal)
+            self.refusals.count(refusal)
             raise
         self._send(('reference', [float(v) for v in dq_r], [float(v) for v in ddq_r],
                     float(stamp), bool(adapt)))
-
-    def _count_refusal(self, refusal):
-        with self._lock:
-            self._refused[refusal.reason] += 1
-            self._last_refusal = (str(refusal), time.monotonic())
 
     def halt(self, reason):
         """Have the child stop the arm and latch 'commander' (see ``URBridge.halt``)."""
@@ -136,12 +127,11 @@ class BridgeProcess:
 
     def _check_running(self, kind, values, what, needs_torque):
         """Return the checked values; CommandRefused unless the bridge runs and can."""
-        arr = validate_command(kind, values, self.limits)
         with self._lock:
             state, status = self.state, self._status
-        refuse_unless_running(what, state, status.get('state_reason', ''),
-                              needs_torque and status.get('torque_error'))
-        return arr
+        return check_command(kind, values, self.limits, self.config.joint_limit_margin,
+                             (state, status.get('state_reason', ''),
+                              needs_torque and status.get('torque_error')), what)
 
     def recover(self, timeout=15.0):
         """Ask the child to clear a latched fault; return (success, message)."""
@@ -158,14 +148,12 @@ class BridgeProcess:
             status = dict(answer if isinstance(answer, dict) else self._status)
             if not isinstance(answer, dict) and self.state == 'disconnected':
                 status['state'] = 'disconnected'
-            for reason, count in self._refused.items():
-                key = f'refused_{reason}'
+            for key, count in self.refusals.figures().items():  # with the child's
                 status[key] = int(status.get(key, 0)) + count
-                status['refused_total'] = int(status.get('refused_total', 0)) + count
             status['client_restarts'] = self.restarts
             status['client_last_exit'] = self.last_exit
             # the newer of the child's last refusal and of those made here
-            text, when = self._last_refusal
+            text, when = self.refusals.last
             age = refusal_age(when)
             if text and not age >= float(status.get('last_refusal_age_s', float('nan'))):
                 status['last_refusal'], status['last_refusal_age_s'] = text, age
@@ -190,10 +178,7 @@ class BridgeProcess:
 
     def log(self, level, message):
         """Hand ``message`` to the log callback; never raise."""
-        try:
-            self._log_callback(level, message)
-        except Exception:  # logging must not take the reader down
-            pass
+        self.outlets.log(level, message)
 
     # -- talking to the child ----------------------------------------------------------------
 
@@ -245,12 +230,12 @@ class BridgeProcess:
         kind = message[0]
         if kind == 'state':
             self.sample = message[1]
-            self._emit(self.on_state, message[1])
+            self.outlets.emit(self.outlets.on_state, message[1])
         elif kind in ('event', 'closed'):
             with self._lock:
                 self._status = message[1]
                 self.state = message[1]['state']
-            self._emit(self.on_event, self.status_now())
+            self.outlets.emit(self.outlets.on_event, self.status_now())
         elif kind == 'log':
             self.log(message[1], message[2])
         elif kind == 'refused':
@@ -286,11 +271,5 @@ class BridgeProcess:
             self.state = 'disconnected'
             self._status = dict(self._status, state='disconnected', last_error=message)
         self.log('error', message)
-        self._emit(self.on_event, self.status_now())
+        self.outlets.emit(self.outlets.on_event, self.status_now())
         return delay
-
-    def _emit(self, callback, value):
-        try:
-            callback(value)
-        except Exception as error:  # a failing consumer must not take the reader down
-            self.log('warn', f'bridge callback failed: {error!r}')
