@@ -27,7 +27,7 @@ class BridgeConfig:
     rt_priority: int = 0           # SCHED_FIFO priority of the RTDE client process (0: normal)
     lock_memory: bool = False      # mlockall in the RTDE client process
     cpu_core: int = -1             # the one core of the RTDE client process (-1: any)
-    step_log: str = ''             # a CSV file of every joint-loop step (loop.StepRecord)
+    step_log: str = ''             # a CSV file of every joint-loop step (core StepRecord)
     joint_loop: object = None      # JointLoopSettings (or its dict): track joint references
     theta0: object = None          # the joint loop's initial dynamic parameters
 
