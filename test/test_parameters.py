@@ -55,6 +55,8 @@ BAD = [  # (node, parameter, refused value, other overrides)
     (StereoTrackerNode, 'dictionary', 'DICT_4X4_51', {}),
     (StereoTrackerNode, 'stereo_namespace', 'my stereo', {}),
     (StereoTrackerNode, 'refine_edges', 1, {}),
+    (StereoTrackerNode, 'camera_response', 'gamma:x', {}),
+    (StereoTrackerNode, 'camera_response', 'rig:/nonexistent.yaml', {}),
     (StereoTrackerNode, 'publish_debug_image', 'yes', {}),
     (VirtualCompositeNode, 'diagnostics_period', 0.0, {}),
     (VirtualCompositeNode, 'angular_jacobian', 'fast', {}),

@@ -114,15 +114,18 @@ class HandEyeResult:
                               for k, v in p.__dict__.items()} for p in self.poses]}
 
 
-def stereo_corners(detector, image_left, image_right, rig, role):
+def stereo_corners(detector, image_left, image_right, rig, role, responses=None):
     """
     Return (left corners or None, right corners or None) of ``role`` in a stereo pair.
 
     Every image is searched whole by the :class:`MarkerDetector` (no tracking from image to
-    image: calibration poses are far apart, and each is measured on its own).
+    image: calibration poses are far apart, and each is measured on its own). ``responses``:
+    {side: CameraResponse} (None: linear), the corners refined in linear intensity.
     """
-    return tuple(detector.detect(image, cam).get(role) for image, cam in
-                 ((image_left, rig.left), (image_right, rig.right)))
+    responses = responses or {}
+    return tuple(detector.detect(image, cam, response=responses.get(side)).get(role)
+                 for side, image, cam in (('left', image_left, rig.left),
+                                          ('right', image_right, rig.right)))
 
 
 def marker_pose(rig, left, right, side):

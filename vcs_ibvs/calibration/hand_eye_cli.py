@@ -22,7 +22,7 @@ import numpy as np
 from vcs_ibvs.arm.scene import BASE_FRAMES
 from vcs_ibvs.arm.ur5 import BASE_IN_BASE_LINK, JOINT_NAMES
 from vcs_ibvs.calibration import hand_eye as he
-from vcs_ibvs.cli import number
+from vcs_ibvs.cli import checked, number
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.vision.render import DICTIONARIES
 
@@ -44,6 +44,11 @@ def configure(parser):
                              "(default) or the UR controller's base (Rz(pi) from base_link)")
     parser.add_argument('--dictionary', default='DICT_4X4_50', choices=sorted(DICTIONARIES),
                         metavar='DICT', help='ArUco dictionary (default %(default)s)')
+    parser.add_argument('--camera-response', default='rig', type=checked(response_option),
+                        metavar='RESPONSE',
+                        help="each camera's response for the corner refinement: 'rig' (the "
+                        "--rig file's camera_response, linear without one; the default), "
+                        "'linear', 'gamma:G', 'table:FILE' or 'rig:FILE'")
     parser.add_argument('--stereo-namespace', default='/stereo', metavar='NS',
                         help='prefix of the left/ and right/ image topics')
     parser.add_argument('--features-topic', default=f'/vcs/features/{ROLE}',
@@ -60,6 +65,13 @@ def configure(parser):
     parser.add_argument('--outlier-factor', type=number(above=1.0), default=he.OUTLIER_FACTOR,
                         help='a pose whose RMS reprojection exceeds this times the median '
                              '(and %g px) is dropped' % he.OUTLIER_FLOOR_PX)
+
+
+def response_option(text):
+    """``--camera-response`` check: 'rig' or a response spec (vision/response.py)."""
+    from vcs_ibvs.vision.response import check_spec
+    if text != 'rig':
+        check_spec(text)
 
 
 def run(opts):
@@ -157,7 +169,9 @@ def _image_views(reader, topics, rig, spans, opts):
         k = _span_of(ros.to_ns(msg.header.stamp) * 1e-9, spans, opts.still_margin)
         if k is not None:
             images[k]['left' if topic == sides['left'] else 'right'].append(msg)
+    from vcs_ibvs.vision.response import responses
     detector = MarkerDetector({ROLE: opts.marker_id}, opts.dictionary)
+    camera_response = responses(getattr(opts, 'camera_response', 'rig'), rig=opts.rig)
     views = []
     for pair_lists in images:
         pairs = list(zip(*(sorted(pair_lists[s], key=lambda m: ros.to_ns(m.header.stamp))
@@ -167,7 +181,8 @@ def _image_views(reader, topics, rig, spans, opts):
             continue
         seen = {'left': [], 'right': []}
         for msg_l, msg_r in pairs:
-            found = he.stereo_corners(detector, decode(msg_l), decode(msg_r), rig, ROLE)
+            found = he.stereo_corners(detector, decode(msg_l), decode(msg_r), rig, ROLE,
+                                      camera_response)
             for side, detection in zip(('left', 'right'), found):
                 if detection is not None:
                     seen[side].append(detection.corners)

@@ -55,6 +55,7 @@ from vcs_ibvs.io.bag import BagWriter
 from vcs_ibvs.nodes.joint_loop_params import REFERENCE_TOPIC
 from vcs_ibvs.vision.markers import MarkerDetector
 from vcs_ibvs.vision.render import DICTIONARIES
+from vcs_ibvs.vision.response import check_spec, responses
 
 STATUS_TOPICS = ('/ur_driver/status', '/sim_arm/status')
 ROLE = 'end_effector'
@@ -96,6 +97,7 @@ class PosesConfig:
     tf_prefix: str = ''
     seed: int = 0
     rate: float = 50.0               # reference messages per second
+    camera_response: str = 'rig'     # the rig file's (vision/response.py), or a spec
 
 
 def configure(parser):
@@ -128,6 +130,9 @@ def configure(parser):
             ('image_transport', str, 'raw or compressed'),
             ('dictionary', str, 'ArUco dictionary'),
             ('tf_prefix', str, 'prefix of the joint names'),
+            ('camera_response', str, "each camera's response for the corner refinement: "
+                                     "'rig' (the --rig file's camera_response, linear without "
+                                     "one), 'linear', 'gamma:G', 'table:FILE' or 'rig:FILE'"),
             ('seed', number(low=0, integer=True), 'seed of the pose plan')):
         parser.add_argument('--' + name.replace('_', '-'), type=kind, default=getattr(d, name),
                             help=f'{help_text} (default: %(default)s)')
@@ -158,6 +163,11 @@ def check(config):
                          f'{config.image_transport!r}')
     if config.dictionary not in DICTIONARIES:
         raise ValueError(f'unknown ArUco dictionary {config.dictionary!r}')
+    if config.camera_response != 'rig':
+        try:
+            check_spec(config.camera_response)
+        except ValueError as exc:
+            raise ValueError(f'--camera-response must be {exc}') from None
     if os.path.exists(config.bag):
         raise ValueError(f'--bag {config.bag} already exists')
 
@@ -194,6 +204,7 @@ class PoseCollector(Node):
         guess = load_scene(c.guess or None, require_simulation=False)
         self.robot = UR5Model(guess.marker_in_tool0)   # the guessed marker frame
         self.detector = MarkerDetector({ROLE: c.marker_id}, c.dictionary)
+        self.responses = responses(c.camera_response, rig=c.rig)
         self.names = [c.tf_prefix + n for n in JOINT_NAMES]
         self.writer = None
         self.state, self.fault, self.finished = 'start', None, False
@@ -381,7 +392,7 @@ class PoseCollector(Node):
 
     def _detect(self, pair):
         return he.stereo_corners(self.detector, self.decode(pair['left']),
-                                 self.decode(pair['right']), self.rig, ROLE)
+                                 self.decode(pair['right']), self.rig, ROLE, self.responses)
 
     def _match(self, stamp, side):
         """Return the image of ``side`` nearest ``stamp`` (ns) within the sync slop, or None."""

@@ -6,6 +6,7 @@ import tempfile
 
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
+from vcs_ibvs.vision.response import from_rig
 import yaml
 
 CONVENTION = ('Extrinsics: p_left = R_lr p_right + t_lr (t_lr = right camera center in the left '
@@ -24,12 +25,21 @@ _Dumper.add_representer(_Flow, lambda dumper, value: dumper.represent_mapping(
     'tag:yaml.org,2002:map', value, flow_style=True))
 
 
-def rig_text(rig, virtual_camera, comments=()):
-    """Return the YAML text of a rig file: ``comments`` as header lines, then the rig."""
+def rig_text(rig, virtual_camera, comments=(), camera_response=None):
+    """
+    Return the YAML text of a rig file: ``comments`` as header lines, then the rig.
+
+    ``camera_response``: {side: CameraResponse} written as the ``camera_response`` block the
+    tracker reads (``camera_response:=rig:FILE``, vision/response.py); None: no block.
+    """
     data = rig.to_dict()
     for side in ('left', 'right'):
         data[side] = {k: _Flow(v) if isinstance(v, dict) else v for k, v in data[side].items()}
     data['virtual_camera'] = dict(virtual_camera)
+    if camera_response:
+        data['camera_response'] = {
+            side: _Flow(r.to_rig()) if isinstance(r.to_rig(), dict) else r.to_rig()
+            for side, r in camera_response.items()}
     header = ''.join(f'# {line}\n' for line in list(comments) + [CONVENTION])
     return header + yaml.dump(data, Dumper=_Dumper, sort_keys=False, default_flow_style=None,
                               width=99)
@@ -60,6 +70,7 @@ def write_files(files):
             if path.endswith(('.yaml', '.yml')):
                 StereoRig.from_yaml(tmp)
                 VirtualCompositeCamera.from_yaml(tmp)
+                from_rig(tmp)
         for path, tmp in temps.items():
             os.replace(tmp, path)
         temps.clear()

@@ -37,10 +37,18 @@ class CalibrationError(ValueError):
 
 @dataclass
 class Observation:
-    """The board in one image: corner ids (N,) and their distorted pixels (N, 2)."""
+    """
+    The board in one image: corner ids (N,) and their distorted pixels (N, 2).
+
+    Kept by :func:`detect_views` with ``keep_images`` for the response's estimate and check:
+    the image (mono8) and the board's ArUco markers, ids (M,) and quads (M, 4, 2).
+    """
 
     ids: np.ndarray
     corners: np.ndarray
+    image: np.ndarray = None
+    marker_ids: np.ndarray = None
+    marker_corners: np.ndarray = None
 
 
 @dataclass
@@ -74,14 +82,20 @@ class Settings:
     grid: tuple = (8, 6)
 
 
-def detect_views(pairs, board):
+def detect_views(pairs, board, responses=None, keep_images=False):
     """
     Detect the board in ``pairs`` of (name, left image, right image); return views and sizes.
 
     Returns (views, sizes, notes): the views with the board in at least one image, the image
     size (w, h) of each side, and notes on pairs without the board. Raises CalibrationError on
     images of different sizes within one camera, and when no image shows the board.
+    ``responses``: {side: CameraResponse} (None: linear); for a camera that is not linear
+    the board is searched in the image mapped to linear intensity and its chessboard corners
+    are refined there again (:func:`response_fit.refine_chessboard`). ``keep_images``: each
+    observation keeps its mono8 image and the board's marker quads.
     """
+    from vcs_ibvs.calibration.response_fit import corner_window, refine_chessboard
+    from vcs_ibvs.vision.charuco import to_gray8
     views, sizes, first, notes = [], {}, {}, []
     markers_only = total = 0
     for name, left, right in pairs:
@@ -96,9 +110,19 @@ def detect_views(pairs, board):
                     f'inconsistent image sizes: the {side} image of {name} is '
                     f'{size[0]}x{size[1]}, that of {first[side]} {sizes[side][0]}x'
                     f'{sizes[side][1]} (one camera, one size)')
-            ids, corners, markers = board.detect(image)
+            response = (responses or {}).get(side)
+            linear = response is None or response.is_linear
+            gray = to_gray8(image)
+            ids, corners, markers, (marker_ids, quads) = board.detect(
+                gray if linear else response.linearize8(gray), quads=True)
             if len(ids):
-                setattr(view, side, Observation(ids, corners))
+                obs = Observation(ids, corners)
+                if not linear:
+                    obs.corners = refine_chessboard(gray, response, corners,
+                                                    corner_window(board, obs))
+                if keep_images:
+                    obs.image, obs.marker_ids, obs.marker_corners = gray, marker_ids, quads
+                setattr(view, side, obs)
             elif markers:
                 markers_only += 1
         missing = [s for s in SIDES if view.side(s) is None]
@@ -136,6 +160,13 @@ class StereoCalibration:
     board: str
     settings: Settings
     views: dict = field(default_factory=dict)
+    # each camera's response (vision.response.CameraResponse), how it was found (the
+    # estimate's figures per side, or {} when given), the check of the board's marker
+    # corners (response_fit.marker_bias per side) and its verdict ('' when no bias shows)
+    responses: dict = field(default_factory=dict)
+    response_figures: dict = field(default_factory=dict)
+    response_check: dict = field(default_factory=dict)
+    verdict: str = ''
 
     def report(self):
         """Return a JSON-ready dict of everything the calibration measured."""
@@ -162,6 +193,11 @@ class StereoCalibration:
             'virtual_camera': self.virtual_camera,
             'settings': {k: list(v) if isinstance(v, tuple) else v
                          for k, v in asdict(self.settings).items()},
+            'camera_response': {s: {'response': r.to_rig(), 'estimated': bool(
+                self.response_figures), **self.response_figures.get(s, {})}
+                for s, r in self.responses.items()},
+            'response_check': self.response_check,
+            'verdict': self.verdict or 'ok',
         }
 
     def summary(self):
@@ -193,6 +229,34 @@ class StereoCalibration:
         vc = self.virtual_camera
         lines.append(f'virtual camera: origin {vc["origin"]}, rotation {vc["rotation_deg"]} deg '
                      "(the right camera's own heading, docs/calibration.md)")
+        lines += self.response_lines()
+        return lines
+
+    def response_lines(self):
+        """Return the lines on the cameras' responses and the check of the marker corners."""
+        lines = []
+        for side, response in self.responses.items():
+            f = self.response_figures.get(side)
+            if not f:
+                lines.append(f'{side} camera response: {response.describe()} (given)')
+            elif not f.get('edges'):
+                lines.append(f'{side} camera response: {response.describe()} ({f["note"]})')
+            else:
+                rms = f['step_residual_rms']
+                lines.append(
+                    f'{side} camera response: {response.describe()} (estimated from '
+                    f'{f["edges"]} board edges in {f["views"]} views, codes {f["codes"][0]}-'
+                    f'{f["codes"][1]}: gamma {f["gamma"]:.3f} +-{f["gamma_sigma"]:.3f}; step '
+                    f'residual {rms["linear"] * 100:.1f} % of the contrast if linear, '
+                    f'{rms["gamma"] * 100:.1f} % gamma, {rms["table"] * 100:.1f} % table)')
+        for side, c in self.response_check.items():
+            if c.get('markers'):
+                lines.append(f'{side} board marker corners (edge refinement with this response): '
+                             f'radial bias {c["radial_bias_px"]:+.3f} +-'
+                             f'{c["standard_error_px"]:.3f} px, RMS {c["corner_rms_px"]:.3f} px '
+                             f'over {c["markers"]} markers')
+        if self.response_check:
+            lines.append(f'verdict: {"WARNING: " + self.verdict if self.verdict else "ok"}')
         return lines
 
 

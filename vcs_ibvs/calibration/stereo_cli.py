@@ -13,11 +13,12 @@ import sys
 
 import cv2
 from vcs_ibvs.calibration import rig_file
-from vcs_ibvs.calibration.stereo import (calibrate, CalibrationError, detect_views, Settings,
-                                         SIDES)
-from vcs_ibvs.cli import number
+from vcs_ibvs.calibration.response_fit import check, detect_with_response
+from vcs_ibvs.calibration.stereo import calibrate, CalibrationError, Settings, SIDES
+from vcs_ibvs.cli import checked, number
 from vcs_ibvs.vision.charuco import CharucoBoardSpec
 from vcs_ibvs.vision.render import DICTIONARIES
+from vcs_ibvs.vision.response import parse
 
 PROG = 'vcs_ibvs_calibrate stereo'
 IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff')
@@ -55,9 +56,24 @@ def configure(parser):
                         help="keep each camera's own calibration in the stereo fit (less "
                         'accurate, see docs/calibration.md)')
     parser.add_argument('--k3', action='store_true', help='estimate k3 too (fixed at 0)')
+    parser.add_argument('--camera-response', default='estimate', type=checked(response_spec),
+                        metavar='RESPONSE',
+                        help="each camera's response: 'estimate' (from the board's edges, the "
+                        "default), 'linear', 'gamma:G' or 'table:FILE' for both; written to the "
+                        'rig file (docs/calibration.md)')
     parser.add_argument('--workspace-center', nargs=3, type=number(), metavar=('X', 'Y', 'Z'),
                         help='workspace center in the left camera frame, m (default: '
                         'where the optical axes meet, else the board positions)')
+
+
+def response_spec(text):
+    """``--camera-response`` check: 'estimate' or a response spec for both cameras."""
+    if text != 'estimate':
+        try:
+            parse(text)
+        except ValueError as exc:
+            raise ValueError(f"'estimate', 'linear', 'gamma:G' or 'table:FILE' ({exc})") \
+                from None
 
 
 def board_of(opts):
@@ -165,14 +181,18 @@ def run(opts):
         notes = []
         pairs = (folder_pairs(opts.images, notes) if opts.images else
                  bag_pairs(opts.bag, opts.namespace, opts.every, opts.slop, notes))
-        views, sizes, detect_notes = detect_views(pairs, board)
+        views, sizes, detect_notes, responses, estimated = detect_with_response(
+            pairs, board, opts.camera_response)
         settings = Settings(min_views=opts.min_views, fix_intrinsics=opts.fix_intrinsics,
                             fix_k3=not opts.k3)
         name = opts.name or os.path.splitext(os.path.basename(opts.out))[0]
         result = calibrate(views, board, sizes, settings, name=name,
                            notes=notes + detect_notes, center=opts.workspace_center)
+        result.responses, result.response_figures = responses, estimated
+        result.response_check, result.verdict = check(result, views, board, responses)
         source = opts.images or opts.bag
         u = result.uncertainty
+        how = 'estimated from the board views' if estimated else 'given'
         comments = [
             f'Calibrated by vcs_ibvs_calibrate stereo from {result.views["stereo"]} stereo views '
             f'of {source}, board {result.board}.',
@@ -180,8 +200,14 @@ def run(opts):
             f'+-{u["translation_mm_norm"]:.2f} mm, R_lr +-{u["rotation_deg_norm"]:.3f} deg.',
             f'workspace_center: {result.workspace_rule}.',
             "virtual_camera: the right camera's heading about the left y axis (H close to I) "
-            'at the workspace center, as docs/calibration.md says.']
-        files = {opts.out: rig_file.rig_text(result.rig, result.virtual_camera, comments)}
+            'at the workspace center, as docs/calibration.md says.',
+            f'camera_response ({how}): left {responses["left"].describe()}, right '
+            f'{responses["right"].describe()}; the tracker takes it with '
+            'camera_response:=rig:THIS_FILE (docs/perception.md).']
+        if result.verdict:
+            comments.append(f'WARNING: {result.verdict}.')
+        files = {opts.out: rig_file.rig_text(result.rig, result.virtual_camera, comments,
+                                             responses)}
         if opts.report:
             report = result.report()
             report['source'] = source

@@ -266,6 +266,9 @@ def main(argv=None):
                       for name in ('static', 'moving_target', 'blur_noise_occlusion')})
     tracking = tracker_figures(sequences)
     print_tracker_figures(tracking)
+    from vcs_ibvs.experiments import camera_response
+    response = camera_response.bench_figures(camera.rig)
+    camera_response.print_bench(response)
     loop = closed_loop_figures()
     print()
     executors = executor_cost.compare()
@@ -282,7 +285,8 @@ def main(argv=None):
         os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump({'machine': platform.platform(), 'cpus': os.cpu_count(),
-                       'stages': results, 'tracker': tracking, 'closed_loop': loop,
+                       'stages': results, 'tracker': tracking, 'camera_response': response,
+                       'closed_loop': loop,
                        'executors': executors}, f, indent=2)
         print(f'wrote {args.json}')
 

@@ -37,6 +37,7 @@ from vcs_ibvs.nodes.common import distinct, frame_name, topic_names, topic_prefi
 from vcs_ibvs.nodes.virtual_composite import Composite, composite_model, origin_choice
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.vision.render import DICTIONARIES
+from vcs_ibvs.vision.response import check_spec, describe, responses
 from vcs_ibvs.vision.sync import CameraInfoCache, SIDES, stamp_of, StereoSynchronizer
 from vcs_ibvs.vision.tracker import StereoTracker
 
@@ -244,8 +245,12 @@ def process_bag(opts, stream=None):
     if opts.opencv_threads is not None:
         cv2.setNumThreads(opts.opencv_threads)
     roles = dict(zip(opts.role_names, opts.role_ids))
+    response_of = responses(opts.camera_response, rig=rig)
+    given = "the rig file's" if opts.camera_response == 'rig' else 'given'
+    print(f'bag_process: camera response {describe(response_of)} ({given})', file=stream)
     processor = Processor(
-        StereoTracker(roles, opts.dictionary, opts.refine_edges, opts.full_frame_every),
+        StereoTracker(roles, opts.dictionary, opts.refine_edges, opts.full_frame_every,
+                      response_of),
         Composite(composite_model(rig, opts.origin, opts.virtual_rotation_deg),
                   opts.angular_jacobian, opts.frame_id, opts.intrinsics_from_camera_info),
         DECODERS[transport], StereoSynchronizer(int(round(opts.sync_slop * 1e9)),
@@ -291,7 +296,8 @@ def process_bag(opts, stream=None):
             'waited_for_camera_info': processor.waited, 'still_waiting': len(processor.waiting),
             'errors': processor.errors, 'sync': processor.sync.stats(),
             'one_camera': dict(processor.tracker.stats.one_camera), 'rig': rig,
-            'transport': transport}
+            'transport': transport, 'camera_response': {
+                side: r.spec for side, r in processor.tracker.responses.items()}}
 
 
 def parse(argv):
@@ -317,6 +323,11 @@ def parse(argv):
                    metavar='DICT', help='OpenCV ArUco dictionary (default %(default)s)')
     t.add_argument('--refine-edges', action=argparse.BooleanOptionalAction, default=True,
                    help='edge-line corner refinement (default on)')
+    t.add_argument('--camera-response', default='rig', type=checked(response_option),
+                   metavar='RESPONSE',
+                   help="each camera's response, undone before the corner refinement: 'rig' "
+                        "(the rig file's camera_response block, linear without one; the "
+                        "default), 'linear', 'gamma:G', 'table:FILE' or 'rig:FILE'")
     t.add_argument('--full-frame-every', type=number(low=1, integer=True), default=10,
                    metavar='N', help='search the whole image at least every N images '
                                      '(default %(default)s)')
@@ -368,6 +379,12 @@ def parse(argv):
     if opts.progress is None:
         opts.progress = sys.stderr.isatty()
     return opts
+
+
+def response_option(text):
+    """``--camera-response`` check: 'rig' (the rig in use) or a response spec."""
+    if text != 'rig':
+        check_spec(text)
 
 
 def existing_rig(path):

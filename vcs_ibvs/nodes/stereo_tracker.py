@@ -20,6 +20,7 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import declare, diagnostics, distinct, Latencies, RecentCounts, \
     run, topic_names, topic_prefix
 from vcs_ibvs.vision.render import DICTIONARIES
+from vcs_ibvs.vision.response import check_spec, describe, responses
 from vcs_ibvs.vision.sync import CameraInfoCache, stamp_of, StereoSynchronizer
 from vcs_ibvs.vision.tracker import StereoTracker
 
@@ -42,6 +43,10 @@ class StereoTrackerNode(Node):
         ids = declare(self, 'role_ids', [1, 2], 'ArUco id of each role, same order', True,
                       low=0, high=size - 1, length=len(names), check=distinct)
         refine = declare(self, 'refine_edges', True, 'edge-line corner refinement', True)
+        response_spec = declare(self, 'camera_response', 'linear', "each camera's response, "
+                                "undone before the corner refinement: 'linear', 'gamma:G', "
+                                "'table:FILE' (both cameras) or 'rig:FILE' (each camera's from "
+                                "a rig file's camera_response block)", True, check=check_spec)
         slop = declare(self, 'sync_slop', 0.0, 'stereo pairing tolerance in s (0 = exact)', True,
                        low=0.0, high=1.0)
         queue = declare(self, 'queue_size', 10, 'images kept per camera while pairing', True,
@@ -67,7 +72,8 @@ class StereoTrackerNode(Node):
         self.silence_s = declare(self, 'no_image_warning', 3.0, 'warn when no image has come '
                                  'for this long (s), naming the topics and any publisher on '
                                  "the other transport's topics", True, low=0.1, high=3600.0)
-        self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine, every)
+        self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine, every,
+                                     responses(response_spec))
         # pairs are taken from add()'s return, not a callback: a pair that raises must not
         # stop the ones completed with it from being processed
         self.sync = StereoSynchronizer(int(round(slop * 1e9)), queue)
@@ -114,7 +120,8 @@ class StereoTrackerNode(Node):
         self.get_logger().info(
             f'tracking {", ".join(f"{r}={i}" for r, i in zip(names, ids))} ({dictionary}) in '
             f'{" and ".join(self.image_topics)} ({transport}) with {ns}/*/camera_info; '
-            f'publishing /vcs/features/<role>, status on /vcs/tracker/status')
+            f'publishing /vcs/features/<role>, status on /vcs/tracker/status; camera '
+            f'response {describe(self.tracker.responses)}')
 
     def destroy_node(self):
         """Stop the worker (after the pair it is tracking), then the node."""

@@ -89,20 +89,32 @@ class CharucoBoardSpec:
         """Return the ``cv2.aruco.CharucoDetector`` of this board."""
         return cv2.aruco.CharucoDetector(self.board)
 
-    def detect(self, image):
+    def detect(self, image, quads=False):
         """
         Return (ids (N,), corners (N, 2) distorted pixels, markers found) in a grey image.
 
         ``ids`` index :attr:`corners`; N = 0 when no chessboard corner was interpolated
-        (``markers found`` > 0 then hints at a wrong board size or pattern).
+        (``markers found`` > 0 then hints at a wrong board size or pattern). With ``quads``
+        a fourth item: (marker ids (M,), their quads (M, 4, 2)), the board's ArUco markers.
         """
-        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        if gray.dtype != np.uint8:  # mono16: the detector takes 8-bit images
-            gray = np.round(gray.astype(np.float64) * (255.0 / np.iinfo(gray.dtype).max))
-            gray = gray.astype(np.uint8)
-        corners, ids, _, marker_ids = self.detector.detectBoard(gray)
+        gray = to_gray8(image)
+        corners, ids, marker_corners, marker_ids = self.detector.detectBoard(gray)
         markers = 0 if marker_ids is None else len(marker_ids)
+        found = (np.zeros(0, int), np.zeros((0, 4, 2))) if not markers else (
+            np.asarray(marker_ids, int).ravel(),
+            np.asarray(marker_corners, float).reshape(-1, 4, 2))
         if ids is None or corners is None or len(ids) == 0:
-            return np.zeros(0, int), np.zeros((0, 2)), markers
-        return (np.asarray(ids, int).ravel(), np.asarray(corners, float).reshape(-1, 2),
-                markers)
+            out = np.zeros(0, int), np.zeros((0, 2)), markers
+        else:
+            out = (np.asarray(ids, int).ravel(), np.asarray(corners, float).reshape(-1, 2),
+                   markers)
+        return out + (found,) if quads else out
+
+
+def to_gray8(image):
+    """Return a mono8 image of a mono8, mono16 or bgr8 one (the detector takes 8 bits)."""
+    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if gray.dtype != np.uint8:  # mono16: the detector takes 8-bit images
+        gray = np.round(gray.astype(np.float64) * (255.0 / np.iinfo(gray.dtype).max))
+        gray = gray.astype(np.uint8)
+    return gray

@@ -6,6 +6,11 @@ refinement then fits a straight line to each of the four outer edges in undistor
 coordinates (where edges are straight) and intersects them, which is several times more
 accurate than corner windows on small markers. Corners come out undistorted (same K), in
 ArUco order, as DESIGN.md's feature message wants.
+
+Both refinements, and the decoding of the marker's cells, model the image as linear in the
+light. With a camera response other than linear (:mod:`vision.response`: a gamma, a tabulated
+curve) the detector searches the image mapped back to linear intensity (8 bits), and the
+pixels around the accepted quads are mapped again in float for both refinements.
 """
 
 from dataclasses import dataclass
@@ -19,6 +24,7 @@ from vcs_ibvs.vision.render import DICTIONARIES
 MAX_EDGE_RESIDUAL = 0.2  # px, RMS distance of the edge points from their fitted line
 MAX_SHIFT = 0.75         # px, largest move of a refined corner from the detector's corner
 WINDOW_BORDER_PX = 8      # a window's quad this near the window's edge may be cut by it
+LINEAR_MARGIN_PX = 12     # linearized beyond a quad: corner windows, edge profiles, iterations
 NEXT = [1, 2, 3, 0]      # corner k's neighbours along the quad (cheaper than np.roll)
 PREVIOUS = [3, 0, 1, 2]
 
@@ -68,7 +74,7 @@ class MarkerDetector:
         self.refine_edges = bool(refine_edges)
         self.rejected = {}  # reason -> count, for diagnostics
 
-    def detect(self, image, camera, windows=None):
+    def detect(self, image, camera, windows=None, response=None):
         """
         Return {role: Detection} for the markers of the configured ids seen in ``image``.
 
@@ -77,31 +83,39 @@ class MarkerDetector:
         tracker's windows around the last quads; overlapping boxes are merged). A marker well
         inside a window gets the same corners as from the whole image: thresholding, contours
         and corner refinement only look near the marker. Unknown ids are ignored; an id seen
-        twice is rejected (ambiguous).
+        twice is rejected (ambiguous). ``response``: the camera's
+        :class:`~vcs_ibvs.vision.response.CameraResponse` (None: linear); the corners are
+        refined in linear intensity, the pixels near the role quads mapped by it.
         """
         gray = to_gray8(image)
+        linear = response is not None and not response.is_linear
         seen = {}
-        for quad, marker_id in self._find(gray, windows):
-            seen.setdefault(marker_id, []).append(quad)
+        for quad, marker_id in self._candidates(response.linearize8(gray) if linear else gray,
+                                                windows):
+            if marker_id in self.roles:
+                seen.setdefault(marker_id, []).append(quad)
+        single = {i: quads[0] for i, quads in seen.items() if len(quads) == 1}
+        source = gray
+        if linear and single:
+            source = linear_image(gray, response, single.values())
         accepted = []
         for marker_id, quads in seen.items():
-            role = self.roles.get(marker_id)
-            if role is None:
-                continue
+            role = self.roles[marker_id]
             if len(quads) > 1:
                 self._reject('duplicate id')
                 continue
-            reason = self.implausible(quads[0])
+            quad = self._subpixel(source, quads[0])
+            reason = self.implausible(quad)
             if reason:
                 self._reject(reason)
                 continue
-            accepted.append((marker_id, role, quads[0]))
+            accepted.append((marker_id, role, quad))
         if not accepted:
             return {}
         raw = np.array([quad for _, _, quad in accepted])
         undistorted = undistort(camera, raw.reshape(-1, 2)).reshape(raw.shape)
         if self.refine_edges:
-            refined = refine_corners(gray, camera, raw, undistorted)
+            refined = refine_corners(source, camera, raw, undistorted)
             kept = [q for q, r in enumerate(refined) if r is not None]
             if kept:
                 undistorted[kept] = np.array([refined[q] for q in kept])
@@ -111,7 +125,12 @@ class MarkerDetector:
                 for q, (marker_id, role, _) in enumerate(accepted)}
 
     def _find(self, gray, windows):
-        """Yield ((4, 2) quad in image pixels, id) of every marker the detector finds."""
+        """Yield ((4, 2) quad in image pixels, corners sub-pixel, id) of every marker found."""
+        for quad, marker_id in self._candidates(gray, windows):
+            yield self._subpixel(gray, quad), marker_id
+
+    def _candidates(self, gray, windows):
+        """Yield ((4, 2) candidate quad in image pixels, id) of every marker the detector finds."""
         if windows is None:
             boxes, detector = [(0, 0, gray.shape[1], gray.shape[0])], self.detector
         else:
@@ -133,7 +152,7 @@ class MarkerDetector:
                 if (quad.min() < b or quad[:, 0].max() > width - 1 - b
                         or quad[:, 1].max() > height - 1 - b):
                     continue  # the detector's own rule, on the image (not the window) border
-                yield self._subpixel(gray, quad), int(marker_id)
+                yield quad, int(marker_id)
 
     def _subpixel(self, gray, quad):
         """
@@ -179,6 +198,21 @@ def to_gray8(image):
     return gray
 
 
+def linear_image(gray, response, quads, margin=LINEAR_MARGIN_PX):
+    """
+    Return a float32 image of ``gray``'s light (``response.lut``) around ``quads``, else 0.
+
+    Only the boxes around the (4, 2) quads (``margin`` px beyond them, overlaps merged) are
+    mapped, which is all the corner and edge refinements read: as the whole image mapped for
+    them, at the cost of the markers' pixels only, and independent of the search windows.
+    """
+    out = np.zeros(gray.shape, np.float32)
+    boxes = [(*(np.min(q, axis=0) - margin), *(np.max(q, axis=0) + margin + 1)) for q in quads]
+    for x0, y0, x1, y1 in merge_boxes(boxes, gray.shape):
+        out[y0:y1, x0:x1] = response.linearize(gray[y0:y1, x0:x1])
+    return out
+
+
 def merge_boxes(boxes, shape):
     """
     Return (x0, y0, x1, y1) integer boxes clipped to an image of ``shape``, overlaps merged.
@@ -208,6 +242,8 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
     """
     Return undistorted corners from lines fitted to the outer edges of every quad, or None each.
 
+    ``gray`` is the image in linear intensity (8-bit codes of a linear camera, or the float32
+    light of :func:`linear_image`): the edge model is a blurred step in the light.
     ``quads_raw`` / ``quads_undistorted`` are (Q, 4, 2): all markers of one image at once.
     Along each edge (away from the corners) the intensity profile across the edge is sampled
     in the raw image; the centroid of its gradient magnitude is the edge point. All edge

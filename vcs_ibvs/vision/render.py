@@ -70,13 +70,56 @@ class TexturedPlane:
 
 @dataclass(frozen=True)
 class Effects:
-    """Image effects: Gaussian blur sigma (px), motion blur (length px, angle deg), noise, gain."""
+    """
+    Image effects, applied in the order a camera applies them (the images are uint8 codes).
+
+    In the light (grey levels 0-255 of a linear sensor): ``lighting`` (strength s, angle deg),
+    a gradient of the illumination across the image, 1 - s at one side and 1 + s at the other
+    along the angle's direction; ``vignetting`` v, the share of the light lost at the image
+    corners (1 - v r^2, r the distance from the principal point over the corner's); then the
+    optics: ``defocus`` (radius of the blur disk, px), Gaussian ``blur_sigma`` (px) and
+    ``motion_blur`` (length px, angle deg); the sensor's ``gain`` and ``noise_sigma`` (grey
+    levels), ``occlusion`` boxes (side, x0, y0, x1, y1) in final pixels, side 'left'/'right';
+    then the camera's ``response`` (a spec such as ``'gamma:2.2'`` or a
+    :class:`~vcs_ibvs.vision.response.CameraResponse`; None: linear) maps the light (0 to 255
+    full scale) to codes, rounded to 8 bits; last ``jpeg`` (quality 1-100, 0: none), a JPEG
+    round trip as a compressed transport delivers the images.
+    """
 
     blur_sigma: float = 0.0
     motion_blur: tuple = (0.0, 0.0)
     noise_sigma: float = 0.0
     gain: float = 1.0
     occlusion: tuple = ()  # (side, x0, y0, x1, y1) boxes in final pixels, side 'left'/'right'
+    response: object = None
+    defocus: float = 0.0
+    vignetting: float = 0.0
+    lighting: tuple = (0.0, 0.0)
+    jpeg: int = 0
+
+    def describe(self):
+        """Return the effects in a few words, e.g. ``gamma 2.2, defocus 1.1 px, JPEG 90``."""
+        from vcs_ibvs.vision.response import parse
+        parts = []
+        if self.response is not None and not parse(self.response).is_linear:
+            parts.append(parse(self.response).describe())
+        if self.defocus:
+            parts.append(f'defocus {self.defocus:g} px')
+        if self.blur_sigma:
+            parts.append(f'blur {self.blur_sigma:g} px')
+        if self.motion_blur[0] > 1:
+            parts.append(f'motion blur {self.motion_blur[0]:.1f} px')
+        if self.vignetting:
+            parts.append(f'vignetting {self.vignetting * 100:g} %')
+        if self.lighting[0]:
+            parts.append(f'lighting +-{self.lighting[0] * 100:g} %')
+        if self.gain != 1.0:
+            parts.append(f'gain {self.gain:g}')
+        if self.noise_sigma:
+            parts.append(f'noise {self.noise_sigma:g}')
+        if self.jpeg:
+            parts.append(f'JPEG {self.jpeg}')
+        return ', '.join(parts) or 'none'
 
 
 class StereoRenderer:
@@ -217,7 +260,7 @@ class StereoRenderer:
             for bx0, by0, bx1, by1 in boxes:
                 out[by0:by1, bx0:bx1] = _to_8_bits(image[by0:by1, bx0:bx1])
             return out
-        return self._effects(image, side, effects, rng)
+        return self._effects(image, side, effects, rng, cam)
 
     def _placement(self, item, side):
         """Return (truth key, texture, textured quad, truth points) in one camera's frame."""
@@ -232,7 +275,13 @@ class StereoRenderer:
         return item.marker_id, tex, center + (pts - center) * scale, pts
 
     @staticmethod
-    def _effects(image, side, effects, rng):
+    def _effects(image, side, effects, rng, cam=None):
+        shading = _shading(image.shape, effects, cam)
+        if shading is not None:
+            image = image * shading
+        if effects.defocus > 0:
+            image = cv2.filter2D(image, -1, _disk(effects.defocus),
+                                 borderType=cv2.BORDER_REPLICATE)
         if effects.blur_sigma > 0:
             image = cv2.GaussianBlur(image, (0, 0), effects.blur_sigma)
         length, angle = effects.motion_blur
@@ -251,7 +300,48 @@ class StereoRenderer:
             if box[0] == side:
                 x0, y0, x1, y1 = (int(v) for v in box[1:])
                 image[y0:y1, x0:x1] = 90.0
-        return _to_8_bits(image)
+        if effects.response is not None:
+            from vcs_ibvs.vision.response import parse
+            curve = parse(effects.response)
+            if not curve.is_linear:
+                image = curve.encode(image / 255.0)
+        image = _to_8_bits(image)
+        if effects.jpeg:
+            ok, buf = cv2.imencode('.jpg', image, [cv2.IMWRITE_JPEG_QUALITY, int(effects.jpeg)])
+            image = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+        return image
+
+
+def _shading(shape, effects, cam):
+    """Return the lighting gradient times the vignetting over the image, or None (none)."""
+    strength, angle = effects.lighting
+    if not strength and not effects.vignetting:
+        return None
+    height, width = shape
+    cx, cy = (cam.cx, cam.cy) if cam is not None else ((width - 1) / 2, (height - 1) / 2)
+    x = np.arange(width, dtype=np.float32)[None, :] - np.float32(cx)
+    y = np.arange(height, dtype=np.float32)[:, None] - np.float32(cy)
+    out = np.ones(shape, np.float32)
+    if strength:
+        a = np.radians(angle)
+        reach = 0.5 * (abs(np.cos(a)) * width + abs(np.sin(a)) * height)
+        along = np.float32(np.cos(a)) * x + np.float32(np.sin(a)) * y
+        out *= np.float32(1.0) + np.float32(strength / reach) * along
+    if effects.vignetting:
+        corner = max(np.hypot(cx, cy), np.hypot(width - 1 - cx, cy),
+                     np.hypot(cx, height - 1 - cy), np.hypot(width - 1 - cx, height - 1 - cy))
+        out *= np.float32(1.0) - np.float32(effects.vignetting / corner ** 2) * (x * x + y * y)
+    return out
+
+
+def _disk(radius, fine=8):
+    """Return the normalized kernel of a uniform disk of ``radius`` px (area-sampled edges)."""
+    half = int(np.ceil(radius))
+    n = (2 * half + 1) * fine
+    c = (np.arange(n) + 0.5) / fine - (half + 0.5)
+    inside = (c[None, :] ** 2 + c[:, None] ** 2 <= radius ** 2).astype(np.float32)
+    kernel = inside.reshape(2 * half + 1, fine, 2 * half + 1, fine).mean(axis=(1, 3))
+    return kernel / kernel.sum()
 
 
 def _to_8_bits(image):

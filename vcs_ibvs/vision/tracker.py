@@ -18,6 +18,7 @@ import time
 import numpy as np
 from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.io import ros
+from vcs_ibvs.vision import response
 from vcs_ibvs.vision.markers import MarkerDetector
 
 WINDOW_MARGIN_PX = 16.0   # beyond the quad: the quiet zone and the thresholding neighbourhood
@@ -87,12 +88,18 @@ class StereoTracker:
     Detect the role markers in a stereo pair and return their undistorted corners.
 
     ``full_frame_every``: search the whole of each image at least this often (1 = every image,
-    no windows).
+    no windows). ``camera_response``: each camera's response, a spec or
+    :class:`CameraResponse` for both or ``{'left': ..., 'right': ...}``
+    (:func:`vision.response.responses`; None: linear); the corners are refined in linear
+    intensity.
     """
 
-    def __init__(self, roles, dictionary='DICT_4X4_50', refine_edges=True, full_frame_every=10):
+    def __init__(self, roles, dictionary='DICT_4X4_50', refine_edges=True, full_frame_every=10,
+                 camera_response=None):
         if int(full_frame_every) < 1:
             raise ValueError(f'full_frame_every must be >= 1, not {full_frame_every}')
+        self.responses = response.responses(camera_response)
+        self._response = {side: None if r.is_linear else r for side, r in self.responses.items()}
         self.detector = MarkerDetector(roles, dictionary, refine_edges=refine_edges)
         self.roles = list(roles)
         self.full_frame_every = int(full_frame_every)
@@ -149,7 +156,7 @@ class StereoTracker:
             else None
         found = None
         if windows is not None:
-            found = self.detector.detect(image, camera, windows)
+            found = self.detector.detect(image, camera, windows, self._response[side])
             if all(role in found for role in self.roles):
                 self.stats.count('window')
                 track.since_full += 1
@@ -157,7 +164,7 @@ class StereoTracker:
                 self.stats.count('window_missed')
                 found = None
         if found is None:
-            found = self.detector.detect(image, camera)
+            found = self.detector.detect(image, camera, response=self._response[side])
             self.stats.count('full')
             track.since_full = 0
         track.update(found)
