@@ -366,10 +366,11 @@ def marker_bias(board, observations, camera, response):
             continue
         R = cv2.Rodrigues(rvec)[0]
         quads = np.asarray(obs.marker_corners, float).reshape(-1, 4, 2)
-        source = image if response.is_linear else linear_image(image, response, quads)
-        quads = np.array([subpixel(source, q) for q in quads])  # as the tracker starts
+        source, origin = (image, np.zeros(2)) if response.is_linear else \
+            linear_image(image, response, quads)
+        quads = np.array([subpixel(source, q - origin) + origin for q in quads])  # as tracked
         undistorted = undistort(camera, quads.reshape(-1, 2)).reshape(quads.shape)
-        refined = refine_corners(source, camera, quads, undistorted)
+        refined = refine_corners(source, camera, quads, undistorted, origin=origin)
         for marker_id, corners in zip(obs.marker_ids, refined):
             if corners is None or int(marker_id) not in object_of \
                     or np.linalg.norm(corners - corners[NEXT], axis=1).min() < MIN_MARKER_PX:

@@ -298,41 +298,59 @@ def bench_figures(rig, pairs=90, rounds=7, supersample=2, threads=1):
 
     The same scene rendered twice: linear (the bench's textured render, tracked with the
     linear response) and with gamma 2.2 (tracked with ``gamma:2.2``); each round tracks both
-    with fresh trackers, and the medians over the rounds are compared.
+    with fresh trackers, taking turns pair by pair, and the medians over the rounds are
+    compared. A third sequence, the linear images tracked with ``gamma:2.2``, is the
+    mapping's own cost on identical images.
     """
     from vcs_ibvs.vision.tracker import StereoTracker
-    sequences = {'linear': (scene_pairs(rig, Effects(**BASE), pairs, supersample), 'linear'),
+    linear_pairs = scene_pairs(rig, Effects(**BASE), pairs, supersample)
+    sequences = {'linear': (linear_pairs, 'linear'),
                  GAMMA: (scene_pairs(rig, Effects(**BASE, response=GAMMA), pairs, supersample),
-                         GAMMA)}
+                         GAMMA),
+                 'mapping': (linear_pairs, GAMMA)}
     before = cv2.getNumThreads()
     cv2.setNumThreads(threads)
-    times = {name: [] for name in sequences}
+    names = list(sequences)
+    times = {name: [] for name in names}
     found = {}
     try:
         for _ in range(rounds):
-            for name, (seq, spec) in sequences.items():
-                tracker = StereoTracker(ROLES, camera_response=spec)
-                t0 = time.perf_counter()
-                n = 0
-                for left, right, _ in seq:
-                    n += len(tracker.process(left, right, rig.left, rig.right)[0])
-                times[name].append((time.perf_counter() - t0) / len(seq))
-                found[name] = n
+            trackers = {name: StereoTracker(ROLES, camera_response=sequences[name][1])
+                        for name in names}
+            spent = dict.fromkeys(names, 0.0)
+            found = dict.fromkeys(names, 0)
+            for k in range(pairs):  # pair by pair, the order turning: load falls on all alike
+                for j in range(len(names)):
+                    name = names[(k + j) % len(names)]
+                    left, right, _ = sequences[name][0][k]
+                    t0 = time.perf_counter()
+                    out = trackers[name].process(left, right, rig.left, rig.right)[0]
+                    spent[name] += time.perf_counter() - t0
+                    found[name] += len(out)
+            for name in names:
+                times[name].append(spent[name] / pairs)
     finally:
         cv2.setNumThreads(before)
-    linear, gamma = (float(np.median(times[k])) * 1e3 for k in ('linear', GAMMA))
+    linear, gamma, mapping = (float(np.median(times[k])) * 1e3
+                              for k in ('linear', GAMMA, 'mapping'))
+    base = np.array(times['linear'])
     return {'pairs': pairs, 'rounds': rounds, 'linear_ms_per_pair': linear,
-            'response_ms_per_pair': gamma, 'ratio': gamma / linear,
+            'response_ms_per_pair': gamma,
+            'ratio': float(np.median(np.array(times[GAMMA]) / base)),
+            'same_images_with_response_ms_per_pair': mapping,
+            'same_images_ratio': float(np.median(np.array(times['mapping']) / base)),
             'features': found, 'opencv_threads': threads}
 
 
 def print_bench(figures):
     """Print :func:`bench_figures` as ``make bench`` shows it."""
     f = figures
-    print(f'camera response cost ({f["pairs"]} pairs, the textured render; median of '
-          f'{f["rounds"]} alternating rounds): linear {f["linear_ms_per_pair"]:.2f} ms per '
+    print(f'camera response cost ({f["pairs"]} pairs, the textured render; medians of '
+          f'{f["rounds"]} rounds, taking turns pair by pair): linear {f["linear_ms_per_pair"]:.2f} ms per '
           f'pair, gamma 2.2 render with camera_response gamma:2.2 '
-          f'{f["response_ms_per_pair"]:.2f} ms per pair ({(f["ratio"] - 1) * 100:+.1f} %)')
+          f'{f["response_ms_per_pair"]:.2f} ms per pair ({(f["ratio"] - 1) * 100:+.1f} %); '
+          f'the linear images with gamma:2.2 {f["same_images_with_response_ms_per_pair"]:.2f} '
+          f'ms ({(f["same_images_ratio"] - 1) * 100:+.1f} %, the mapping alone)')
 
 
 def main(argv=None):

@@ -25,6 +25,7 @@ MAX_EDGE_RESIDUAL = 0.2  # px, RMS distance of the edge points from their fitted
 MAX_SHIFT = 0.75         # px, largest move of a refined corner from the detector's corner
 WINDOW_BORDER_PX = 8      # a window's quad this near the window's edge may be cut by it
 LINEAR_MARGIN_PX = 12     # linearized beyond a quad: corner windows, edge profiles, iterations
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 30, 0.1)
 NEXT = [1, 2, 3, 0]      # corner k's neighbours along the quad (cheaper than np.roll)
 PREVIOUS = [3, 0, 1, 2]
 
@@ -90,21 +91,21 @@ class MarkerDetector:
         gray = to_gray8(image)
         linear = response is not None and not response.is_linear
         seen = {}
-        for quad, marker_id in self._candidates(response.linearize8(gray) if linear else gray,
-                                                windows):
+        for quad, marker_id in self._candidates(gray, windows,
+                                                response.linearize8 if linear else None):
             if marker_id in self.roles:
                 seen.setdefault(marker_id, []).append(quad)
         single = {i: quads[0] for i, quads in seen.items() if len(quads) == 1}
-        source = gray
+        source, origin = gray, np.zeros(2)
         if linear and single:
-            source = linear_image(gray, response, single.values())
+            source, origin = linear_image(gray, response, single.values())
         accepted = []
         for marker_id, quads in seen.items():
             role = self.roles[marker_id]
             if len(quads) > 1:
                 self._reject('duplicate id')
                 continue
-            quad = self._subpixel(source, quads[0])
+            quad = self._subpixel(source, quads[0], origin)
             reason = self.implausible(quad)
             if reason:
                 self._reject(reason)
@@ -115,7 +116,7 @@ class MarkerDetector:
         raw = np.array([quad for _, _, quad in accepted])
         undistorted = undistort(camera, raw.reshape(-1, 2)).reshape(raw.shape)
         if self.refine_edges:
-            refined = refine_corners(source, camera, raw, undistorted)
+            refined = refine_corners(source, camera, raw, undistorted, origin=origin)
             kept = [q for q, r in enumerate(refined) if r is not None]
             if kept:
                 undistorted[kept] = np.array([refined[q] for q in kept])
@@ -125,12 +126,17 @@ class MarkerDetector:
                 for q, (marker_id, role, _) in enumerate(accepted)}
 
     def _find(self, gray, windows):
-        """Yield ((4, 2) quad in image pixels, corners sub-pixel, id) of every marker found."""
+        """Yield ((4, 2) sub-pixel quad in image pixels, id) of every marker the detector finds."""
         for quad, marker_id in self._candidates(gray, windows):
             yield self._subpixel(gray, quad), marker_id
 
-    def _candidates(self, gray, windows):
-        """Yield ((4, 2) candidate quad in image pixels, id) of every marker the detector finds."""
+    def _candidates(self, gray, windows, mapping=None):
+        """
+        Yield ((4, 2) candidate quad in image pixels, id) of every marker the detector finds.
+
+        ``mapping``: applied to each searched box (the whole image, or each window) before the
+        detector sees it, e.g. a response's 8-bit linearization: only the searched pixels.
+        """
         if windows is None:
             boxes, detector = [(0, 0, gray.shape[1], gray.shape[0])], self.detector
         else:
@@ -138,7 +144,8 @@ class MarkerDetector:
         height, width = gray.shape
         b = self.border_px
         for x0, y0, x1, y1 in boxes:
-            corners, ids, _ = detector.detectMarkers(gray[y0:y1, x0:x1])
+            crop = gray[y0:y1, x0:x1]
+            corners, ids, _ = detector.detectMarkers(crop if mapping is None else mapping(crop))
             if ids is None:
                 continue
             for quad, marker_id in zip(corners, ids.ravel()):
@@ -154,20 +161,25 @@ class MarkerDetector:
                     continue  # the detector's own rule, on the image (not the window) border
                 yield quad, int(marker_id)
 
-    def _subpixel(self, gray, quad):
+    def _subpixel(self, gray, quad, origin=None):
         """
         Return the candidate's corners refined as ArUco's CORNER_REFINE_SUBPIX does, (4, 2).
 
         cornerSubPix on the whole image, so the result does not depend on where the candidate
         was found, with the window of a 4x4 marker of the same size in pixels (ArUco's half a
-        module would give small AprilTags, 8 modules across, too small a window).
+        module would give small AprilTags, 8 modules across, too small a window). ``origin``:
+        the image pixel of ``gray``'s first pixel when it is a part of the image
+        (:func:`linear_image`).
         """
         sides = np.linalg.norm(quad - quad[NEXT], axis=1)
         win = subpixel_window(sides.mean())
-        refined = cv2.cornerSubPix(gray, np.ascontiguousarray(quad, np.float32).reshape(-1, 1, 2),
-                                   (win, win), (-1, -1),
-                                   (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 30, 0.1))
-        return refined.reshape(4, 2).astype(float)
+        if origin is None or not origin.any():
+            start = np.ascontiguousarray(quad, np.float32).reshape(-1, 1, 2)
+            refined = cv2.cornerSubPix(gray, start, (win, win), (-1, -1), SUBPIX_CRITERIA)
+            return refined.reshape(4, 2).astype(float)
+        start = np.ascontiguousarray(quad - origin, np.float32).reshape(-1, 1, 2)
+        refined = cv2.cornerSubPix(gray, start, (win, win), (-1, -1), SUBPIX_CRITERIA)
+        return refined.reshape(4, 2).astype(float) + origin
 
     def implausible(self, quad):
         """Return why a quad is rejected (size, shape), or '' when it is plausible."""
@@ -200,17 +212,16 @@ def to_gray8(image):
 
 def linear_image(gray, response, quads, margin=LINEAR_MARGIN_PX):
     """
-    Return a float32 image of ``gray``'s light (``response.lut``) around ``quads``, else 0.
+    Return (the light of ``gray`` around ``quads``, float32, and its origin: image pixel (x, y)).
 
-    Only the boxes around the (4, 2) quads (``margin`` px beyond them, overlaps merged) are
-    mapped, which is all the corner and edge refinements read: as the whole image mapped for
-    them, at the cost of the markers' pixels only, and independent of the search windows.
+    Only the box around the (4, 2) quads (``margin`` px beyond them) is mapped by
+    ``response.lut``, which is all the corner and edge refinements read: as the whole image
+    mapped for them, at the cost of the markers' pixels, and independent of the search windows.
     """
-    out = np.zeros(gray.shape, np.float32)
-    boxes = [(*(np.min(q, axis=0) - margin), *(np.max(q, axis=0) + margin + 1)) for q in quads]
-    for x0, y0, x1, y1 in merge_boxes(boxes, gray.shape):
-        out[y0:y1, x0:x1] = response.linearize(gray[y0:y1, x0:x1])
-    return out
+    quads = np.asarray(list(quads), float).reshape(-1, 2)
+    (x0, y0, x1, y1), = merge_boxes([(*(quads.min(axis=0) - margin),
+                                      *(quads.max(axis=0) + margin + 1))], gray.shape)
+    return response.linearize(gray[y0:y1, x0:x1]), np.array([x0, y0], float)
 
 
 def merge_boxes(boxes, shape):
@@ -238,12 +249,14 @@ def undistort(camera, uv):
     return camera.undistort_pixels(uv, start.reshape(-1, 2))
 
 
-def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25):
+def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25,
+                   origin=None):
     """
     Return undistorted corners from lines fitted to the outer edges of every quad, or None each.
 
     ``gray`` is the image in linear intensity (8-bit codes of a linear camera, or the float32
-    light of :func:`linear_image`): the edge model is a blurred step in the light.
+    light of :func:`linear_image`, whose first pixel is the image pixel ``origin``): the edge
+    model is a blurred step in the light.
     ``quads_raw`` / ``quads_undistorted`` are (Q, 4, 2): all markers of one image at once.
     Along each edge (away from the corners) the intensity profile across the edge is sampled
     in the raw image; the centroid of its gradient magnitude is the edge point. All edge
@@ -267,7 +280,8 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
     good = np.zeros((count, 4, samples), bool)
     for h, members in groups.items():
         points[members], good[members] = _edge_points(gray, quads_raw[members],
-                                                      np.arange(-h, h + 1e-9, step), samples)
+                                                      np.arange(-h, h + 1e-9, step), samples,
+                                                      origin)
     edge_ok = good.sum(axis=2) >= samples // 2
     undistorted = undistort(camera, points.reshape(-1, 2)).reshape(points.shape)
     lines, residual = _fit_lines(undistorted, good)
@@ -279,7 +293,7 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
     return [corners[q] if ok[q] else None for q in range(count)]
 
 
-def _edge_points(gray, quads, offsets, samples):
+def _edge_points(gray, quads, offsets, samples, origin=None):
     """
     Return the edge points (Q, 4, S, 2) in raw pixels and which are usable (Q, 4, S).
 
@@ -293,7 +307,7 @@ def _edge_points(gray, quads, offsets, samples):
     along = np.linspace(0.15, 0.85, samples)
     base = a[:, :, None, :] + along[None, None, :, None] * (b - a)[:, :, None, :]
     pts = base[..., None, :] + offsets[:, None] * normal[:, :, None, None, :]
-    profile = _sample(gray, pts)
+    profile = _sample(gray, pts if origin is None or not origin.any() else pts - origin)
     weight = np.abs(np.diff(profile, axis=-1))
     total = weight.sum(axis=-1)
     contrast = np.abs(profile[..., -1] - profile[..., 0])
