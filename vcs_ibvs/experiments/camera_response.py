@@ -346,7 +346,8 @@ def print_bench(figures):
     """Print :func:`bench_figures` as ``make bench`` shows it."""
     f = figures
     print(f'camera response cost ({f["pairs"]} pairs, the textured render; medians of '
-          f'{f["rounds"]} rounds, taking turns pair by pair): linear {f["linear_ms_per_pair"]:.2f} ms per '
+          f'{f["rounds"]} rounds, taking turns pair by pair): linear '
+          f'{f["linear_ms_per_pair"]:.2f} ms per '
           f'pair, gamma 2.2 render with camera_response gamma:2.2 '
           f'{f["response_ms_per_pair"]:.2f} ms per pair ({(f["ratio"] - 1) * 100:+.1f} %); '
           f'the linear images with gamma:2.2 {f["same_images_with_response_ms_per_pair"]:.2f} '
