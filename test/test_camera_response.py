@@ -16,19 +16,21 @@ from vcs_ibvs.calibration import response_fit, rig_file
 from vcs_ibvs.calibration.cli import main as calibrate_main
 from vcs_ibvs.calibration.stereo import calibrate, Settings
 from vcs_ibvs.core.rig import StereoRig
-from vcs_ibvs.studies import calibration_accuracy as ca
-from vcs_ibvs.studies import camera_response as cr
 from vcs_ibvs.generators import make_bags as mb
 from vcs_ibvs.generators import make_effects_bag as meb
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes import bag_process
 from vcs_ibvs.resources import SOURCE_ROOT
+from vcs_ibvs.studies import calibration_accuracy as ca
+from vcs_ibvs.studies import camera_response as cr
 from vcs_ibvs.vision import response as vr
 from vcs_ibvs.vision.markers import MarkerDetector
 from vcs_ibvs.vision.render import _disk, Effects, StereoRenderer
 from vcs_ibvs.vision.tracker import StereoTracker
 import yaml
+
+pytestmark = pytest.mark.unit
 
 RIG = os.path.join(SOURCE_ROOT, 'config', 'stereo_verged.yaml')
 BAG = os.path.join(SOURCE_ROOT, 'bags', meb.NAME)
