@@ -7,6 +7,8 @@ from vcs_ibvs.arm.ur5 import UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
 from vcs_ibvs.core.joint_loop_host import JointLoopHost, Robot, RobotState, StepRecord
 
+pytestmark = pytest.mark.unit
+
 Q0 = np.array([0.0, -1.4, 1.6, -1.7, -1.5, 0.0])
 MODEL = UR5Model()
 
