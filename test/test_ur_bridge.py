@@ -536,8 +536,9 @@ def test_the_rtde_robot_reads_the_newest_sample_and_sends_through_the_connection
     assert 0.0 <= state.age < 1.0 and state.speed_scaling == 0.5
     sent = b.status()['commands_sent']
     b.robot.apply('velocity', np.array([0.0] * 5 + [0.1]))
-    assert ('speedJ', ((0.0,) * 5 + (0.1,), 10.0)) in robot.calls and b.motion == 'velocity'
+    # the I/O thread runs on meanwhile: with no live command it may start the stop at once
+    assert ('speedJ', ((0.0,) * 5 + (0.1,), 10.0)) in robot.calls
     assert b.status()['commands_sent'] == sent + 1
     b.robot.stop()
-    assert b.motion == 'stopping'  # the loop ramps it to rest
+    assert b.motion in ('stopping', 'idle')  # the loop ramps it to rest
     assert wait_for(lambda: 'speedStop' in robot.names() and b.motion == 'idle')
