@@ -18,7 +18,7 @@ from vcs_ibvs.calibration.stereo import calibrate, CalibrationError, Settings, S
 from vcs_ibvs.cli import checked, number
 from vcs_ibvs.vision.charuco import CharucoBoardSpec
 from vcs_ibvs.vision.render import DICTIONARIES
-from vcs_ibvs.vision.response import parse
+from vcs_ibvs.vision.response import check_spec
 
 PROG = 'vcs_ibvs_calibrate stereo'
 IMAGE_EXTENSIONS = ('.png', '.jpg', '.jpeg', '.bmp', '.tif', '.tiff')
@@ -59,21 +59,20 @@ def configure(parser):
     parser.add_argument('--camera-response', default='estimate', type=checked(response_spec),
                         metavar='RESPONSE',
                         help="each camera's response: 'estimate' (from the board's edges, the "
-                        "default), 'linear', 'gamma:G' or 'table:FILE' for both; written to the "
-                        'rig file (docs/calibration.md)')
+                        "default), 'linear', 'gamma:G' or 'table:FILE' for both, or 'rig:FILE' "
+                        "(a rig file's); written to the rig file (docs/calibration.md)")
     parser.add_argument('--workspace-center', nargs=3, type=number(), metavar=('X', 'Y', 'Z'),
                         help='workspace center in the left camera frame, m (default: '
                         'where the optical axes meet, else the board positions)')
 
 
 def response_spec(text):
-    """``--camera-response`` check: 'estimate' or a response spec for both cameras."""
+    """``--camera-response`` check: 'estimate' or a response spec (vision/response.py)."""
     if text != 'estimate':
         try:
-            parse(text)
+            check_spec(text)
         except ValueError as exc:
-            raise ValueError(f"'estimate', 'linear', 'gamma:G' or 'table:FILE' ({exc})") \
-                from None
+            raise ValueError(f"'estimate' or {exc}") from None
 
 
 def board_of(opts):

@@ -4,7 +4,7 @@ A camera's response: how its 8-bit codes relate to the light that reached the se
 The edge refinement (:func:`vision.markers.refine_corners`) models a marker's edge as a
 blurred step in *linear* intensity; a camera that encodes its images with a gamma (most USB
 and many GigE cameras, every sRGB JPEG) bends that step so that the black squares look smaller
-by a third to a half pixel. A :class:`CameraResponse` maps each code back to linear intensity,
+by up to a pixel. A :class:`CameraResponse` maps each code back to linear intensity,
 so that the refinement works where its model holds. Three kinds, each named by a spec string:
 
 - ``linear``: the codes are proportional to the light (a machine-vision camera with gamma 1,
