@@ -298,9 +298,9 @@ def bench_figures(rig, pairs=90, rounds=7, supersample=2, threads=1):
 
     The same scene rendered twice: linear (the bench's textured render, tracked with the
     linear response) and with gamma 2.2 (tracked with ``gamma:2.2``); each round tracks both
-    with fresh trackers, taking turns pair by pair, and the medians over the rounds are
-    compared. A third sequence, the linear images tracked with ``gamma:2.2``, is the
-    mapping's own cost on identical images.
+    with fresh trackers, taking turns pair by pair (so that the machine's load falls on both
+    alike), and the round of the median ratio is reported. A third sequence, the linear
+    images tracked with ``gamma:2.2``, is the mapping's own cost on identical images.
     """
     from vcs_ibvs.vision.tracker import StereoTracker
     linear_pairs = scene_pairs(rig, Effects(**BASE), pairs, supersample)
@@ -331,27 +331,31 @@ def bench_figures(rig, pairs=90, rounds=7, supersample=2, threads=1):
                 times[name].append(spent[name] / pairs)
     finally:
         cv2.setNumThreads(before)
-    linear, gamma, mapping = (float(np.median(times[k])) * 1e3
-                              for k in ('linear', GAMMA, 'mapping'))
     base = np.array(times['linear'])
-    return {'pairs': pairs, 'rounds': rounds, 'linear_ms_per_pair': linear,
-            'response_ms_per_pair': gamma,
-            'ratio': float(np.median(np.array(times[GAMMA]) / base)),
-            'same_images_with_response_ms_per_pair': mapping,
-            'same_images_ratio': float(np.median(np.array(times['mapping']) / base)),
+    ratios = {name: np.array(times[name]) / base for name in (GAMMA, 'mapping')}
+    median = {name: int(np.argsort(r)[len(r) // 2]) for name, r in ratios.items()}
+    return {'pairs': pairs, 'rounds': rounds,
+            'linear_ms_per_pair': float(base[median[GAMMA]] * 1e3),
+            'response_ms_per_pair': float(times[GAMMA][median[GAMMA]] * 1e3),
+            'ratio': float(ratios[GAMMA][median[GAMMA]]),
+            'same_images_linear_ms_per_pair': float(base[median['mapping']] * 1e3),
+            'same_images_with_response_ms_per_pair': float(
+                times['mapping'][median['mapping']] * 1e3),
+            'same_images_ratio': float(ratios['mapping'][median['mapping']]),
+            'rounds_ms_per_pair': {k: [float(v * 1e3) for v in t] for k, t in times.items()},
             'features': found, 'opencv_threads': threads}
 
 
 def print_bench(figures):
     """Print :func:`bench_figures` as ``make bench`` shows it."""
     f = figures
-    print(f'camera response cost ({f["pairs"]} pairs, the textured render; medians of '
-          f'{f["rounds"]} rounds, taking turns pair by pair): linear '
-          f'{f["linear_ms_per_pair"]:.2f} ms per '
-          f'pair, gamma 2.2 render with camera_response gamma:2.2 '
-          f'{f["response_ms_per_pair"]:.2f} ms per pair ({(f["ratio"] - 1) * 100:+.1f} %); '
-          f'the linear images with gamma:2.2 {f["same_images_with_response_ms_per_pair"]:.2f} '
-          f'ms ({(f["same_images_ratio"] - 1) * 100:+.1f} %, the mapping alone)')
+    print(f'camera response cost ({f["pairs"]} pairs, the textured render, {f["rounds"]} rounds '
+          'taking turns pair by pair; the round of the median ratio): linear '
+          f'{f["linear_ms_per_pair"]:.2f} ms per pair, the gamma 2.2 render with camera_response '
+          f'gamma:2.2 {f["response_ms_per_pair"]:.2f} ms ({(f["ratio"] - 1) * 100:+.1f} %); the '
+          f'linear images with gamma:2.2 {f["same_images_with_response_ms_per_pair"]:.2f} ms '
+          f'against {f["same_images_linear_ms_per_pair"]:.2f} '
+          f'({(f["same_images_ratio"] - 1) * 100:+.1f} %, the mapping alone)')
 
 
 def main(argv=None):
