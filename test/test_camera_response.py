@@ -286,8 +286,13 @@ def test_bag_process_refuses_a_bad_response(capsys):
         in capsys.readouterr().err
 
 
-def test_the_shipped_camera_effects_bag():
+def test_the_shipped_camera_effects_bag(tmp_path):
     reader = BagReader(BAG)
+    meb.write_effects_bag(tmp_path / 'bag', count=2)
+    images = [mb.image_topic(s) for s in ('left', 'right')]
+    new = [(t, bytes(m.data)) for t, _, m in BagReader(tmp_path / 'bag').read_messages(images)]
+    old = [(t, bytes(m.data)) for t, _, m in reader.read_messages(images)][:4]
+    assert new == old  # reproducible
     assert reader.topics() == mb.TOPICS
     assert reader.topic_counts()[mb.image_topic('left')] == meb.FRAMES
     custom = reader.metadata['custom_data']
