@@ -148,6 +148,8 @@ class BridgeProcess:
             status = dict(answer if isinstance(answer, dict) else self._status)
             if not isinstance(answer, dict) and self.state == 'disconnected':
                 status['state'] = 'disconnected'
+            # a new child knows no error yet: the last one is still the old child's death
+            status['last_error'] = status.get('last_error') or self._status.get('last_error', '')
             for key, count in self.refusals.figures().items():  # with the child's
                 status[key] = int(status.get(key, 0)) + count
             status['client_restarts'] = self.restarts
