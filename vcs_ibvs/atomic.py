@@ -8,6 +8,8 @@ whole new one, never a part, even after a crash or a full disk.
 
 import os
 import secrets
+import shutil
+import tempfile
 
 
 def write_files(files, check=None):
@@ -56,3 +58,24 @@ def fsync_dir(folder):
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def replace_bag_folder(target, name, write, prefix):
+    """
+    Write a bag folder ``name`` with ``write(path)`` beside ``target``, then swap it in.
+
+    Refuses (SystemExit) to replace a ``target`` that exists and holds no ``metadata.yaml``
+    (not a bag folder). Returns what ``write`` returned.
+    """
+    target = os.path.abspath(target)
+    if os.path.exists(target) and not os.path.isfile(os.path.join(target, 'metadata.yaml')):
+        raise SystemExit(f'{target} exists and is not a bag folder; not replacing it')
+    parent = os.path.dirname(target)
+    os.makedirs(parent, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=parent, prefix=prefix) as tmp:
+        written = os.path.join(tmp, name)
+        result = write(written)
+        if os.path.exists(target):
+            shutil.rmtree(target)
+        os.replace(written, target)
+    return result

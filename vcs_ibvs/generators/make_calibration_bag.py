@@ -16,9 +16,8 @@ so that the bag stays under 1 MB. Everything is seeded: a rerun writes the same 
 
 import argparse
 import os
-import shutil
-import tempfile
 
+from vcs_ibvs import atomic
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.generators.make_bags import default_rig, FRAME_IDS, image_topic, START_NS
 from vcs_ibvs.io.bag import BagReader, BagWriter
@@ -75,15 +74,9 @@ def main(argv=None):
     parser.add_argument('--views', type=int, default=VIEWS, help=f'board poses ({VIEWS})')
     args = parser.parse_args(argv)
     target = os.path.abspath(args.out)
-    if os.path.exists(target) and not os.path.isfile(os.path.join(target, 'metadata.yaml')):
-        raise SystemExit(f'{target} exists and is not a bag folder; not replacing it')
-    parent = os.path.dirname(target)
-    os.makedirs(parent, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=parent, prefix='.make_calibration_bag-') as tmp:
-        summary = write_calibration_bag(os.path.join(tmp, NAME), args.rig, args.views)
-        if os.path.exists(target):
-            shutil.rmtree(target)
-        os.replace(os.path.join(tmp, NAME), target)
+    summary = atomic.replace_bag_folder(
+        target, NAME, lambda path: write_calibration_bag(path, args.rig, args.views),
+        '.make_calibration_bag-')
     print(f'{target}: {summary["pairs"]} stereo pairs, {summary["messages"]} messages, '
           f'{summary["bytes"] / 1024:.1f} KB')
 

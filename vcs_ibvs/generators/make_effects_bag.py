@@ -24,9 +24,8 @@ Everything is seeded: a rerun writes the same images.
 import argparse
 from dataclasses import replace
 import os
-import shutil
-import tempfile
 
+from vcs_ibvs import atomic
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.generators import make_bags as mb
 from vcs_ibvs.io.bag import BagReader, BagWriter
@@ -80,15 +79,9 @@ def main(argv=None):
     parser.add_argument('--frames', type=int, default=FRAMES, help=f'frames ({FRAMES})')
     args = parser.parse_args(argv)
     target = os.path.abspath(args.out)
-    if os.path.exists(target) and not os.path.isfile(os.path.join(target, 'metadata.yaml')):
-        raise SystemExit(f'{target} exists and is not a bag folder; not replacing it')
-    parent = os.path.dirname(target)
-    os.makedirs(parent, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=parent, prefix='.make_effects_bag-') as tmp:
-        summary = write_effects_bag(os.path.join(tmp, NAME), args.rig, args.frames)
-        if os.path.exists(target):
-            shutil.rmtree(target)
-        os.replace(os.path.join(tmp, NAME), target)
+    summary = atomic.replace_bag_folder(
+        target, NAME, lambda path: write_effects_bag(path, args.rig, args.frames),
+        '.make_effects_bag-')
     print(f'{target}: {summary["frames"]} stereo pairs, {summary["messages"]} messages, '
           f'{summary["bytes"] / 1024:.1f} KB')
 
