@@ -466,7 +466,9 @@ def latency_status(model, renderer, exposed_before_ns):
                 node(VirtualCompositeNode, rig_config=RIG, diagnostics_period=0.1))
     for name in ('tracker', 'composite'):
         h.listen(DiagnosticArray, f'/vcs/{name}/status')
-    h.listen(PoseStamped, topics.visual_pose('end_effector'))
+    roles = ('end_effector', 'target')
+    for role in roles:
+        h.listen(PoseStamped, topics.visual_pose(role))
     add_stereo_publishers(h)
 
     def last(name, predicate=lambda v: True):
@@ -480,7 +482,9 @@ def latency_status(model, renderer, exposed_before_ns):
         left, right, _ = renderer.render(scene(model))
         sent = time.time_ns()  # the nodes' clock is the system's
         send(h, model, left, right, sent - exposed_before_ns)
-        assert h.spin_until(lambda: h.received[topics.visual_pose('end_effector')], 10.0)
+        # both roles' poses: the composite's median is over both (the CI run that waited on
+        # the end effector's alone read a median above its bound, the target's pose later)
+        assert h.spin_until(lambda: all(h.received[topics.visual_pose(r)] for r in roles), 10.0)
         arrived = time.time_ns()
         measured = lambda v: v['pose_latency_ms_median' if 'poses' in v else  # noqa: E731
                                'features_latency_ms_median'] != 'nan'
