@@ -11,6 +11,8 @@ from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.rotations import exp_so3, log_so3, rot_y
 from vcs_ibvs.core.validation import SingularConfigurationError
 
+pytestmark = pytest.mark.unit
+
 STEP = 1e-6
 
 
@@ -71,6 +73,16 @@ def test_exact_jacobian_matches_finite_differences(composite, angle):
         assert block_rel_err(J, numeric) < 1e-6
         assert np.abs(numeric[:3, 3:]).max() < 1e-6  # rotating about p4 keeps X_s4
         assert np.allclose(camera.angular_jacobian(pose.points, 'exact'), J[3:, 3:])
+
+
+def test_a_measured_pose_gives_the_jacobian_of_its_points(composite):
+    """The Jacobian reuses a VisualPose's own X_s and R_s: the same as from its points."""
+    rng = np.random.default_rng(4)
+    for R, t in valid_poses(composite, rng, 10):
+        uv_l, uv_r = composite.rig.project(marker_corners(R, t) + composite.origin_in_left)
+        pose = composite.visual_pose(uv_l, uv_r)
+        assert np.allclose(composite.jacobian(pose), composite.jacobian(pose.points),
+                           rtol=1e-9, atol=1e-9)
 
 
 def test_paper_jacobian_keeps_the_linear_block_and_eq12(composite):

@@ -8,20 +8,23 @@ import subprocess
 import sys
 
 import pytest
-from vcs_ibvs.experiments import demo, run_report
+from vcs_ibvs.demos import demo, run_report
+
+pytestmark = pytest.mark.unit
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def run_demo(cwd, *args):
-    """Run ``python -m vcs_ibvs.experiments.demo`` in ``cwd``; return the finished process."""
-    out = subprocess.run([sys.executable, '-m', 'vcs_ibvs.experiments.demo', *args], cwd=cwd,
+    """Run ``python -m vcs_ibvs.demos.demo`` in ``cwd``; return the finished process."""
+    out = subprocess.run([sys.executable, '-m', 'vcs_ibvs.demos.demo', *args], cwd=cwd,
                          capture_output=True, text=True, timeout=180,
                          env=dict(os.environ, PYTHONPATH=ROOT))
     assert out.returncode == 0, out.stderr
     return out
 
 
+@pytest.mark.process
 def test_two_runs_keep_two_folders_with_measured_and_true_errors(tmp_path):
     first = run_demo(tmp_path, '--seconds', '1.2')
     second = run_demo(tmp_path, '--seconds', '0.4')
@@ -88,8 +91,9 @@ def test_every_figure_has_a_unit():
         'a_px': 'px', 'b_ms_p99': 'ms', 'detection_rate': run_report.UNITS['detection_rate']}
 
 
+@pytest.mark.process
 def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
-    from vcs_ibvs.experiments.ur_demo import cpu_seconds
+    from vcs_ibvs.demos.ur_demo import cpu_seconds
     # a parent that starts a child burning 0.5 s of CPU, as ur_driver starts its RTDE client
     burn = ('import sys, time\nt = time.process_time()\nwhile time.process_time() - t < 0.5:\n'
             '    pass\nprint("burnt", flush=True)\ntime.sleep(60)')
@@ -107,10 +111,11 @@ def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
         parent.wait()
 
 
+@pytest.mark.process
 def test_the_ur_demo_spawns_every_runs_nodes_at_the_niceness_of_the_first():
     """The recording nices the demo after start-up; the next run's nodes inherited it (10, 19)."""
     snippet = ('import os, subprocess, sys\n'
-               'from vcs_ibvs.experiments.ur_demo import restore_niceness\n'
+               'from vcs_ibvs.demos.ur_demo import restore_niceness\n'
                'base = os.getpriority(os.PRIO_PROCESS, 0)\n'
                'os.nice(10)\n'
                'restored = restore_niceness(base)\n'

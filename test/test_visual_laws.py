@@ -10,7 +10,9 @@ from vcs_ibvs.core.sliding_mode import SlidingModeLaw
 from vcs_ibvs.core.visual_laws import LawOptions, LAWS, make_law
 from vcs_ibvs.core.visual_laws.base import goal_corners
 from vcs_ibvs.core.visual_laws.composite import CompositeSlidingMode
-from vcs_ibvs.experiments.closed_loop import ClosedLoop, LoopConfig, summary
+from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig, summary
+
+pytestmark = pytest.mark.unit
 
 
 @pytest.fixture(scope='module')

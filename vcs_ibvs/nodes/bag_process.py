@@ -28,15 +28,16 @@ import time
 
 import cv2
 from rclpy.serialization import deserialize_message, serialize_message
-from vcs_ibvs import stopping
+from vcs_ibvs import stopping, topics
 from vcs_ibvs.cli import ArgumentParser, checked, number
 from vcs_ibvs.core.composite import ANGULAR_MODES
 from vcs_ibvs.io import recorded_rig, ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
-from vcs_ibvs.nodes.common import distinct, frame_name, topic_names, topic_prefix
+from vcs_ibvs.nodes.parameters import distinct, frame_name, topic_names, topic_prefix
 from vcs_ibvs.nodes.virtual_composite import Composite, composite_model, origin_choice
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.vision.render import DICTIONARIES
+from vcs_ibvs.vision.response import check_spec, describe, responses
 from vcs_ibvs.vision.sync import CameraInfoCache, SIDES, stamp_of, StereoSynchronizer
 from vcs_ibvs.vision.tracker import StereoTracker
 
@@ -167,14 +168,14 @@ class Processor:
             # the float64 values it was given until it is serialized)
             features = as_received(ros.features_msg(stamp_left, left.header.frame_id,
                                                     corners_l, corners_r))
-            out.append((f'/vcs/features/{role}', features))
+            out.append((topics.features(role), features))
             self.features[role] += 1
             try:
                 pose, jacobian = self.composite.messages(features)
             except ValueError as exc:
                 self._error(f'{role}: features refused by the composite model: {exc}')
                 continue
-            out += [(f'/vcs/visual_pose/{role}', pose), (f'/vcs/jacobian/{role}', jacobian)]
+            out += [(topics.visual_pose(role), pose), (topics.jacobian(role), jacobian)]
         return out
 
     def _error(self, text):
@@ -244,8 +245,12 @@ def process_bag(opts, stream=None):
     if opts.opencv_threads is not None:
         cv2.setNumThreads(opts.opencv_threads)
     roles = dict(zip(opts.role_names, opts.role_ids))
+    response_of = responses(opts.camera_response, rig=rig)
+    given = "the rig file's" if opts.camera_response == 'rig' else 'given'
+    print(f'bag_process: camera response {describe(response_of)} ({given})', file=stream)
     processor = Processor(
-        StereoTracker(roles, opts.dictionary, opts.refine_edges, opts.full_frame_every),
+        StereoTracker(roles, opts.dictionary, opts.refine_edges, opts.full_frame_every,
+                      response_of),
         Composite(composite_model(rig, opts.origin, opts.virtual_rotation_deg),
                   opts.angular_jacobian, opts.frame_id, opts.intrinsics_from_camera_info),
         DECODERS[transport], StereoSynchronizer(int(round(opts.sync_slop * 1e9)),
@@ -291,7 +296,8 @@ def process_bag(opts, stream=None):
             'waited_for_camera_info': processor.waited, 'still_waiting': len(processor.waiting),
             'errors': processor.errors, 'sync': processor.sync.stats(),
             'one_camera': dict(processor.tracker.stats.one_camera), 'rig': rig,
-            'transport': transport}
+            'transport': transport, 'camera_response': {
+                side: r.spec for side, r in processor.tracker.responses.items()}}
 
 
 def parse(argv):
@@ -306,9 +312,9 @@ def parse(argv):
     t.add_argument('--image-transport', choices=('auto', 'raw', 'compressed'), default='auto',
                    help="'raw' (Image), 'compressed' (CompressedImage) or 'auto': the one the "
                         'bag holds (default)')
-    t.add_argument('--stereo-namespace', default='/stereo', type=checked(topic_prefix),
-                   metavar='NS', help='prefix of the left/ and right/ topics (default '
-                                      '%(default)s)')
+    t.add_argument('--stereo-namespace', default=topics.STEREO_NAMESPACE,
+                   type=checked(topic_prefix), metavar='NS',
+                   help='prefix of the left/ and right/ topics (default %(default)s)')
     t.add_argument('--role-names', nargs='+', default=['end_effector', 'target'],
                    metavar='ROLE', help='marker roles (default: end_effector target)')
     t.add_argument('--role-ids', nargs='+', type=number(low=0, integer=True), default=[1, 2],
@@ -317,6 +323,11 @@ def parse(argv):
                    metavar='DICT', help='OpenCV ArUco dictionary (default %(default)s)')
     t.add_argument('--refine-edges', action=argparse.BooleanOptionalAction, default=True,
                    help='edge-line corner refinement (default on)')
+    t.add_argument('--camera-response', default='rig', type=checked(response_option),
+                   metavar='RESPONSE',
+                   help="each camera's response, undone before the corner refinement: 'rig' "
+                        "(the rig file's camera_response block, linear without one; the "
+                        "default), 'linear', 'gamma:G', 'table:FILE' or 'rig:FILE'")
     t.add_argument('--full-frame-every', type=number(low=1, integer=True), default=10,
                    metavar='N', help='search the whole image at least every N images '
                                      '(default %(default)s)')
@@ -368,6 +379,12 @@ def parse(argv):
     if opts.progress is None:
         opts.progress = sys.stderr.isatty()
     return opts
+
+
+def response_option(text):
+    """``--camera-response`` check: 'rig' (the rig in use) or a response spec."""
+    if text != 'rig':
+        check_spec(text)
 
 
 def existing_rig(path):

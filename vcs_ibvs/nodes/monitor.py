@@ -26,25 +26,26 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from vcs_ibvs import stopping
+from vcs_ibvs import stopping, topics
 from vcs_ibvs.cli import ArgumentParser, number
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import message_class
-from vcs_ibvs.nodes.common import init, RecentCounts, split_ros_args
+from vcs_ibvs.nodes.common import init, split_ros_args
+from vcs_ibvs.nodes.status import RecentCounts
 import yaml
 
-STATUS_TOPICS = ('/vcs/camera_sim/status', '/vcs/tracker/status', '/vcs/composite/status',
-                 '/vcs/controller/status', '/sim_arm/status', '/ur_driver/status')
 RATE_TOPICS = ('*/image_raw', '*/image_raw/compressed', '/vcs/features/*',
-               '/vcs/visual_pose/*', '/vcs/joint_reference', '/joint_states',
+               '/vcs/visual_pose/*', topics.JOINT_REFERENCE, topics.JOINT_STATES,
                '/forward_*_controller/commands')
 SHOWN = {  # the figures of each node's status on the screen (--all: every one)
     'stereo_camera_sim': ('frames', 'frames_without_arm', 'joint_states_refused'),
     'stereo_tracker': ('pairs_processed', 'features_published', 'detection_rate/*',
-                       'processing_ms_median', 'processing_ms_max', 'errors_recent',
-                       'last_error'),
+                       'processing_ms_median', 'processing_ms_max',
+                       'features_latency_ms_median', 'features_latency_ms_p99',
+                       'features_latency_ms_clock', 'errors_recent', 'last_error'),
     'virtual_composite': ('poses', 'refused/*', 'refused_recent', 'intrinsics_mismatch',
-                          'last_error'),
+                          'pose_latency_ms_median', 'pose_latency_ms_p99',
+                          'pose_latency_ms_clock', 'last_error'),
     'visual_servo_controller': ('state', 'reason', 'enabled', 'position_error_px',
                                 'orientation_error_deg', 'condition', 'visual_age_ms_median',
                                 'visual_age_ms_p99', 'tick_ms_p99', 'ticks', 'refused/*',
@@ -87,7 +88,7 @@ class Monitor(Node):
         self.last_seen = {}  # topic: arrival s of its last message
         self.since = {}      # topic: when its subscription was made (s)
         qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-        for topic in STATUS_TOPICS:
+        for topic in topics.STATUS_TOPICS:
             self._listen_status(topic, qos)
         self.discover()
 

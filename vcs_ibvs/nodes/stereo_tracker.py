@@ -16,10 +16,14 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from vcs_ibvs import topics
 from vcs_ibvs.io import ros
-from vcs_ibvs.nodes.common import declare, diagnostics, distinct, Latencies, RecentCounts, \
-    run, topic_names, topic_prefix
+from vcs_ibvs.nodes.common import run
+from vcs_ibvs.nodes.parameters import declare, distinct, topic_names, topic_prefix
+from vcs_ibvs.nodes.stamp_latency import StampLatencies
+from vcs_ibvs.nodes.status import diagnostics, RecentCounts
 from vcs_ibvs.vision.render import DICTIONARIES
+from vcs_ibvs.vision.response import check_spec, describe, responses
 from vcs_ibvs.vision.sync import CameraInfoCache, stamp_of, StereoSynchronizer
 from vcs_ibvs.vision.tracker import StereoTracker
 
@@ -32,8 +36,8 @@ class StereoTrackerNode(Node):
         transport = declare(self, 'image_transport', 'raw',
                             "'raw' (sensor_msgs/Image) or 'compressed' (CompressedImage)", True,
                             choices=('raw', 'compressed'))
-        ns = declare(self, 'stereo_namespace', '/stereo', 'prefix of left/ and right/ topics',
-                     True, check=topic_prefix)
+        ns = declare(self, 'stereo_namespace', topics.STEREO_NAMESPACE,
+                     'prefix of left/ and right/ topics', True, check=topic_prefix)
         names = declare(self, 'role_names', ['end_effector', 'target'], 'marker roles', True,
                         check=topic_names)
         dictionary = declare(self, 'dictionary', 'DICT_4X4_50', 'OpenCV ArUco dictionary', True,
@@ -42,6 +46,10 @@ class StereoTrackerNode(Node):
         ids = declare(self, 'role_ids', [1, 2], 'ArUco id of each role, same order', True,
                       low=0, high=size - 1, length=len(names), check=distinct)
         refine = declare(self, 'refine_edges', True, 'edge-line corner refinement', True)
+        response_spec = declare(self, 'camera_response', 'linear', "each camera's response, "
+                                "undone before the corner refinement: 'linear', 'gamma:G', "
+                                "'table:FILE' (both cameras) or 'rig:FILE' (each camera's from "
+                                "a rig file's camera_response block)", True, check=check_spec)
         slop = declare(self, 'sync_slop', 0.0, 'stereo pairing tolerance in s (0 = exact)', True,
                        low=0.0, high=1.0)
         queue = declare(self, 'queue_size', 10, 'images kept per camera while pairing', True,
@@ -67,7 +75,8 @@ class StereoTrackerNode(Node):
         self.silence_s = declare(self, 'no_image_warning', 3.0, 'warn when no image has come '
                                  'for this long (s), naming the topics and any publisher on '
                                  "the other transport's topics", True, low=0.1, high=3600.0)
-        self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine, every)
+        self.tracker = StereoTracker(dict(zip(names, ids)), dictionary, refine, every,
+                                     responses(response_spec))
         # pairs are taken from add()'s return, not a callback: a pair that raises must not
         # stop the ones completed with it from being processed
         self.sync = StereoSynchronizer(int(round(slop * 1e9)), queue)
@@ -84,13 +93,13 @@ class StereoTrackerNode(Node):
         self.skipped = 0
         self.waited_for_camera_info = 0
         # image stamp to the pair's completion here, and to its features' publishing
-        self.arrival_s, self.latency_s = Latencies(), Latencies()
+        self.arrival_s, self.latency_s = StampLatencies(), StampLatencies()
         self._stopping = False
         self._busy = False  # the worker is tracking a pair
-        self.pubs = {r: self.create_publisher(PolygonStamped, f'/vcs/features/{r}', 10)
+        self.pubs = {r: self.create_publisher(PolygonStamped, topics.features(r), 10)
                      for r in names}
-        self.debug_pub = self.create_publisher(Image, '/vcs/debug/image', 2)
-        self.status_pub = self.create_publisher(DiagnosticArray, '/vcs/tracker/status', 10)
+        self.debug_pub = self.create_publisher(Image, topics.DEBUG_IMAGE, 2)
+        self.status_pub = self.create_publisher(DiagnosticArray, topics.TRACKER_STATUS, 10)
         msg_type = Image if transport == 'raw' else CompressedImage
         suffix = 'image_raw' if transport == 'raw' else 'image_raw/compressed'
         self.decode = ros.image_to_array if transport == 'raw' else ros.compressed_to_array
@@ -114,7 +123,8 @@ class StereoTrackerNode(Node):
         self.get_logger().info(
             f'tracking {", ".join(f"{r}={i}" for r, i in zip(names, ids))} ({dictionary}) in '
             f'{" and ".join(self.image_topics)} ({transport}) with {ns}/*/camera_info; '
-            f'publishing /vcs/features/<role>, status on /vcs/tracker/status')
+            f'publishing /vcs/features/<role>, status on /vcs/tracker/status; camera '
+            f'response {describe(self.tracker.responses)}')
 
     def destroy_node(self):
         """Stop the worker (after the pair it is tracking), then the node."""
@@ -137,7 +147,7 @@ class StereoTrackerNode(Node):
             self._error(str(exc))
             return
         for pair in pairs:  # completed by this image, now
-            self.arrival_s.add(self.last_image - pair[2] * 1e-9)
+            self.arrival_s.add_stamp(self.last_image, pair[2] * 1e-9)
         if not pairs:
             return
         with self._lock:
@@ -203,7 +213,7 @@ class StereoTrackerNode(Node):
                                                      corners_l, corners_r))
             self.published += 1
         if found:
-            self.latency_s.add(self._now() - stamp_left * 1e-9)
+            self.latency_s.add_stamp(self._now(), stamp_left * 1e-9)
         if self.debug:
             self.debug_pub.publish(ros.array_to_image(annotate(images[0], views[0]), stamp_left,
                                                       left.header.frame_id))

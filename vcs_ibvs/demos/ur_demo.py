@@ -1,0 +1,382 @@
+"""
+The demo of ``make demo ROBOT=ur``: the same servoing, through ur_rtde and the UR stand-in.
+
+Starts the UR controller stand-in (``ur_controller_sim``, its own process, at the scene's
+initial joint positions), then ``ur_driver`` (ur_rtde to the stand-in), ``stereo_camera_sim``
+(rendering the cell from the driver's joint states), ``stereo_tracker``, ``virtual_composite``
+and ``visual_servo_controller`` as separate processes in real time, each with its block of
+``config/sim_bringup.yaml`` (``ur_driver``: its overrides), as ``launch/ur.launch.py`` does on
+a real install. This process
+prints progress once a second, records the run into ``<out>/bag``, stops everything after
+``--seconds`` (the controller first: its zero reference reaches the robot) and prints the
+summary table and plots like ``make demo`` (default ``<out>``: a new
+``runs/demo_ur/<YYYYmmdd-HHMMSS>``, linked as ``runs/demo_ur/latest``). The cascade as on a
+real cell: the visual loop in ``visual_servo_controller``, the joint loop of eq. (17) in
+``ur_driver``'s RTDE loop (``--mode``: velocity, speedJ of the reference; torque,
+directTorque, which needs ``--version 5.26.0``).
+"""
+
+import argparse
+import json
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import rclpy
+from std_srvs.srv import SetBool, Trigger
+from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.cli import ArgumentParser, checked, number
+from vcs_ibvs.core.visual_laws import LAWS
+from vcs_ibvs.demos import run_report
+from vcs_ibvs.demos.cpu_load import start_load, stop_load
+from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.bag_record import BagRecorder
+from vcs_ibvs.nodes.executors import make_executor
+from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
+from vcs_ibvs.resources import config_path
+from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, control, \
+    spawn
+
+NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
+          '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',
+          '/vcs/controller/status')
+RUNS = os.path.join('runs', 'demo_ur')
+RECORDER_NICENESS = 10
+STANDIN_NICENESS = 5
+NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
+         'visual_servo_controller')
+
+
+def node_process(name, params_file, executor, *overrides):
+    """Start ``python -m vcs_ibvs.nodes.<name>`` with its executor, parameter file, overrides."""
+    args = [sys.executable, '-m', f'vcs_ibvs.nodes.{name}', '--executor', executor,
+            '--ros-args'] + (['--params-file', params_file] if params_file else [])
+    for override in overrides:
+        args += ['-p', override]
+    return subprocess.Popen(args)
+
+
+def cpu_seconds(pids):
+    """
+    Return the CPU time (s, user + system) of processes ``pids`` and all their descendants.
+
+    Read from Linux's /proc (nan elsewhere); a process that ended meanwhile counts 0.
+    """
+    if not os.path.isdir('/proc/self'):
+        return math.nan
+    stats = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue  # /proc/self, /proc/meminfo ...
+        try:
+            with open(f'/proc/{entry}/stat', encoding='ascii') as f:
+                fields = f.read().rsplit(')', 1)[1].split()
+        except (OSError, IndexError, ValueError):
+            continue  # gone meanwhile
+        # after the name: state, ppid (field 4), ..., utime (14), stime (15)
+        stats[int(entry)] = (int(fields[1]), int(fields[11]) + int(fields[12]))
+    tree, grown = set(pids), True
+    while grown:
+        more = {pid for pid, (ppid, _) in stats.items() if ppid in tree} - tree
+        grown = bool(more)
+        tree |= more
+    return sum(stats[p][1] for p in tree if p in stats) / os.sysconf('SC_CLK_TCK')
+
+
+def stop(proc, timeout=5.0):
+    """SIGINT a process, then SIGKILL it if it has not exited within ``timeout``."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
+    return proc.returncode
+
+
+def wait_for(executor, condition, seconds, what, procs):
+    """Spin until ``condition()``; RuntimeError after ``seconds`` or if a node exited."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        executor.spin_once(timeout_sec=0.02)
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f'{", ".join(dead)} exited early')
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'{what} within {seconds:g} s')
+
+
+def call(executor, client, request, procs):
+    """Call a service and return its response (spinning meanwhile)."""
+    wait_for(executor, client.service_is_ready, 30.0, f'{client.srv_name} is not up', procs)
+    future = client.call_async(request)
+    wait_for(executor, future.done, 30.0, f'{client.srv_name} did not answer', procs)
+    return future.result()
+
+
+def parameter_override(text):
+    """Check of an override item: ``NAME:=VALUE``, as after ``-p``."""
+    if not re.fullmatch(r'[A-Za-z_][A-Za-z0-9_.]*:=.+', text):
+        raise ValueError('NAME:=VALUE')
+
+
+def build_parser():
+    """Return the command-line parser."""
+    parser = ArgumentParser(prog='ur_demo', description=__doc__.splitlines()[1])
+    item = checked(parameter_override)
+    run_report.add_output_arguments(parser, RUNS)
+    parser.add_argument('--mode', choices=('velocity', 'torque'), default='velocity',
+                        help="ur_driver's joint_loop_mode")
+    parser.add_argument('--version', default='3.15.7', help='PolyScope version of the '
+                        'stand-in (3.15.x: a CB3 UR5 at 125 Hz; 5.x an e-Series at 500 Hz; '
+                        '5.26.0 for torque mode)')
+    parser.add_argument('--host', default='127.0.0.2', help='loopback address of the stand-in')
+    parser.add_argument('--seconds', type=number(above=0.0), default=15.0,
+                        help='wall-clock seconds of servoing')
+    parser.add_argument('--config', default=config_path('sim_bringup.yaml'),
+                        help='parameter file')
+    parser.add_argument('--transport', choices=('raw', 'compressed'), default='compressed',
+                        help='images between stereo_camera_sim and stereo_tracker: JPEG 90 '
+                        '(raw 300 KB best-effort images lost 25-30 %% of the frames in UDP '
+                        'fragments on a loaded machine)')
+    parser.add_argument('--camera', nargs='*', type=item, default=['supersample:=2'],
+                        help='stereo_camera_sim overrides (name:=value); the camera runs at '
+                        'the rate of the parameter file (30 Hz), rendered at 2x supersampling')
+    parser.add_argument('--controller', nargs='*', type=item, default=['stale_timeout:=0.25'],
+                        help='visual_servo_controller overrides (name:=value): images up to '
+                        '0.25 s old, as seven processes on two shared cores delay some beyond '
+                        'the default 0.1 s (holds then kept a loaded run from converging)')
+    parser.add_argument('--driver', nargs='*', type=item, default=['watchdog_frequency:=2.0'],
+                        help='ur_driver overrides (name:=value): a 0.5 s watchdog, as a '
+                        'two-core machine running six real-time processes starves a thread '
+                        'for longer than the default 0.1 s (rt_priority stays 0 here: on two '
+                        'cores a SCHED_FIFO RTDE loop starved perception, images 320 ms old '
+                        'instead of 150, and convergence slowed)')
+    parser.add_argument('--executor', choices=('events', 'single', 'alternate'),
+                        default='events', help="the nodes' rclpy executor (events: the nodes' "
+                        'default; alternate: events in odd runs, single in even ones, to '
+                        'compare them in one command)')
+    parser.add_argument('--load', type=number(low=0.0), default=0.0,
+                        metavar='FRACTION', help='a calibrated CPU load beside the cell for '
+                        'the whole run: busy FRACTION of every 10 ms (of one core; above 1, '
+                        'ceil(FRACTION) processes, up to 2); 0: none')
+    parser.add_argument('--standin-nice', type=number(low=-20, high=19, integer=True),
+                        default=STANDIN_NICENESS, metavar='N', help="the stand-in's "
+                        'niceness: the robot controller is its own hardware on a real cell; '
+                        'here it shares the two cores, behind the nodes (5) or, to show what '
+                        'a robot of its own would do, ahead of them (< 0, as root)')
+    parser.add_argument('--law', nargs='+', choices=tuple(LAWS), default=['composite_sosm'],
+                        help="the visual loop's law (visual_servo_controller law); several: "
+                        '--runs of each, in one table')
+    parser.add_argument('--runs', type=number(low=1, integer=True), default=1,
+                        help='repeat the run this many times (outputs in <out>/run_N) and '
+                        'print a table of the figures of all')
+    return parser
+
+
+def main(argv=None):
+    """Run the demo ``--runs`` times; return the figures of each run."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.load > 2:
+        parser.error(f'argument --load: must be a number <= 2 (two cores), got {args.load:g}')
+    # the stand-in's own parser refuses a host or version it would refuse after start-up
+    standin = standin_parser()
+    standin.prog = parser.prog
+    standin.parse_args(['--host', args.host, '--version', args.version])
+    try:
+        folder = run_report.output_folder(args.out, args.force, RUNS)
+    except ValueError as exc:
+        parser.error(str(exc))
+    run_report.announce(folder)
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    laws = [law for law in args.law for _ in range(args.runs)]
+    outs = [folder] if len(laws) == 1 else [os.path.join(folder, f'run_{i + 1}')
+                                            for i in range(len(laws))]
+    results = []
+    for i, (law, out) in enumerate(zip(laws, outs)):
+        executor = (args.executor if args.executor != 'alternate' else
+                    ('events', 'single')[i % 2])
+        measured = run(argparse.Namespace(**{**vars(args), 'law': law}), out, executor)
+        arguments = run_report.run_arguments(parser.prog, argv, args, out=out)
+        results.append(run_report.finish(os.path.join(out, 'bag'), out, arguments, measured))
+    if len(laws) == 1:
+        return results
+    print(runs_table(results, args))
+    print(f'runs.json and run_1 ... run_{len(laws)} in {run_report.where(folder)}')
+    with open(os.path.join(folder, 'runs.json'), 'w', encoding='utf-8') as f:
+        json.dump(results, f, indent=2, default=lambda v: None)
+    return results
+
+
+RUN_COLUMNS = (('law', 'law', ''), ('executor', 'executor', ''),
+               ('converged_s', 'converged (s)', '.2f'),
+               ('final_position_px', 'end (px)', '.3f'),
+               ('final_orientation_deg', 'end (deg)', '.3f'),
+               ('max_joint_speed', 'max joint speed (rad/s)', '.3f'),
+               ('joint_loop_rate_hz', 'joint loop (Hz)', '.1f'),
+               ('joint_loop_period_ms_median', 'period median (ms)', '.2f'),
+               ('joint_loop_period_ms_p99', 'period p99 (ms)', '.2f'),
+               ('joint_loop_period_ms_max', 'period max (ms)', '.1f'),
+               ('step_reference_age_ms_max', 'reference age max (ms)', '.0f'),
+               ('step_torque_step_max_max', 'torque step max (N m)', '.1f'),
+               ('step_state_age_ms_p99', 'joint state age p99 (ms)', '.1f'),
+               ('step_state_age_ms_max', 'joint state age max (ms)', '.1f'),
+               ('step_compute_ms_p99', 'step wall p99 (ms)', '.2f'),
+               ('step_compute_cpu_ms_p99', 'step CPU p99 (ms)', '.2f'),
+               ('standin_torque_hold_ms_max', 'stand-in torque hold max (ms)', '.0f'),
+               ('standin_late_ticks', 'stand-in late ticks', ''),
+               ('visual_latency_ms_median', 'image to command median (ms)', '.0f'),
+               ('visual_latency_ms_p99', 'image to command p99 (ms)', '.0f'),
+               ('visual_age_ms_p99', 'image age p99 (ms)', '.0f'),
+               ('detection_rate', 'frames measured', '.3f'),
+               ('cpu_percent', 'CPU (% of a core)', '.0f'),
+               ('load_cpu_percent', 'load (% of a core)', '.0f'),
+               ('joint_loop_fallback', 'fallback', ''),
+               ('driver_fault', 'driver fault', ''),
+               ('servoing_fraction', 'servoing share', '.2f'),
+               ('controller_end', 'controller at the end', ''),
+               ('load_average', 'load before', '.2f'))
+
+
+def runs_table(results, args):
+    """Return a Markdown table of the runs' figures."""
+    lines = [f'\n{len(results)} runs: --mode {args.mode} --version {args.version} --load '
+             f'{args.load:g} --standin-nice {args.standin_nice}',
+             '| run | ' + ' | '.join(h for _, h, _ in RUN_COLUMNS) + ' |',
+             '|---' * (len(RUN_COLUMNS) + 1) + '|']
+    for i, r in enumerate(results):
+        cells = [format(r[k], f) if isinstance(r.get(k), float) else str(r.get(k))
+                 for k, _, f in RUN_COLUMNS]
+        lines.append(f'| {i + 1} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def restore_niceness(niceness):
+    """
+    Return this process to ``niceness`` after a run's recording (True if it could).
+
+    The next run's nodes are spawned from here and inherit it: without this a second run's
+    cell ran at niceness 10 and later ones at 19, behind everything else on the machine.
+    Lowering it needs CAP_SYS_NICE: without, a warning says the next runs are niced.
+    """
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        return True
+    except PermissionError:
+        print(f'ur_demo: warning: cannot return to niceness {niceness} (no CAP_SYS_NICE): the '
+              "next runs' nodes run at niceness "
+              f'{os.getpriority(os.PRIO_PROCESS, 0)}', file=sys.stderr, flush=True)
+        return False
+
+
+def run(args, out, executor='events'):
+    """
+    Run the demo once into ``out`` (bag and processes; the report is the caller's).
+
+    Returns the figures the bag cannot hold: ``executor``, ``cpu_percent`` (of one core: every
+    process of the cell, this one included, over the servoing), ``load_cpu_percent`` (that of
+    ``--load``'s processes, nan without) and ``load_average`` (the machine's, 1 minute, just
+    before servoing: what else was running).
+    """
+    bag = run_report.prepare(out)
+    steps = os.path.abspath(os.path.join(out, 'joint_steps.csv'))
+    overrides = {'ur_driver': [f'robot_ip:={args.host}', f'joint_loop_mode:={args.mode}',
+                               f'step_log:={steps}', *args.driver],
+                 'stereo_tracker': [f'image_transport:={args.transport}'],
+                 'visual_servo_controller': ['start_enabled:=false', f'law:={args.law}',
+                                             *args.controller],
+                 'stereo_camera_sim': [f'image_transport:={args.transport}', 'jpeg_quality:=90',
+                                       *args.camera]}
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    recorder = BagRecorder(bag, RECORDED, context=context)
+    progress = Progress(context=context)
+    driver = {}
+    progress.create_subscription(DiagnosticArray, '/ur_driver/status',
+                                 lambda m: driver.update(ros.diagnostic_values(m)), 10)
+    spinner = make_executor(executor, context=context)
+    spinner.add_node(recorder)
+    spinner.add_node(progress)
+    procs, standin = {}, None
+    niceness = os.getpriority(os.PRIO_PROCESS, 0)  # the nodes' (inherited at their spawn)
+    load = start_load(args.load)  # before the nodes: the whole run is under it
+    try:
+        # the heavy start-up of the Python nodes first, so that the driver's watchdog (which
+        # a starved driver lets expire, as it should) does not fire while they import
+        for name in NODES[1:]:
+            procs[name] = node_process(name, args.config, executor, *overrides.get(name, ()))
+        wait_for(spinner, lambda: progress.status is not None, 60.0,
+                 'the controller did not come up', procs)
+        q0 = ','.join(str(v) for v in load_scene().initial_positions)
+        standin = spawn(args.host, '--version', args.version, '--q0', q0)
+        # the stand-in is the robot's own controller (its own hardware on a real cell): here
+        # it shares two cores with the nodes, behind them
+        os.setpriority(os.PRIO_PROCESS, standin.pid, args.standin_nice)
+        print(f'ur_controller_sim on {args.host} (PolyScope {args.version}) ready', flush=True)
+        # the file has no ur_driver block (a node refuses a file without its block): the
+        # driver's settings are its overrides
+        procs['ur_driver'] = node_process('ur_driver', None, executor, *overrides['ur_driver'])
+        wait_for(spinner, lambda: driver.get('state') in ('running', 'program_stopped'), 60.0,
+                 'ur_driver did not connect', procs)
+        if driver['state'] != 'running':
+            print(f"ur_driver: {driver['state']}; recovering", flush=True)
+            call(spinner, progress.create_client(Trigger, '/ur_driver/recover'),
+                 Trigger.Request(), procs)
+        wait_for(spinner, lambda: all(t in recorder.subs for t in NEEDED), 30.0,
+                 'the recorder did not hear every topic', procs)
+        call(spinner, progress.create_client(SetBool, '/visual_servo_controller/enable'),
+             SetBool.Request(data=True), procs)
+        print('all nodes up, servoing enabled', flush=True)
+        # recording and progress are not in the loop: leave the CPU to the nodes first (the
+        # nodes, started before, keep their priority)
+        os.nice(RECORDER_NICENESS)
+        load_average = os.getloadavg()[0]
+        pids = [os.getpid(), standin.pid, *(p.pid for p in procs.values())]
+        cpu0, load0 = cpu_seconds(pids), cpu_seconds([p.pid for p in load])
+        start = time.monotonic()
+        next_print = start + 1.0
+        while time.monotonic() - start < args.seconds:
+            wait_for(spinner, lambda: time.monotonic() >= next_print, 5.0, 'clock', procs)
+            print(progress.line(time.monotonic() - start), flush=True)
+            next_print += 1.0
+        elapsed = time.monotonic() - start
+        load_cpu = (cpu_seconds([p.pid for p in load]) - load0) / elapsed * 100.0 if load \
+            else math.nan
+        # the load's processes are this one's children: not the cell's
+        cpu = (cpu_seconds(pids) - cpu0) / elapsed * 100.0 - (load_cpu if load else 0.0)
+        standin_state = control(args.host, 'state')
+    finally:
+        stop_load(load)
+        if 'visual_servo_controller' in procs:  # its zero reference reaches the robot first
+            stop(procs.pop('visual_servo_controller'))
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            spinner.spin_once(timeout_sec=0.02)
+        for proc in procs.values():
+            stop(proc)
+        if standin is not None:
+            stop(standin)
+        recorder.close()
+        spinner.shutdown()
+        restore_niceness(niceness)
+        for node in (recorder, progress):
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    hold = standin_state['torque_hold']
+    return {'executor': executor, 'cpu_percent': cpu, 'load_cpu_percent': load_cpu,
+            'load_average': load_average,
+            'standin_torque_hold_ms_max': hold['max_ticks'] * hold['tick_ms'],
+            'standin_torque_holds_over_4ms': hold['over_2_ticks'],
+            'standin_torque_commands': hold['commands'],
+            'standin_late_ticks': standin_state['late_ticks']}
+
+
+if __name__ == '__main__':
+    main()
