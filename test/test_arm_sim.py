@@ -80,3 +80,28 @@ def test_gravity_compensating_robot_holds_itself_but_not_an_unknown_payload():
     sim.set_torque(np.zeros(6))
     sim.advance(0.5)
     assert np.abs(sim.q - Q0).max() > 1e-3
+
+
+def test_coulomb_friction_acts_through_the_whole_inertia():
+    """
+    Each joint's friction impulse within +- f_c dt: at the bound opposing a joint that slides,
+    inside it on a joint that sticks (speed 0), found through M(q), not M_ii alone.
+
+    The per-joint step f_c dt / M_ii it replaces applied M diag(M)^-1 f_c to the arm: the
+    shoulder, elbow and wrist 1 met each other's friction (the adaptation learnt it as gravity).
+    """
+    sim = ArmSim(np.zeros(6), ArmSimConfig())
+    bound = sim.residual[1] * sim.dt
+    rng = np.random.default_rng(1)
+    mixed = 0
+    for _ in range(500):
+        sim.q = rng.uniform(-3.0, 3.0, 6)
+        dq = rng.normal(0.0, 0.002, 6) * rng.integers(0, 2, 6) + rng.normal(0.0, 3e-4, 6)
+        after = sim._coulomb(dq.copy())
+        impulse = sim.arm.mass_matrix(sim.q) @ (dq - after)   # the friction's, per joint
+        stuck = np.abs(after) < 1e-12
+        assert np.all(np.abs(impulse) <= bound + 1e-12)
+        assert np.allclose(np.abs(impulse[~stuck]), bound[~stuck], atol=1e-12)
+        assert np.all(after[~stuck] * impulse[~stuck] > 0)   # it opposes the motion it leaves
+        mixed += 0 < stuck.sum() < 6
+    assert mixed > 50   # the cases that need the joints together were met

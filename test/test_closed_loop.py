@@ -6,6 +6,7 @@ from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.core.joint_loop import JointLoopSettings
 from vcs_ibvs.sim.closed_loop import (ClosedLoop, goal_pose, GoalPoses, LoopConfig, moving_path,
                                       summary)
+from vcs_ibvs.studies.closed_loop import gravity_error
 from vcs_ibvs.studies.supervisor_figures import hold_adaptation
 
 pytestmark = pytest.mark.unit
@@ -159,3 +160,38 @@ def test_the_friction_the_arm_leaves_is_fed_forward(scene):
         assert summary(log)['final_position_px'] < 1.0
     assert runs[False] > 0.1     # stuck, the reference carries |S_q| = Coulomb / K_d
     assert runs[True] < 0.3 * runs[False]
+
+
+@pytest.mark.slow
+def test_adaptation_keeps_the_gravity_estimate_without_a_payload(scene):
+    """
+    Gamma = 2, exact Theta_0, no payload, 8 s of torque: Theta's inertial part stays inside
+    its box and the gravity estimate at the goal within 0.02 N m of the truth on every joint.
+
+    It drifted 0.10-0.16 N m (shoulder lift, wrist 1, wrist 3) while the arm's Coulomb
+    friction met the shoulder, elbow and wrist 1 through M_ii alone and joints held by their
+    static friction at the goal kept adapting.
+    """
+    loop = ClosedLoop(LoopConfig(mode='torque', seconds=8.0, render=False,
+                                 joint=JointLoopSettings(gamma=2.0)), scene)
+    log = loop.run()
+    joint = loop.joint_loop
+    inside = (joint.theta > joint.theta_low) & (joint.theta < joint.theta_high)
+    assert summary(log)['final_position_px'] < 1.0
+    assert inside[:joint.inertial].all()
+    assert np.abs(gravity_error(loop)).max() < 0.02
+    assert np.abs(joint.theta - joint.theta0).max() > 1e-4   # it did adapt
+
+
+@pytest.mark.slow
+def test_a_light_joint_against_the_stand_ins_friction_comes_to_rest_on_its_reference(scene):
+    """
+    Wrist 3 (K_d = 1) against the UR stand-in's whole 0.8 N m of Coulomb friction (ur_rtde's
+    directTorque cancels none), fed forward: |S_q| at the goal < 0.01 rad/s (0.044 at the arm's
+    0.16 N m with the feed-forward's old tanh width, 0.05 rad/s).
+    """
+    loop = ClosedLoop(LoopConfig(mode='torque', seconds=6.0, render=False,
+                                 friction_compensation=(0.0, 0.0)), scene)
+    log = loop.run()
+    assert summary(log)['final_position_px'] < 1.0
+    assert abs(log.dq[-1, 5] - log.reference[-1, 5]) < 0.01

@@ -112,14 +112,15 @@ def test_the_regressor_has_friction_columns_fed_forward_from_theta(ur5):
     dq_r = np.array([0.2, -0.1, 0.0, 0.03, 0.1, -0.3])
     Y = j.regressor(Q0, ZERO, dq_r, ZERO)
     assert Y.shape == (6, j.inertial + 12) and len(j.theta) == j.inertial + 12
-    friction = np.multiply(viscous, dq_r) + np.multiply(coulomb, np.tanh(dq_r / 0.05))
+    friction = np.multiply(viscous, dq_r) + \
+        np.multiply(coulomb, np.tanh(dq_r / j.settings.friction_speed))
     assert np.allclose(Y[:, j.inertial:] @ j.theta[j.inertial:], friction)
     j.set_reference(0.0, dq_r, ZERO)
     cmd = j.step(0.0, Q0, dq_r)   # S_q = 0: the torque is the model's and the friction
     assert np.allclose(cmd.values, ur5.regressor(Q0, dq_r, dq_r, ZERO) @ j.theta[:j.inertial]
                        + friction)
-    j.step(0.002, Q0, ZERO)       # the arm lags: more friction than believed, either way
-    moving = dq_r != 0
+    j.step(0.002, Q0, 0.8 * dq_r)  # the arm lags: more friction than believed, either way
+    moving = np.abs(0.8 * dq_r) > j.settings.adapt_min_speed
     for estimate, start in zip(j.friction, (viscous, coulomb)):
         assert np.all(estimate[moving] > np.array(start)[moving])
         assert np.all(estimate[~moving] == np.array(start)[~moving])
@@ -152,8 +153,9 @@ def test_saturated_torque_is_clipped_and_freezes_the_adaptation(ur5):
     assert np.array_equal(j.theta, theta)
     j = loop(ur5, gamma=5.0)  # not saturated: it adapts
     j.set_reference(0.0, [0.05, 0, 0, 0, 0, 0], ZERO)
-    j.step(0.0, Q0, ZERO)
-    j.step(0.002, Q0, ZERO)
+    lagging = np.array([0.03, 0, 0, 0, 0, 0])
+    j.step(0.0, Q0, lagging)
+    j.step(0.002, Q0, lagging)
     assert not np.array_equal(j.theta, theta)
 
 
@@ -168,7 +170,7 @@ def test_a_hold_reference_is_tracked_without_adapting(ur5):
 
 
 def test_theta_stays_in_its_box_under_a_persistent_disturbance(ur5):
-    """An arm that never follows (stuck, a modelling error): the gradient law alone drifts."""
+    """An arm that never catches up (a modelling error): the gradient law alone drifts."""
     assert JointLoopSettings().theta_bound == (1.0, 2.0)
     ratio, j = theta_drift((1.0, 2.0))
     assert ratio <= 1.0 + 1e-12               # old: 120 times the box after 5 s
@@ -177,7 +179,7 @@ def test_theta_stays_in_its_box_under_a_persistent_disturbance(ur5):
     free = loop(ur5, gamma=20.0, theta_bound=(np.inf, np.inf))
     for k in range(10):
         free.set_reference(0.002 * k, np.full(6, 0.2), ZERO)
-        free.step(0.002 * k, Q0, ZERO)
+        free.step(0.002 * k, Q0, np.full(6, 0.1))
     assert np.all(np.isfinite(free.theta)) and not np.array_equal(free.theta, free.theta0)
     with pytest.raises(ValueError, match='theta_bound'):
         JointLoopSettings(theta_bound=(1.0, -1.0))

@@ -1,5 +1,7 @@
 """The visual servo (the outer loop): task error, limits, holds with reasons, no bad reference."""
 
+import re
+
 import numpy as np
 import pytest
 import rclpy
@@ -203,7 +205,9 @@ def test_a_joint_driven_into_its_limit_at_full_speed_stops_before_it(scene, mode
     assert f['speed'] > 0.9                 # full speed on the way there
     assert -0.03 < f['beyond'] < 0.0        # old: 0.10 rad beyond it
     assert f['changes'] <= 1                # waiting -> servoing, no flip-flop (old: 49, 138)
-    assert 'joint 3 at its position limit' in f['reason']
+    # at it, or (torque: held by its static friction 0.02 rad short, the braking reference
+    # 0.002 rad/s) still braking for it
+    assert re.search('joint 3 (at|braking for) its position limit', f['reason']), f['reason']
 
 
 def test_after_a_gap_the_reference_steps_by_one_period_at_most(scene):

@@ -124,14 +124,45 @@ class ArmSim:
 
     def _coulomb(self, dq):
         """
-        Apply Coulomb friction implicitly: it takes at most coulomb dt / M_ii off each speed.
+        Apply Coulomb friction implicitly, as an impulse through the whole inertia M(q).
 
-        An explicit smoothed step is numerically stiff on the light wrist (M_66 = 0.017 kg
-        m^2 at 1 kHz), where it made the velocity chatter; this form sticks at zero instead.
+        Each joint's friction impulse p_i lies in [-f_c dt, f_c dt]: at its bound against a
+        joint that keeps moving, inside it on a joint it stops (the joint sticks). The joints
+        couple through M^-1 (the shoulder, elbow and wrist 1 share one plane), so the impulses
+        are found together: the joints that stick (an impulse inside its bound brings them to
+        rest with the others' friction applied) and those that slide (at the bound, opposing
+        their motion) are sorted out by active sets, a 6x6 solve each. An explicit smoothed
+        step was numerically stiff on the light wrist (M_66 = 0.017 kg m^2 at 1 kHz); a
+        per-joint step of f_c dt / M_ii left out the coupling: the arm met M diag(M)^-1 f_c,
+        not f_c, a friction no model of the arm has (the adaptation learnt it as gravity).
         """
-        inertia = np.diag(self.arm.mass_matrix(self.q))
-        slow = np.maximum(np.abs(dq) - self.residual[1] * self.dt / inertia, 0.0)
-        return np.sign(dq) * slow
+        bound = self.residual[1] * self.dt
+        if not np.any(bound):
+            return dq
+        M = self.arm.mass_matrix(self.q)
+        p = M @ dq                       # every joint at rest: the common case at a goal
+        if np.all(np.abs(p) <= bound):
+            return np.zeros(6)
+        p = bound * np.sign(dq)          # every joint sliding: the common case in motion
+        v = dq - np.linalg.solve(M, p)
+        if np.all(v * p >= 0):
+            return v
+        inverse = np.linalg.inv(M)
+        # first guess: a joint its own friction could stop this step sticks, the rest slide
+        stuck = np.abs(dq) <= bound * np.diag(inverse)
+        for _ in range(13):   # each pass moves a joint between the sets; 2-3 passes usually
+            slide = ~stuck
+            p[slide] = bound[slide] * np.sign(p[slide])
+            if stuck.any():
+                rhs = dq[stuck] - inverse[np.ix_(stuck, slide)] @ p[slide]
+                p[stuck] = np.linalg.solve(inverse[np.ix_(stuck, stuck)], rhs)
+            over = stuck & (np.abs(p) > bound)        # cannot be held: it slides
+            v = dq - inverse @ p
+            reversed_ = slide & (v * p < 0)            # friction would reverse it: it sticks
+            if not over.any() and not reversed_.any():
+                break
+            stuck = (stuck & ~over) | reversed_
+        return dq - inverse @ p
 
     def advance(self, seconds):
         """Step for ``seconds`` of simulated time."""

@@ -26,7 +26,9 @@ the whole tau, the torque the actuator sees. Eq. (17)'s regressor has friction c
 (:mod:`vcs_ibvs.core.friction`): the joint friction the robot does not cancel itself, f_v dq_r
 + f_c tanh(dq_r / ``friction_speed``), is fed forward from Theta's friction part, which starts
 at ``friction_viscous``, ``friction_coulomb`` and adapts with the rest (never below zero), so
-the inertial part does not absorb it (ur_rtde 1.6.5's control script passes zero friction
+the inertial part does not absorb it; a joint slower than ``adapt_min_speed`` (or whose
+reference is) leaves its S_q out of the adaptation: at rest its Coulomb friction can be any
+torque within +- f_c, and a joint held by it integrated into gravity parameters (ur_rtde 1.6.5's control script passes zero friction
 scales to direct_torque, so a UR under directTorque cancels none of it; without this term a
 light joint with a small K_d stalls at |S_q| = Coulomb / K_d). The loop watches what it causes:
 a joint faster than ``speed_envelope`` or an RMS of |S_q| over the last ``divergence_time``
@@ -112,7 +114,10 @@ class JointLoopSettings:
     robot_gravity_compensation: bool = True
     friction_viscous: object = 0.0    # N m s / rad per joint, fed forward on dq_r
     friction_coulomb: object = 0.0    # N m per joint
-    friction_speed: float = 0.05      # rad/s: the width of tanh() for the Coulomb term
+    friction_speed: float = 0.003     # rad/s: the width of tanh() for the Coulomb term
+    # rad/s: a joint's S_q enters the adaptation only while the joint and its reference move
+    # faster (at rest Coulomb friction can be any torque within +- f_c: no regressor has it)
+    adapt_min_speed: float = 0.02
     speed_envelope: object = 1.5      # rad/s per joint: faster latches 'overspeed'
     divergence_bound: float = 1.0     # rad/s: RMS of |S_q| ...
     divergence_time: float = 0.25     # ... over this window latches 'diverged'
@@ -156,7 +161,7 @@ class JointLoopSettings:
         for name in ('friction_viscous', 'friction_coulomb', 'hold_max_torque'):
             setattr(self, name, _vector6(getattr(self, name), name, positive=False))
         for name in ('reference_timeout', 'stop_deceleration', 'divergence_bound',
-                     'divergence_time', 'friction_speed', 'hold_bandwidth',
+                     'divergence_time', 'friction_speed', 'adapt_min_speed', 'hold_bandwidth',
                      'hold_drift_joint', 'hold_drift_tool', 'hold_w_t'):
             if not np.isfinite(getattr(self, name)) or not getattr(self, name) > 0:
                 raise ValueError(f'{name} must be positive, got {getattr(self, name)!r}')
@@ -675,7 +680,8 @@ class JointLoop:
         if adapt and not saturated and dt > 0:
             # eq. 17 projected onto the box around theta0 (for a diagonal Gamma the projection
             # of the gradient law is the clip)
-            self.theta = np.clip(self.theta - self.gamma * (Y.T @ S_q) * dt,          # (17)
+            moving = (np.abs(dq) > s.adapt_min_speed) & (np.abs(dq_r) > s.adapt_min_speed)
+            self.theta = np.clip(self.theta - self.gamma * (Y.T @ (S_q * moving)) * dt,  # (17)
                                  self.theta_low, self.theta_high)
         if not np.all(np.isfinite(values)):
             values = np.zeros(6)

@@ -54,6 +54,9 @@ class LoopConfig:
     theta_scale: float = 1.0          # the law's nominal parameters = true ones x this
     gravity_compensation: bool = True  # the arm adds its own gravity model (a UR does)
     friction_feedforward: bool = True  # the joint loop starts from the arm's residual friction
+    # (viscous, Coulomb) shares of its friction the arm cancels itself; (0, 0): a UR under
+    # ur_rtde 1.6.5's directTorque, as the UR stand-in
+    friction_compensation: tuple = (0.9, 0.8)
     law: str = 'composite_sosm'       # the visual loop's law (vcs_ibvs.core.visual_laws.LAWS)
     settings: ServoSettings = field(default_factory=ServoSettings)
     joint: JointLoopSettings = field(default_factory=JointLoopSettings)
@@ -140,7 +143,8 @@ class ClosedLoop:
         self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
         self.sim = ArmSim(self.scene.initial_positions,
                           ArmSimConfig(rate_hz=c.sim_rate_hz, payload=c.payload,
-                                       gravity_compensation=c.gravity_compensation),
+                                       gravity_compensation=c.gravity_compensation,
+                                       friction_compensation=c.friction_compensation),
                           self.scene.marker_in_tool0)
         self.robot = known.robot()  # nominal: what the controller knows
         settings = replace(c.settings, offset_px=self.scene.desired_offset_px)

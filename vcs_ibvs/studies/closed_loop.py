@@ -52,15 +52,20 @@ def main(argv=None):
 
 def joint_figures(loop, log):
     """Return the joint loop's figures at the end: |S_q|, Theta's gravity and friction."""
-    joint, q, zero = loop.joint_loop, loop.sim.q, np.zeros(6)
-    n = joint.inertial
-    gravity = loop.robot.regressor(q, zero, zero, zero) @ joint.theta[:n]
+    joint = loop.joint_loop
     inside = (joint.theta > joint.theta_low) & (joint.theta < joint.theta_high)
     return {'final_S_q': _text(np.abs(log.dq[-1] - log.reference[-1])),
-            'gravity_error_nm': _text(gravity - loop.sim.arm.gravity(q)),
+            'gravity_error_nm': _text(gravity_error(loop)),
             'friction_viscous': _text(joint.friction[0]),
             'friction_coulomb': _text(joint.friction[1]),
-            'inertial_inside_bounds': bool(inside[:n].all())}
+            'inertial_inside_bounds': bool(inside[:joint.inertial].all())}
+
+
+def gravity_error(loop):
+    """Return Theta's gravity at the arm's pose less the arm's true gravity (N m per joint)."""
+    joint, q, zero = loop.joint_loop, loop.sim.q, np.zeros(6)
+    gravity = loop.robot.regressor(q, zero, zero, zero) @ joint.theta[:joint.inertial]
+    return gravity - loop.sim.arm.gravity(q)
 
 
 def _text(values):

@@ -173,9 +173,10 @@ def gap_step(period_s, scene=None):
 
 def theta_drift(theta_bound, seconds=5.0):
     """
-    Adapt on a stuck arm; return (max |Theta - theta0| over the default box, the JointLoop).
+    Adapt on an arm that lags; return (max |Theta - theta0| over the default box, the loop).
 
-    dq = 0 against dq_r = 0.2 rad/s for ``seconds``, Gamma = 20, the torque never clipped.
+    dq = 0.1 against dq_r = 0.2 rad/s for ``seconds`` (moving: a joint at rest does not
+    adapt), Gamma = 20, the torque never clipped.
     """
     ur5 = UR5Model()
     joint = JointLoop(ur5, JointLoopSettings(gamma=20.0, divergence_bound=100.0,
@@ -183,7 +184,7 @@ def theta_drift(theta_bound, seconds=5.0):
     for k in range(int(round(seconds * 500))):
         t = 0.002 * k
         joint.set_reference(t, np.full(6, 0.2), np.zeros(6))
-        joint.step(t, Q0, np.zeros(6))
+        joint.step(t, Q0, np.full(6, 0.1))
     width = 1.0 * np.abs(joint.theta0) + 2.0   # the default box
     return float(np.max(np.abs(joint.theta - joint.theta0) / width)), joint
 
