@@ -138,7 +138,7 @@ def test_the_step_record_keeps_each_step_and_logs_it(tmp_path):
 
 
 def test_the_simulated_arm_is_a_robot():
-    from vcs_ibvs.nodes.sim_arm import ArmSimRobot
+    from vcs_ibvs.arm.sim_robot import ArmSimRobot
     assert isinstance(FakeRobot(), Robot)
     sim = ArmSim(Q0)
     robot = ArmSimRobot(sim, 10.0)

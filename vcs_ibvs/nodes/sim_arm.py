@@ -24,36 +24,15 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs import topics
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.arm.sim_robot import ArmSimRobot
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop
-from vcs_ibvs.core.joint_loop_host import JointLoopHost, RobotState
+from vcs_ibvs.core.joint_loop_host import JointLoopHost
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop
 from vcs_ibvs.nodes.parameters import declare
 from vcs_ibvs.nodes.status import diagnostics
-
-
-class ArmSimRobot:
-    """The simulated arm as the joint-loop host's robot (``vcs_ibvs.core.joint_loop_host``)."""
-
-    def __init__(self, sim, stop_deceleration):
-        self.sim, self.stop_deceleration = sim, stop_deceleration
-
-    def read(self):
-        """Return the simulator's joint state, on its own clock."""
-        return RobotState(self.sim.t, self.sim.q, self.sim.dq, self.sim.tau)
-
-    def apply(self, mode, values):
-        """Command the simulated joints' torques or speeds."""
-        if mode == 'velocity':
-            self.sim.set_velocity(values)
-        else:
-            self.sim.set_torque(values)
-
-    def stop(self):
-        """Ramp the arm to rest in its velocity loop."""
-        self.sim.stop(self.stop_deceleration)
 
 
 class SimArmNode(Node):

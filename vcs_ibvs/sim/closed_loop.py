@@ -7,7 +7,9 @@ the composite camera turns them into visual poses and J_img, which reach the con
 ``latency_s`` later with the stamp of the exposure (as through the nodes). The cascade as on
 the nodes: the :class:`VisualServo` (eq. 18-20) ticks at ``control_rate_hz`` and its joint
 reference reaches the :class:`JointLoop` (eq. 17) ``command_delay_s`` later; the joint loop
-steps beside the arm at ``joint_rate_hz`` on its current state. With ``render=False`` the
+steps beside the arm at ``joint_rate_hz`` on its current state, hosted as the drivers host it
+(:class:`JointLoopHost` on :class:`ArmSimRobot`: a latched fault or a stale reference stops the
+arm in its velocity loop; before the first reference nothing commands it). With ``render=False`` the
 exact projected corners replace rendering and tracking (optionally with pixel noise): the
 same loop, faster.
 Run it: ``python -m vcs_ibvs.studies.closed_loop``.
@@ -21,8 +23,10 @@ import time
 import numpy as np
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
+from vcs_ibvs.arm.sim_robot import ArmSimRobot
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
+from vcs_ibvs.core.joint_loop_host import JointLoopHost
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.validation import SingularConfigurationError
@@ -156,6 +160,9 @@ class ClosedLoop:
             c.joint, mode=c.mode, robot_gravity_compensation=c.gravity_compensation,
             friction_viscous=viscous, friction_coulomb=coulomb),
             theta0=self.robot.parameters * c.theta_scale)
+        # hosted as sim_arm and ur_driver host it: a fault or a stale reference stops the arm
+        self.host = JointLoopHost(self.joint_loop, ArmSimRobot(
+            self.sim, self.joint_loop.settings.stop_deceleration))
         ids = {'end_effector': self.scene.end_effector_id, 'target': self.scene.target_id}
         if c.render:
             self.renderer = StereoRenderer(self.camera.rig, supersample=c.supersample,
@@ -235,7 +242,7 @@ class ClosedLoop:
         frame_period = 1.0 / c.camera_rate_hz
         next_frame = 0.0
         references = deque()
-        apply = sim.set_velocity if c.mode == 'velocity' else sim.set_torque
+        host, zero = self.host, np.zeros(6)
         for k in range(steps):
             t = k / c.sim_rate_hz
             if t >= next_frame - 1e-12:
@@ -251,14 +258,14 @@ class ClosedLoop:
                 self.log.condition.append(ref.condition)
             while references and references[0][0] <= t + 1e-12:
                 at, ref = references.popleft()
-                self.joint_loop.set_reference(at, ref.values, ref.ddq_r, ref.stamp,
-                                              adapt=ref.state == 'servoing')
+                host.set_reference(at, ref.values, ref.ddq_r, ref.stamp,
+                                   adapt=ref.state == 'servoing')
             if k % joint_every == 0:
-                cmd = self.joint_loop.step(t, sim.q, sim.dq)
-                apply(cmd.values)
+                sent = host.step()
+                cmd = host.last
                 log.t.append(t)
-                log.command.append(cmd.values)
-                log.reference.append(cmd.dq_r)
+                log.command.append(cmd.values if sent else zero)
+                log.reference.append(cmd.dq_r if cmd is not None else zero)
                 log.q.append(sim.q.copy())
                 log.dq.append(sim.dq.copy())
             sim.step()

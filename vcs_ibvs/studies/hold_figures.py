@@ -50,7 +50,8 @@ def hold_on_arm(mode, payload_kg, seconds=3.0, servo_before=0.0, old=False, mode
     hold as it was, a zero reference tracked as a live one; ``handover``: the arm's own
     velocity loop holds it for 0.2 s first, and the joint loop is told its torque (as the
     drivers tell it). Returns (the loop, tool0's positions at each joint-loop step, the
-    commands, their times).
+    commands, their times). It steps the JointLoop itself, not through a JointLoopHost: the
+    variants it compares (the old hold, a loop not told the arm's torque) are the loop's.
     """
     model = model or UR5Model()
     sim = ArmSim(START, ArmSimConfig(rate_hz=1000.0, gravity_compensation=True,

@@ -43,7 +43,8 @@ def braked(loop, start, end):
             return
         if sim.t >= end and not released:
             released.append(sim.t)
-            loop.joint_loop.clear_fault()   # the operator's ~/recover
+            if loop.host.fault is not None:
+                loop.host.clear_fault()   # the operator's ~/recover, if the brake faulted
         setter(command)
     sim.set_velocity = lambda c: apply(c, velocity)
     sim.set_torque = lambda c: apply(c, torque)
@@ -145,8 +146,8 @@ def hold_adaptation(honour_holds, scene=None):
     deliver, joint = loop._deliver, loop.joint_loop
     loop._deliver = lambda t: deliver(t) if t < 1.5 else None
     if not honour_holds:   # the old joint loop: every reference adapts
-        take = joint.set_reference
-        joint.set_reference = lambda *a, adapt=True: take(*a, adapt=True)
+        take = loop.host.set_reference
+        loop.host.set_reference = lambda *a, adapt=True: take(*a, adapt=True)
     ticks = recorded(loop, lambda cmd: (cmd.state, joint.theta.copy()))
     loop.run()
     first = next(i for i, (state, _) in enumerate(ticks) if state == 'hold')
