@@ -84,8 +84,10 @@ def test_gravity_compensating_robot_holds_itself_but_not_an_unknown_payload():
 
 def test_coulomb_friction_acts_through_the_whole_inertia():
     """
-    Each joint's friction impulse within +- f_c dt: at the bound opposing a joint that slides,
-    inside it on a joint that sticks (speed 0), found through M(q), not M_ii alone.
+    Coulomb friction through M(q): each joint's impulse within +- f_c dt, found together.
+
+    At the bound opposing a joint that slides, inside it on a joint that sticks (speed 0),
+    found through M(q), not M_ii alone.
 
     The per-joint step f_c dt / M_ii it replaces applied M diag(M)^-1 f_c to the arm: the
     shoulder, elbow and wrist 1 met each other's friction (the adaptation learnt it as gravity).

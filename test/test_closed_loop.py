@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 from vcs_ibvs.arm.scene import load_scene
-from vcs_ibvs.core.joint_loop import JointLoopSettings
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 from vcs_ibvs.sim.closed_loop import (ClosedLoop, goal_pose, GoalPoses, LoopConfig, moving_path,
                                       summary)
 from vcs_ibvs.studies.closed_loop import gravity_error
@@ -165,8 +165,10 @@ def test_the_friction_the_arm_leaves_is_fed_forward(scene):
 @pytest.mark.slow
 def test_adaptation_keeps_the_gravity_estimate_without_a_payload(scene):
     """
-    Gamma = 2, exact Theta_0, no payload, 8 s of torque: Theta's inertial part stays inside
-    its box and the gravity estimate at the goal within 0.02 N m of the truth on every joint.
+    Gamma = 2, no payload, 8 s of torque: the gravity estimate stays within 0.02 N m.
+
+    Exact Theta_0: Theta's inertial part stays inside its box and the gravity estimate at the
+    goal within 0.02 N m of the truth on every joint.
 
     It drifted 0.10-0.16 N m (shoulder lift, wrist 1, wrist 3) while the arm's Coulomb
     friction met the shoulder, elbow and wrist 1 through M_ii alone and joints held by their
@@ -186,6 +188,8 @@ def test_adaptation_keeps_the_gravity_estimate_without_a_payload(scene):
 @pytest.mark.slow
 def test_a_light_joint_against_the_stand_ins_friction_comes_to_rest_on_its_reference(scene):
     """
+    Wrist 3 against the stand-in's friction comes to rest: |S_q| at the goal < 0.01 rad/s.
+
     Wrist 3 (K_d = 1) against the UR stand-in's whole 0.8 N m of Coulomb friction (ur_rtde's
     directTorque cancels none), fed forward: |S_q| at the goal < 0.01 rad/s (0.044 at the arm's
     0.16 N m with the feed-forward's old tanh width, 0.05 rad/s).

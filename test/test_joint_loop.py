@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 from vcs_ibvs.arm.ur5 import UR5Model
-from vcs_ibvs.core.joint_loop import fallback_reason, JointLoop, JointLoopSettings, LoopTiming
+from vcs_ibvs.core.joint_loop import JointLoop
+from vcs_ibvs.core.joint_loop_settings import fallback_reason, JointLoopSettings
+from vcs_ibvs.core.loop_timing import LoopTiming
 from vcs_ibvs.studies.hold_figures import hold_on_arm, START
 from vcs_ibvs.studies.supervisor_figures import theta_drift
 

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 from vcs_ibvs.arm.sim import ArmSim
 from vcs_ibvs.arm.ur5 import UR5Model
-from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
+from vcs_ibvs.core.joint_loop import JointLoop
 from vcs_ibvs.core.joint_loop_host import JointLoopHost, Robot, RobotState, StepRecord
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 
 pytestmark = pytest.mark.unit
 

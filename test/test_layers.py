@@ -112,11 +112,7 @@ def test_the_libraries_import_no_ros_however_deep(library):
 
 
 LONG = 600  # lines; a longer module mixes concerns (issue 21)
-LONG_BECAUSE = {  # module path: why it may be longer
-    'vcs_ibvs/core/joint_loop.py': 'eq. 17 with its supervision (hold, jitter bounds, speed '
-                                   'guard); its settings and timing leave it with the laws '
-                                   'issue, which edits the loop at the same time',
-}
+LONG_BECAUSE = {}  # module path: why it may be longer
 
 
 def test_no_module_is_longer_than_a_concern():

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 from vcs_ibvs.arm.ur5 import UR5Model
-from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
+from vcs_ibvs.core.joint_loop import JointLoop
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.sliding_mode import damped_solve, SlidingModeGains, SlidingModeLaw
 

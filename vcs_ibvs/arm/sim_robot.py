@@ -4,7 +4,7 @@ from vcs_ibvs.core.joint_loop_host import RobotState
 
 
 class ArmSimRobot:
-    """ArmSim behind :class:`vcs_ibvs.core.joint_loop_host.Robot`: sim_arm's, the lockstep loop's."""
+    """ArmSim as a joint-loop host's Robot (sim_arm's, the lockstep loop's)."""
 
     def __init__(self, sim, stop_deceleration):
         self.sim, self.stop_deceleration = sim, stop_deceleration

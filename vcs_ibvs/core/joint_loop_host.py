@@ -32,7 +32,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 from vcs_ibvs.core.friction import friction_status
-from vcs_ibvs.core.joint_loop import JointReference, LoopTiming
+from vcs_ibvs.core.joint_loop import JointReference
+from vcs_ibvs.core.loop_timing import LoopTiming
 from vcs_ibvs.core.validation import as_array
 
 

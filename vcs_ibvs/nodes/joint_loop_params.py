@@ -1,7 +1,7 @@
 """The parameters of the joint loop (eq. 17), declared alike by sim_arm and ur_driver."""
 
 from vcs_ibvs import topics
-from vcs_ibvs.core.joint_loop import JointLoopSettings, MODES
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings, MODES
 from vcs_ibvs.nodes.commander_guard import CommanderGuard
 from vcs_ibvs.nodes.parameters import declare
 

@@ -9,9 +9,9 @@ the nodes: the :class:`VisualServo` (eq. 18-20) ticks at ``control_rate_hz`` and
 reference reaches the :class:`JointLoop` (eq. 17) ``command_delay_s`` later; the joint loop
 steps beside the arm at ``joint_rate_hz`` on its current state, hosted as the drivers host it
 (:class:`JointLoopHost` on :class:`ArmSimRobot`: a latched fault or a stale reference stops the
-arm in its velocity loop; before the first reference nothing commands it). With ``render=False`` the
-exact projected corners replace rendering and tracking (optionally with pixel noise): the
-same loop, faster.
+arm in its velocity loop; before the first reference nothing commands it). With
+``render=False`` the exact projected corners replace rendering and tracking (optionally with
+pixel noise): the same loop, faster.
 Run it: ``python -m vcs_ibvs.studies.closed_loop``.
 """
 
@@ -25,8 +25,9 @@ from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.sim_robot import ArmSimRobot
 from vcs_ibvs.core.composite import VirtualCompositeCamera
-from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
+from vcs_ibvs.core.joint_loop import JointLoop
 from vcs_ibvs.core.joint_loop_host import JointLoopHost
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.validation import SingularConfigurationError

@@ -12,7 +12,7 @@ import argparse
 
 import numpy as np
 from vcs_ibvs.arm.scene import load_scene
-from vcs_ibvs.core.joint_loop import JointLoopSettings
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 from vcs_ibvs.core.visual_laws import LAWS
 from vcs_ibvs.sim.closed_loop import ClosedLoop, LoopConfig, moving_path, summary
 

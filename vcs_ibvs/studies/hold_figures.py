@@ -29,7 +29,8 @@ from sensor_msgs.msg import JointState
 from vcs_ibvs import topics
 from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
-from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
+from vcs_ibvs.core.joint_loop import JointLoop
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 from vcs_ibvs.ur_standin.ur_controller_sim import spawn
 
 START = [0.9077, -0.8465, 1.0484, -3.3055, -1.8368, 3.6499]   # the demo's start pose

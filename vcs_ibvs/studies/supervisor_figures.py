@@ -17,7 +17,8 @@ from types import SimpleNamespace
 import numpy as np
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import UR5Model
-from vcs_ibvs.core.joint_loop import JointLoop, JointLoopSettings
+from vcs_ibvs.core.joint_loop import JointLoop
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 from vcs_ibvs.core.rotations import exp_so3, log_so3
 from vcs_ibvs.core.servo import ServoSettings, VisualSample, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains

@@ -3,7 +3,7 @@
 from dataclasses import dataclass
 import math
 
-from vcs_ibvs.core.joint_loop import JointLoopSettings
+from vcs_ibvs.core.joint_loop_settings import JointLoopSettings
 from vcs_ibvs.ur_driver.controller import resolve_host
 
 
