@@ -333,9 +333,11 @@ class JointLoop:
                 f'rad/s within the worst period {horizon * 1e3:.1f} ms, beyond the envelope '
                 f'{envelope[i]:.3g} rad/s')
 
-    def acceleration(self, q, tau):
+    def acceleration(self, q, tau, M=None):
         """
         Return the model's joint acceleration under the torque ``tau`` as sent (rad/s^2).
+
+        ``M``: M(q) if the caller has it (it is built otherwise).
 
         M(q)^-1 times the part of tau that is not the model's gravity, the hold's load
         estimate or the friction feed-forward, each meant to cancel a torque the arm meets:
@@ -349,7 +351,8 @@ class JointLoop:
         along = np.sign(friction) == np.sign(total)
         friction = np.where(along, np.sign(friction) * np.minimum(np.abs(friction),
                                                                   np.abs(total)), friction)
-        return np.linalg.solve(self.model.mass_matrix(q), total - friction)
+        M = self.model.mass_matrix(q) if M is None else M
+        return np.linalg.solve(M, total - friction)
 
     def _guard_speed(self, cmd, q, dq, state_age):
         """
@@ -369,16 +372,17 @@ class JointLoop:
         horizon = self.worst_period or 0.0
         if self._first_t is None or self._t - self._first_t < WORST_WINDOW:
             horizon = max(horizon, SPEED_GUARD_START)  # no worst period known yet
-        accel = self.acceleration(q, cmd.values)
+        M = self.model.mass_matrix(q)   # once a step: ~40 us each at 500 Hz
+        accel = self.acceleration(q, cmd.values, M)
         now = dq + self._accel * state_age
         long = s.speed_guard_holds * horizon
         allowed = np.clip(accel, (-envelope - now) / long, (envelope - now) / long)
         if np.any(allowed != accel):
-            values = cmd.values + self.model.mass_matrix(q) @ (allowed - accel)
+            values = cmd.values + M @ (allowed - accel)
             cmd.values = np.clip(values, -s.max_torque, s.max_torque)
             cmd.limited += ('speed',)
             self._tau = cmd.values
-            accel = self.acceleration(q, cmd.values)
+            accel = self.acceleration(q, cmd.values, M)
         ahead = now + accel * horizon
         over = np.flatnonzero(np.abs(ahead) > envelope * (1 + 1e-9))
         if over.size:
