@@ -108,27 +108,13 @@ def textured_sequence(rig, count=90):
     Gaussian noise sigma 2 and blur 0.6 px; the end effector moves 0.1 m/s (3 mm per frame)
     along a circle and turns, the target is still. Rendered once per process.
     """
-    from vcs_ibvs.core.rotations import exp_so3, rot_y
-    from vcs_ibvs.core.marker import Marker
-    from vcs_ibvs.vision.render import Effects, StereoRenderer
+    from vcs_ibvs.studies.camera_response import scene_pairs
+    from vcs_ibvs.vision.render import Effects
     key = (id(rig), count)
     if key not in _SEQUENCES:
-        renderer = StereoRenderer(rig, supersample=2)
-        facing = rot_y(np.radians(-22.5)) @ np.diag([1.0, -1.0, -1.0])  # between the cameras
-        center = np.asarray(rig.workspace_center, float)
-        rng = np.random.default_rng(0)
-        pairs = []
-        for k in range(count):
-            phase = 2.0 * np.pi * k / count
-            moving = Marker(1, 0.1, exp_so3([0.0, 0.0, 0.3 * np.sin(phase)]) @ facing,
-                            center + [0.05 * np.cos(phase), 0.12 + 0.05 * np.sin(phase), 0.0])
-            still = Marker(2, 0.1, facing, center + [0.0, -0.12, 0.0])
-            left, right, truth = renderer.render(
-                [moving, still], Effects(blur_sigma=0.6, noise_sigma=2.0), rng=rng)
-            exact = {role: (rig.left.undistort_pixels(truth[i][0]),
-                            rig.right.undistort_pixels(truth[i][1]))
-                     for role, i in (('end_effector', 1), ('target', 2))}
-            pairs.append((left, right, rig.left, rig.right, exact))
+        pairs = [(left, right, rig.left, rig.right, exact) for left, right, exact in
+                 scene_pairs(rig, Effects(blur_sigma=0.6, noise_sigma=2.0), count,
+                             supersample=2, seed=0)]
         _SEQUENCES[key] = pairs
     return _SEQUENCES[key]
 
