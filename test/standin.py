@@ -3,7 +3,10 @@ The UR controller stand-in as a test fixture: its own process, its control inter
 
 ``StandIn.run(snippet)`` runs a ur_rtde client snippet (after ``PRELUDE``) in its own process:
 ur_rtde's constructors block in C++ holding the GIL, so a client cannot share an interpreter
-with a test that must time out. The snippet prints one JSON line through ``out(...)``.
+with a test that must time out. The snippet prints one JSON line through ``out(...)``. In it,
+``wait(predicate, timeout)`` returns whether the predicate came true in time (a result to
+report), ``until(predicate, timeout, what)`` returns its value or ends the client with an
+error naming what it waited for (``StandIn.run`` shows it).
 """
 
 import json
@@ -35,6 +38,14 @@ def wait(predicate, timeout):
     while not predicate() and time.perf_counter() < end:
         time.sleep(0.002)
     return predicate()
+
+
+def until(predicate, timeout, what):
+    # wait() that fails: the client dies naming what it waited for (test/waiting.py)
+    value = wait(predicate, timeout)
+    if not value:
+        raise TimeoutError(f'timed out after {timeout:g} s waiting for {what}')
+    return value
 
 
 def out(**values):

@@ -13,7 +13,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -23,6 +22,7 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.nodes import bag_process
 from vcs_ibvs.resources import SOURCE_ROOT
+from waiting import wait_until
 
 pytestmark = pytest.mark.process
 
@@ -250,15 +250,6 @@ def start(args, env, log):
                             stdout=log, stderr=subprocess.STDOUT, text=True)
 
 
-def wait_until(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.05)
-    raise AssertionError(f'timed out after {timeout} s waiting for {what}')
-
-
 def recorded_counts(path):
     """Return {topic: count} of a bag being recorded (its complete chunks), {} before any."""
     try:
@@ -315,11 +306,11 @@ def test_nodes_at_the_recorded_rate_give_every_pair_and_bag_process_results(name
         wanted = {t: 2 if '/features/' in t else 1 for t in OUTPUTS}
         wait_until(lambda: all(probe.count_subscribers(t) >= n for t, n in wanted.items())
                    or any(p.poll() is not None for p in procs.values()), 120.0,
-                   'the nodes and the recorder to subscribe')
+                   'the nodes and the recorder to subscribe', interval=0.05)
         assert not [k for k, p in procs.items() if p.poll() is not None], 'a node ended'
         # the recorder hears both nodes: their status (every second) is in its bag
         wait_until(lambda: all(recorded_counts(recorded).get(t) for t in STATUS), 60.0,
-                   'the recorder to record the status of both nodes')
+                   'the recorder to record the status of both nodes', interval=0.05)
         # bag_play itself waits for the tracker's subscriptions of the camera topics
         procs['play'] = start(['vcs_ibvs.nodes.bag_play', bag_path(name), '--rate', '1.0'],
                               env, logs['play'])
@@ -329,7 +320,7 @@ def test_nodes_at_the_recorded_rate_give_every_pair_and_bag_process_results(name
         try:
             wait_until(lambda: all(recorded_counts(recorded).get(t, 0) >= n
                                    for t, n in counts.items()), 30.0,
-                       f'the recorder to hold {counts}')
+                       f'the recorder to hold {counts}', interval=0.05)
         except AssertionError:
             pass  # the assertions below say what is missing
         procs['record'].send_signal(signal.SIGINT)
