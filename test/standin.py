@@ -33,16 +33,16 @@ def ctl(command):
     return json.loads(line) if command == 'state' else line.strip()
 
 
-def wait(predicate, timeout):
+def wait(predicate, timeout, interval=0.002):
     end = time.perf_counter() + timeout
     while not predicate() and time.perf_counter() < end:
-        time.sleep(0.002)
+        time.sleep(interval)
     return predicate()
 
 
-def until(predicate, timeout, what):
+def until(predicate, timeout, what, interval=0.002):
     # wait() that fails: the client dies naming what it waited for (test/waiting.py)
-    value = wait(predicate, timeout)
+    value = wait(predicate, timeout, interval)
     if not value:
         raise TimeoutError(f'timed out after {timeout:g} s waiting for {what}')
     return value

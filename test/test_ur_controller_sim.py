@@ -10,7 +10,6 @@ import json
 import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -21,6 +20,7 @@ from vcs_ibvs.ur_standin import ur_controller_sim as ucs
 from vcs_ibvs.ur_standin.control_script import Motion
 from vcs_ibvs.ur_standin.controller import Controller
 from vcs_ibvs.ur_standin.motion import ArmDriver
+from waiting import wait_until
 
 pytestmark = pytest.mark.process
 
@@ -39,8 +39,15 @@ def test_clients_construct_and_stream_the_simulated_state(eseries):
     got = eseries.run("""
 r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
-time.sleep(0.05)
-st = ctl('state')
+
+
+def streaming():
+    st = ctl('state')
+    return len(st['streams']) >= 2 and all(s['sent'] for s in st['streams']) and any(
+        r.getActualQ()) and st
+
+
+st = until(streaming, 5.0, 'both recipes streaming, a first sample received')
 out(q=r.getActualQ(), state=st, running=c.isProgramRunning(), connected=[r.isConnected(),
     c.isConnected()], mode=r.getRobotMode(), safety=r.getSafetyMode())
 """)
@@ -63,9 +70,10 @@ t_cmd = time.perf_counter()
 ok = c.speedJ(qd, 4.0, 0.0)
 wait(lambda: r.getActualQd()[0] != 0.0, 1.0)
 latency = time.perf_counter() - t_cmd
-time.sleep(0.3)
+until(lambda: max(abs(a - b) for a, b in zip(r.getActualQd(), qd)) < 1e-4, 2.0,
+      'the commanded speed')
 t0, q0 = r.getTimestamp(), r.getActualQ()
-time.sleep(1.0)
+time.sleep(1.0)  # the window the rate is measured over (in controller time)
 t1, q1 = r.getTimestamp(), r.getActualQ()
 st = ctl('state')
 stopped = c.speedStop(5.0)
@@ -89,9 +97,13 @@ r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 q = r.getActualQ()
 target = [q[0] - 0.1, q[1] + 0.05, q[2], q[3], q[4], q[5] + 0.2]
-for _ in range(150):  # 1.2 s at 125 Hz
+end = time.perf_counter() + 10.0
+while True:  # servoJ at 125 Hz until the arm rests at the target (about 1.2 s)
     ok = c.servoJ(target, 0.5, 0.5, 0.008, 0.1, 300)
-    time.sleep(0.008)
+    time.sleep(0.008)  # the stream's period
+    if max(abs(a - b) for a, b in zip(r.getActualQ(), target)) < 1e-3 and \
+            max(map(abs, r.getActualQd())) < 1e-2 or time.perf_counter() > end:
+        break
 st = ctl('state')
 stop = c.servoStop(5.0)
 out(ok=ok, target=target, q=r.getActualQ(), state=st, stop=stop)
@@ -113,7 +125,7 @@ while time.perf_counter() - w0 < 1.0:
     if t != last:
         seen.append(t)
         last = t
-    time.sleep(0.0002)
+    time.sleep(0.0002)  # polling through the window measured (1 s of wall time)
 s1 = mine()
 out(seen=seen, wall=time.perf_counter() - w0, sent=s1['sent'] - s0['sent'],
     frequency=s1['frequency'])
@@ -139,7 +151,10 @@ def test_directtorque_is_a_no_op_below_polyscope_5_26(eseries):
 r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 q0 = r.getActualQ()
+# the stimulus: 0.2 s of torque commands at 500 Hz (the sleep paces them)
 oks = [c.directTorque([0, 0, 0, 0, 0, 1.5]) for _ in range(100) if time.sleep(0.002) is None]
+until(lambda: ctl('state')['script']['ignored'].get('66', 0), 5.0,
+      'the script to count a directTorque ignored', 0.02)
 st = ctl('state')
 out(oks=oks, q0=q0, q=r.getActualQ(), state=st)
 """)
@@ -172,10 +187,13 @@ def test_cb3_streams_at_125_hz_and_ignores_directtorque(standin):
 r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 q0 = r.getActualQ()
+# the stimulus: 0.2 s of torque commands at 250 Hz (the sleep paces them)
 ok = all(c.directTorque([0, 0, 0, 0, 0, 1.5]) for _ in range(50) if time.sleep(0.004) is None)
+until(lambda: ctl('state')['script']['ignored'].get('66', 0), 5.0,
+      'the script to count a directTorque ignored', 0.02)
 q1 = r.getActualQ()
 sj = c.speedJ([0, 0, 0, 0, 0, 0.2], 2.0, 0.0)
-time.sleep(0.5)
+wait(lambda: abs(r.getActualQd()[5] - 0.2) < 1e-4, 3.0)
 out(ok=ok, moved=max(abs(a - b) for a, b in zip(q0, q1)), sj=sj, qd=r.getActualQd(),
     state=ctl('state'))
 """)
@@ -200,13 +218,15 @@ r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 q0 = r.getActualQ()
 scales = [%r] * 6
-for _ in range(200):  # 0.4 s
+for _ in range(200):  # the stimulus: 0.4 s of torque commands at 500 Hz (the sleep paces them)
     ok = c.directTorque([0, 0, 0, 0, 0, %r], scales, scales)
     time.sleep(0.002)
+# the script holds the last torque: wait for the terminal speed
+wait(lambda: abs(r.getActualQd()[5] - %r) < 0.02 * %r, 3.0)
 st = ctl('state')
 stop = c.speedStop(10.0)
 out(ok=ok, q0=q0, state=st, stop=stop, after=ctl('state'))
-""" % (scale, torque))
+""" % (scale, torque, terminal, terminal))
     st, q0 = got['state'], np.array(got['q0'])
     assert got['ok'] and st['mode'] == 'torque'
     assert st['script']['commanded']['torque'][5] == torque
@@ -237,7 +257,7 @@ def test_watchdog_expiry_stops_the_program_and_reupload_recovers(standin):
 r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 armed = c.setWatchdog(5.0)
-for _ in range(25):  # 0.5 s kicked at 50 Hz
+for _ in range(25):  # the stimulus: 0.5 s kicked at 50 Hz (the sleep paces the kicks)
     c.kickWatchdog()
     time.sleep(0.02)
 alive = c.isProgramRunning()
@@ -249,7 +269,7 @@ sj = c.speedJ([0.1] * 6, 1.0, 0.0)
 up = c.reuploadScript()
 again = wait(c.isProgramRunning, 3.0)
 sj2 = c.speedJ([0.1, 0, 0, 0, 0, 0], 1.0, 0.0)
-time.sleep(0.3)
+wait(lambda: abs(r.getActualQd()[0] - 0.1) < 1e-4, 3.0)
 qd = r.getActualQd()
 ctl('watchdog_expire')
 fired = wait(lambda: not c.isProgramRunning(), 1.0)
@@ -263,8 +283,8 @@ out(armed=armed, alive=alive, expired_after=expired_after, state=st, sj=sj, up=u
     assert not got['sj'] and got['up'] and got['again'] and got['sj2']
     assert got['qd'][0] == pytest.approx(0.1, abs=1e-3)
     assert got['fired'] and got['after']['last_stop_reason'] == 'watchdog'
-    time.sleep(0.3)
-    assert np.abs(s.ctl('state')['dq']).max() < 1e-3  # decelerated to rest
+    wait_until(lambda: np.abs(s.ctl('state')['dq']).max() < 1e-3, 5.0,
+               'the arm to decelerate to rest', 0.02)
 
 
 def test_protective_stop_blocks_commands_until_unlock_and_reupload(standin):
@@ -273,9 +293,10 @@ def test_protective_stop_blocks_commands_until_unlock_and_reupload(standin):
 r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 c.speedJ([0.3, 0, 0, 0, 0, 0], 2.0, 0.0)
-time.sleep(0.3)
+until(lambda: abs(r.getActualQd()[0] - 0.3) < 1e-4, 3.0, 'joint 0 at 0.3 rad/s')
 ctl('protective_stop')
-time.sleep(0.3)
+wait(lambda: r.isProtectiveStopped() and not c.isProgramRunning() and
+     max(map(abs, r.getActualQd())) < 1e-3, 3.0)
 stopped = [r.isProtectiveStopped(), r.getSafetyMode(), c.isProgramRunning(), r.getActualQd()]
 fails = [c.speedJ([0.1] * 6, 1.0, 0.0), c.speedStop(5.0), c.servoJ(r.getActualQ(), 0.5, 0.5,
          0.008, 0.1, 300)]
@@ -287,19 +308,27 @@ try:
     early = 'unlocked'
 except Exception as e:
     early = str(e)
-time.sleep(0.5)
-d.unlockProtectiveStop()
+
+
+def unlocked():
+    try:
+        d.unlockProtectiveStop()
+        return True
+    except Exception:  # refused until the unlock delay has passed
+        return False
+
+
+until(unlocked, 5.0, 'the unlock delay (0.5 s) to pass', 0.05)
 up = c.reuploadScript()
 running = wait(c.isProgramRunning, 3.0)
 clear = wait(lambda: not r.isProtectiveStopped(), 2.0)  # the next samples carry the bits
 sj = c.speedJ([0.0, 0.1, 0, 0, 0, 0], 2.0, 0.0)
-time.sleep(0.3)
+wait(lambda: abs(r.getActualQd()[1] - 0.1) < 1e-4, 3.0)
 qd = r.getActualQd()
 c.speedStop(10.0)
 trig = c.triggerProtectiveStop()
-time.sleep(0.05)
 out(stopped=stopped, fails=fails, status=status, early=early, up=up, running=running,
-    clear=clear, sj=sj, qd=qd, trig=trig, trig_stopped=r.isProtectiveStopped())
+    clear=clear, sj=sj, qd=qd, trig=trig, trig_stopped=wait(r.isProtectiveStopped, 3.0))
 """)
     ps, mode, running, qd = got['stopped']
     assert ps and mode == 3 and not running and np.abs(qd).max() < 1e-3
@@ -315,8 +344,8 @@ def test_protective_stop_can_pause_instead(standin):
     s = standin('127.0.0.28', '--protective-stop-pauses', '--unlock-delay', '0')
     with socket.create_connection((s.host, 30003)) as script:
         script.sendall(b'def rtde_control():\n  global reg_offset_int = 0\nend\n')
-        time.sleep(0.1)
-        assert s.ctl('state')['program_state'] == 'PLAYING'
+        wait_until(lambda: s.ctl('state')['program_state'] == 'PLAYING', 5.0,
+                   'the script sent to port 30003 to play', 0.02)
         assert s.ctl('protective_stop') == 'ok'
         st = s.ctl('state')
         assert st['program_state'] == 'PAUSED' and st['runtime_state'] == 4
@@ -398,10 +427,11 @@ def test_bad_arguments_are_refused_clearly(args, message, capsys):
 
 
 def test_scheduled_faults_fire(standin):
-    s = standin('127.0.0.30', '--fault', 'protective_stop@0.5')
+    # 2 s after the stand-in started: a loaded machine may take a second to the first ctl
+    s = standin('127.0.0.30', '--fault', 'protective_stop@2.0')
     assert s.ctl('state')['safety_status'] == 'NORMAL'
-    time.sleep(0.8)
-    assert s.ctl('state')['safety_status'] == 'PROTECTIVE_STOP'
+    wait_until(lambda: s.ctl('state')['safety_status'] == 'PROTECTIVE_STOP', 10.0,
+               'the protective stop scheduled at 2 s', 0.02)
     assert s.ctl('explode').startswith('error: unknown command')
 
 
