@@ -6,7 +6,8 @@ ur_rtde's constructors block in C++ holding the GIL, so a client cannot share an
 with a test that must time out. The snippet prints one JSON line through ``out(...)``. In it,
 ``wait(predicate, timeout)`` returns whether the predicate came true in time (a result to
 report), ``until(predicate, timeout, what)`` returns its value or ends the client with an
-error naming what it waited for (``StandIn.run`` shows it).
+error naming what it waited for (``StandIn.run`` shows it); ``unlock(dashboard)`` unlocks a
+protective stop once the unlock delay has passed.
 """
 
 import json
@@ -46,6 +47,17 @@ def until(predicate, timeout, what, interval=0.002):
     if not value:
         raise TimeoutError(f'timed out after {timeout:g} s waiting for {what}')
     return value
+
+
+def unlock(dashboard, timeout=5.0):
+    # unlock the protective stop as soon as the robot allows it (its --unlock-delay)
+    def tried():
+        try:
+            dashboard.unlockProtectiveStop()
+            return True
+        except Exception:  # 'Cannot unlock protective stop until ...'
+            return False
+    return until(tried, timeout, 'the protective stop to unlock (the unlock delay)', 0.05)
 
 
 def out(**values):

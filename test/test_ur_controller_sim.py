@@ -309,16 +309,7 @@ try:
 except Exception as e:
     early = str(e)
 
-
-def unlocked():
-    try:
-        d.unlockProtectiveStop()
-        return True
-    except Exception:  # refused until the unlock delay has passed
-        return False
-
-
-until(unlocked, 5.0, 'the unlock delay (0.5 s) to pass', 0.05)
+unlock(d)
 up = c.reuploadScript()
 running = wait(c.isProgramRunning, 3.0)
 clear = wait(lambda: not r.isProtectiveStopped(), 2.0)  # the next samples carry the bits

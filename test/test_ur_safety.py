@@ -38,14 +38,13 @@ wait(lambda: max(map(abs, r.getActualQd())) < 1e-3, 2.0)
 after = [r.getSafetyStatusBits(), r.getSafetyMode(), c.isProgramRunning(), r.getActualQd()]
 fails = [c.speedJ([0, 0, 0, 0, 0, 0.1], 1.0, 0.0), c.speedStop(5.0)]
 st = ctl('state')
-time.sleep(0.5)
 d = dashboard_client.DashboardClient(HOST)
 d.connect()
-d.unlockProtectiveStop()
+unlock(d)
 up = c.reuploadScript()
 running = wait(c.isProgramRunning, 3.0)
 sj = c.speedJ([0, 0, 0, 0, 0, 1.5], 4.0, 0.0)  # below 90 deg/s: runs
-time.sleep(0.8)
+wait(lambda: abs(r.getActualQd()[5] - 1.5) < 1e-4, 3.0)
 qd = r.getActualQd()
 c.speedStop(10.0)
 out(ok=ok, stopped=stopped, after=after, fails=fails, state=st, up=up, running=running, sj=sj,
@@ -73,7 +72,7 @@ def test_tool_speed_beyond_the_tcp_limit_is_a_protective_stop(standin):
 r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 c.speedJ([1.0, 0, 0, 0, 0, 0], 2.0, 0.0)  # 0.9 m/s at the flange
-time.sleep(1.0)
+wait(lambda: abs(r.getActualQd()[0] - 1.0) < 1e-4, 3.0)
 below = ctl('state')
 tcp = r.getActualTCPSpeed()
 c.speedJ([2.0, 0, 0, 0, 0, 0], 2.0, 0.0)  # 1.8 m/s
@@ -111,7 +110,7 @@ def move(delta):
         peak = max(peak, abs(r.getActualQd()[0]))
         if arrived is None and abs(r.getActualQ()[0] - target[0]) < 1e-3:
             arrived = time.perf_counter() - t0
-        time.sleep(0.002)
+        time.sleep(0.002)  # sampled until at rest at the target (5 s deadline)
         if time.perf_counter() - t0 > 5:
             break
     return arrived, peak
@@ -122,7 +121,7 @@ reply = ctl('speed_slider 1.0')
 fast = move(-0.5)
 ctl('speed_slider 0.5')
 c.speedJ([0, 0, 0, 0, 0, 0.4], 4.0, 0.0)
-time.sleep(0.4)
+wait(lambda: abs(r.getActualQd()[5] - 0.4) < 1e-4, 3.0)
 sj = [r.getActualQd()[5], r.getTargetSpeedFraction()]
 c.speedStop(10.0)
 io = rtde_io.RTDEIOInterface(HOST)
@@ -167,7 +166,7 @@ def move(joint, delta, speed, acceleration):
         peak = max(peak, abs(r.getActualQd()[joint]))
         tcp = max(tcp, sum(v * v for v in r.getActualTCPSpeed()[:3]) ** 0.5)
         scaling = min(scaling, r.getSpeedScaling())
-        time.sleep(0.002)
+        time.sleep(0.002)  # sampled until at rest at the target (5 s deadline)
         if time.perf_counter() - t0 > 5:
             break
     return peak, tcp, scaling
@@ -195,15 +194,15 @@ def test_trajectory_limiter_all_scales_speedj_instead_of_stopping(standin):
 r = rtde_receive.RTDEReceiveInterface(HOST)
 c = rtde_control.RTDEControlInterface(HOST)
 c.speedJ([0, 0, 0, 0, 0, 1.0], 4.0, 0.0)
-time.sleep(0.6)
+wait(lambda: abs(r.getActualQd()[5] - 0.5) < 1e-4, 3.0)  # the slider's half
 half = [r.getActualQd()[5], r.getSpeedScaling()]
 ctl('speed_slider 1')
 c.speedJ([0, 0, 0, 0, 0, 3.0], 4.0, 0.0)
-time.sleep(1.0)
+wait(lambda: abs(r.getActualQd()[5] - %r) < 5e-4, 3.0)  # the joint speed limit's cap
 capped = [r.getActualQd()[5], r.getSpeedScaling()]
 c.speedStop(10.0)
 out(half=half, capped=capped, state=ctl('state'))
-""")
+""" % (math.pi / 2 - JOINT_TOL,))
     assert got['half'] == [pytest.approx(0.5, abs=1e-3), 1.0]
     cap = math.pi / 2 - JOINT_TOL
     assert got['capped'][0] == pytest.approx(cap, abs=1e-3)
@@ -220,7 +219,7 @@ oks = []
 t0 = time.perf_counter()
 while not r.isProtectiveStopped() and time.perf_counter() - t0 < 3.0:
     oks.append(c.directTorque([0, 0, 0, 0, 0, 1.5]))  # wrist 3 runs up to 1.4 rad/s
-    time.sleep(0.002)
+    time.sleep(0.002)  # commands at 500 Hz until the stop (3 s deadline)
 stopped = r.isProtectiveStopped()
 wait(lambda: max(map(abs, r.getActualQd())) < 1e-3, 2.0)
 out(stopped=stopped, later=c.directTorque([0, 0, 0, 0, 0, 1.5]), state=ctl('state'))
