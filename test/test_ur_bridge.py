@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from vcs_ibvs.ur_driver import BridgeConfig, CommandRefused, Limits, probe_controller, \
     torque_refusal, URBridge, validate_command
+from waiting import wait_until
 
 pytestmark = pytest.mark.unit
 
@@ -169,13 +170,26 @@ class FakeFactory:
         self.robot.protective = False
 
 
-def wait_for(predicate, timeout=2.0):
+def wait_for(predicate, timeout=10.0):
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if predicate():
             return True
         time.sleep(0.002)
     return predicate()
+
+
+def run_cycles(b, n=10, timeout=5.0):
+    """
+    Wait until the bridge's loop has run ``n`` more cycles (connected).
+
+    What must not happen for a while is checked after that many chances: a fixed sleep on a
+    loaded machine may pass without a single cycle.
+    """
+    start = b.status()['cycles']
+    wait_until(lambda: b.status()['cycles'] >= start + n, timeout,
+               lambda: f'{n} loop cycles (ran {b.status()["cycles"] - start}, state '
+               f'{b.state!r})')
 
 
 @pytest.fixture
@@ -256,7 +270,7 @@ def test_command_is_sent_every_cycle_then_ramped_down_and_speedstopped(bridge):
     # the loop marks the arm idle once speedStop returned: wait for it (a race, seen once)
     assert wait_for(lambda: b.motion == 'idle', 1.0) and b.status()['timeouts'] == 1
     robot.calls.clear()
-    time.sleep(0.05)
+    run_cycles(b)
     assert set(robot.names()) == {'kickWatchdog'}  # idle: the watchdog is fed
 
 
@@ -270,7 +284,9 @@ def test_disconnect_sends_nothing_and_reconnects_with_backoff(bridge):
     with pytest.raises(CommandRefused) as refused:
         b.submit('velocity', [0.1] * 6)
     assert refused.value.reason == 'disconnected'
-    time.sleep(0.5)
+    attempts = b.status()['connect_attempts']
+    wait_until(lambda: b.status()['connect_attempts'] >= attempts + 3, 5.0,
+               'three more connect attempts while the robot is down')
     assert robot.calls == []  # nothing at all reached the robot while it was down
     st = b.status()
     assert st['connect_attempts'] >= 3 and 'Connection refused' in st['last_error']
@@ -280,7 +296,7 @@ def test_disconnect_sends_nothing_and_reconnects_with_backoff(bridge):
     with pytest.raises(CommandRefused) as refused:
         b.submit('velocity', [0.1] * 6)
     assert refused.value.reason == 'reconnected'
-    time.sleep(0.05)
+    run_cycles(b)
     assert set(robot.names()[2:]) == {'kickWatchdog'}  # the script is kept alive, idle
     assert b.recover()[0] and b.state == 'running'
     assert 'speedJ' not in robot.names()  # the command from before the loss is gone
@@ -298,7 +314,7 @@ def test_a_restarted_script_does_not_replay_the_interrupted_command(bridge):
     names = robot.names()
     assert names.index('reuploadScript') > 0 and \
         names[names.index('reuploadScript') - 1] == 'kickWatchdog'  # cleared before it
-    time.sleep(0.1)
+    run_cycles(b)
     assert robot.qd == [0.0] * 6
 
 
@@ -315,7 +331,7 @@ def test_protective_stop_latches_until_recover(bridge):
     ok, message = b.recover()
     assert not ok and 'Cannot unlock' in message and b.state == 'protective_stop'
     robot.protective = False  # cleared at the pendant: still latched
-    time.sleep(0.05)
+    run_cycles(b)
     assert b.state == 'protective_stop'
     robot.unlock_error = None
     assert b.recover() == (True, 'recovered from protective_stop: control script running')
@@ -342,7 +358,7 @@ def test_torque_refused_on_cb3_and_passed_through_on_5_26(bridge):
     with pytest.raises(CommandRefused, match='3.15.7') as refused:
         b.submit('torque', [0, 0, 0, 0, 0, 1.0])
     assert refused.value.reason == 'torque_unsupported'
-    time.sleep(0.05)
+    run_cycles(b)
     assert 'directTorque' not in robot.names()
     b2, robot2 = bridge(FakeRobot((5, 26, 0, 0)))
     assert wait_for(lambda: b2.state == 'running') and b2.frequency == 500.0
@@ -355,7 +371,7 @@ def test_close_stops_and_ends_the_script(bridge):
     b, robot = bridge()
     assert wait_for(lambda: b.state == 'running')
     b.submit('velocity', [0.1] * 6)
-    time.sleep(0.01)
+    wait_until(lambda: 'speedJ' in robot.names(), 5.0, 'the command to reach the robot')
     b.close()
     names = robot.names()
     assert names[-2:] == ['speedStop', 'stopScript'] and b.state == 'stopped'
@@ -438,7 +454,7 @@ def test_overspeed_stops_the_arm_and_latches_runaway_until_recover(bridge):
         with pytest.raises(CommandRefused) as refused:
             call()
         assert refused.value.reason == 'runaway'
-    time.sleep(0.05)
+    run_cycles(b)
     assert set(robot.names()) <= {'kickWatchdog'}  # nothing moves it
     assert b.recover()[0] and b.state == 'running'
     b.submit_reference([0.1] * 6, [0.0] * 6)
@@ -455,7 +471,7 @@ def test_a_stalled_stream_makes_torque_mode_fall_back_to_speedj(bridge):
         deadline = time.monotonic() + seconds
         while not condition() and time.monotonic() < deadline:
             b.submit_reference(dq_r, [0.0] * 6)
-            time.sleep(0.005)
+            time.sleep(0.005)  # the references' period (200 Hz) until the condition
         return condition()
     assert stream_until(lambda: 'directTorque' in robot.names())
     assert b.status()['joint_loop_fallback'] == '' and b.status()['fallbacks'] == 0
@@ -477,9 +493,9 @@ def test_a_diverging_torque_loop_latches_runaway(bridge):
                                  divergence_time=0.1)
     assert wait_for(lambda: b.state == 'running')
     t0 = time.monotonic()
-    while b.state == 'running' and time.monotonic() - t0 < 2.0:
+    while b.state == 'running' and time.monotonic() - t0 < 10.0:
         b.submit_reference([0.0, 0.5, 0.0, 0.0, 0.0, 0.0], [0.0] * 6)  # the fake never moves
-        time.sleep(0.01)
+        time.sleep(0.01)  # the references' period (100 Hz) until the latch
     assert b.state == 'runaway' and 'diverged' in b.status()['last_error']
     assert 'directTorque' in robot.names()
 
