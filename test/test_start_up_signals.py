@@ -7,8 +7,9 @@ from a terminal (SIGINT as Python's KeyboardInterrupt, which an import could swa
 signalled at its first instruction, 0.3 s later (importing), or after its first output line
 (a later Ctrl-C: the reference). It must exit within DEADLINE_S with the code of that later
 one. The first instruction: the program writes a byte just before it imports its module (as
-its console script does), then the test waits, at most HOLD_WAIT_S, for vcs_ibvs/__init__.py
-to hold the signals (SIGTERM caught in /proc/PID/status).
+its console script does), then the test waits for vcs_ibvs/__init__.py to hold the signals
+(SIGTERM caught in /proc/PID/status; the deadline HOLD_WAIT_S): a signal before the package's
+first line is Python's to take, not the package's.
 """
 
 from concurrent.futures import ThreadPoolExecutor
@@ -21,6 +22,7 @@ import time
 
 import pytest
 from test_console_scripts import ROOT, SCRIPTS
+from waiting import wait_until
 
 pytestmark = pytest.mark.process
 
@@ -55,8 +57,13 @@ TOOLS = ('bag_info', 'bag_reindex', 'bag_process')
 # simulated, minutes)
 DEADLINE_S = 60.0
 START_S = 60.0  # for the first instruction or the first line
-HOLD_WAIT_S = 0.1  # from the first instruction to the package holding the signals: < 5 ms
+# from the first instruction to the package holding the signals: < 5 ms idle; a deadline for a
+# loaded machine (a signal sent before would test Python's start-up, not the package)
+HOLD_WAIT_S = 20.0
 SIGTERM_CAUGHT = 1 << (signal.SIGTERM - 1)  # in /proc/PID/status SigCgt: the handlers are in
+# In the HELD programs: time.sleep(WAIT) waits for a KeyboardInterrupt (WAIT is its deadline: the
+# interrupt ends the sleep); time.sleep(0.1) holds a signal a while (under GRACE_S: the stimulus)
+WAIT_S = 20.0
 # (signal, moment, SIGINT ignored as after '&'); a moment: seconds after the first
 # instruction, or 'line': after the first output line. Once the handlers are in, how SIGINT
 # was inherited only matters to the TOOLS, which give it back (only a terminal's is taken)
@@ -95,10 +102,9 @@ def stop_once(name, sig, moment, ignored, tmp):
             assert b'\n' in said, f'{name}: no line within {START_S} s: {said!r}'
         else:
             assert select.select([started], [], [], START_S)[0], f'{name} never started'
-            held = time.monotonic() + HOLD_WAIT_S
-            while not caught(proc.pid) & SIGTERM_CAUGHT and time.monotonic() < held:
-                time.sleep(0.001)
-            time.sleep(moment)
+            wait_until(lambda: caught(proc.pid) & SIGTERM_CAUGHT or proc.poll() is not None,
+                       HOLD_WAIT_S, f'{name} to hold the signals (SigCgt)', interval=0.001)
+            time.sleep(moment)  # the stimulus: the signal at this moment of the start-up
             if select.select([proc.stdout], [], [], 0)[0]:
                 said += os.read(proc.stdout.fileno(), 4096)
             assert moment or not said, f'{name} spoke before its first instruction?: {said!r}'
@@ -177,16 +183,16 @@ def test_a_signal_at_start_up_ends_the_program_as_a_later_one(outcomes, job):
 HELD = {  # what a process that imported the package does with a signal; what it prints
     # (unclaimed: delivered GRACE_S later; during an import: after it)
     'unclaimed': ('t = time.monotonic(); os.kill(os.getpid(), signal.SIGINT)\n'
-                  'try:\n    time.sleep(5)\nexcept KeyboardInterrupt:\n'
+                  'try:\n    time.sleep(WAIT)\nexcept KeyboardInterrupt:\n'
                   '    print("KeyboardInterrupt", time.monotonic() - t >= stopping.GRACE_S)',
                   'KeyboardInterrupt True'),
     'import': ('sys.path.insert(0, sys.argv[1])\n'
-               'try:\n    import slow\n    print("imported")\n    time.sleep(5)\n'
+               'try:\n    import slow\n    print("imported")\n    time.sleep(WAIT)\n'
                'except KeyboardInterrupt:\n    print("KeyboardInterrupt")',
                'imported\nKeyboardInterrupt'),
     'claimed': ('os.kill(os.getpid(), signal.SIGINT); time.sleep(0.1)\n'
                 'with stopping.claimed() as stop:\n    print(stop.is_set())\n'
-                'try:\n    os.kill(os.getpid(), signal.SIGINT); time.sleep(5)\n'
+                'try:\n    os.kill(os.getpid(), signal.SIGINT); time.sleep(WAIT)\n'
                 'except KeyboardInterrupt:\n    print("after: KeyboardInterrupt")',
                 'True\nafter: KeyboardInterrupt'),
     'released': ('os.kill(os.getpid(), signal.SIGINT); time.sleep(0.1)\n'
@@ -200,9 +206,11 @@ HELD = {  # what a process that imported the package does with a signal; what it
 @pytest.mark.process
 @pytest.mark.parametrize('case', sorted(HELD))
 def test_a_held_signal_is_claimed_released_or_delivered_after_the_imports(tmp_path, case):
-    with open(tmp_path / 'slow.py', 'w', encoding='utf-8') as f:  # a signal while imported
+    # a signal while imported; the stimulus: an import longer than GRACE_S (0.5 s)
+    with open(tmp_path / 'slow.py', 'w', encoding='utf-8') as f:
         f.write('import os, signal, time\nos.kill(os.getpid(), signal.SIGINT)\ntime.sleep(0.7)\n')
-    code = 'import os, signal, sys, time\nfrom vcs_ibvs import stopping\n' + HELD[case][0]
+    code = (f'import os, signal, sys, time\nfrom vcs_ibvs import stopping\nWAIT = {WAIT_S}\n'
+            + HELD[case][0])
     out = subprocess.run([sys.executable, '-c', code, str(tmp_path)], capture_output=True,
                          text=True, timeout=60, env=dict(os.environ, PYTHONPATH=ROOT))
     assert out.stdout.strip() == HELD[case][1], out.stderr
