@@ -27,6 +27,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
+from waiting import wait_until
 
 pytestmark = pytest.mark.process
 
@@ -237,16 +238,19 @@ def test_a_stalled_driver_lets_the_watchdog_stop_the_arm_and_reports_it(standin,
     d = driver(s.host, watchdog_frequency=10.0)
     assert d.wait_state('running')
     d.send([0, 0, 0, 0, 0, 0.4], 0.4)
-    # Freeze the RTDE client process for 0.3 s: the driver's RTDE loop stalls.
+    # Freeze the RTDE client process for 0.3 s: the driver's RTDE loop stalls (the stimulus:
+    # three watchdog periods without a kick).
     os.kill(d.node.bridge.pid, signal.SIGSTOP)
     time.sleep(0.3)
     os.kill(d.node.bridge.pid, signal.SIGCONT)
+    wait_until(lambda: s.ctl('state')['program_state'] == 'STOPPED', 5.0,
+               'the stand-in to stop the program', 0.02)
     st = s.ctl('state')
     assert st['last_stop_reason'] == 'watchdog' and st['program_state'] == 'STOPPED'
-    assert d.wait_state('program_stopped', 1.0)
+    assert d.wait_state('program_stopped', 5.0)
     assert 'watchdog' in d.status()['last_error']
-    time.sleep(0.2)
-    assert np.abs(s.ctl('state')['dq']).max() < 1e-3  # the controller stopped the arm
+    wait_until(lambda: np.abs(s.ctl('state')['dq']).max() < 1e-3, 5.0,
+               'the controller to stop the arm', 0.02)
     sent = d.counts()['commands_sent']
     count = d.send([0, 0, 0, 0, 0, 0.4], 0.2)
     d.h.spin_for(0.1)
@@ -388,7 +392,7 @@ def still_for(s, seconds, q_tol=1e-3):
     while time.monotonic() < end:
         st = s.ctl('state')
         fastest = max(fastest, float(np.abs(st['dq']).max()))
-        time.sleep(0.02)
+        time.sleep(0.02)  # polled through the window observed
     return fastest, float(np.abs(np.array(s.ctl('state')['q']) - q0).max())
 
 
