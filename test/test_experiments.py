@@ -12,6 +12,7 @@ import pytest
 from vcs_ibvs.sim.kinematic_sim import Settings
 from vcs_ibvs.sim.scenario import load_scenario
 from vcs_ibvs.studies import monte_carlo, paper_sim
+from waiting import wait_until
 
 pytestmark = pytest.mark.unit
 
@@ -121,10 +122,7 @@ def test_ctrl_c_keeps_the_trials_done(tmp_path):
          '--chunk', '5', '--sets', 'nominal', '--rigs', 'paper', '--methods', 'classical_mean',
          '--workers', '1', '--json', str(out)], cwd=ROOT, stdout=subprocess.PIPE,
         stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while not out.exists() and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert out.exists(), 'no partial JSON written while running'
+    wait_until(out.exists, 60.0, 'a partial JSON written while running', interval=0.2)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
@@ -145,10 +143,8 @@ def test_the_demo_load_uses_its_share_of_a_core_and_ends_with_stop_load():
     procs = start_load(1.5)  # above one core: two processes of 0.75
     try:
         assert len(procs) == 2
-        deadline = time.monotonic() + 10.0
-        while cpu_seconds([p.pid for p in procs]) < 0.05 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert cpu_seconds([p.pid for p in procs]) >= 0.05  # they spin
+        wait_until(lambda: cpu_seconds([p.pid for p in procs]) >= 0.05, 10.0,
+                   'the load processes to spin (0.05 s of CPU)', interval=0.01)
     finally:
         stop_load(procs)
     assert all(p.poll() is not None for p in procs)

@@ -17,6 +17,7 @@ from vcs_ibvs.nodes.stereo_tracker import StereoTrackerNode
 from vcs_ibvs.nodes.ur_driver import URDriverNode
 from vcs_ibvs.nodes.virtual_composite import VirtualCompositeNode
 from vcs_ibvs.nodes.visual_servo_controller import VisualServoControllerNode
+from waiting import wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -325,10 +326,8 @@ def test_sigint_while_messages_flood_in_stops_the_node_cleanly():
             proc = subprocess.Popen([sys.executable, '-m',
                                      'vcs_ibvs.nodes.visual_servo_controller'],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            deadline = time.monotonic() + 30.0
-            while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert pub.get_subscription_count() >= 1, 'the controller did not subscribe'
+            wait_until(lambda: pub.get_subscription_count() >= 1, 30.0,
+                       'the controller to subscribe to the joint states', interval=0.02)
             end = time.monotonic() + 0.5
             while time.monotonic() < end:  # a flood of (refused) joint states
                 pub.publish(msg)
@@ -337,8 +336,8 @@ def test_sigint_while_messages_flood_in_stops_the_node_cleanly():
                 pub.publish(msg)
             _, err = proc.communicate(timeout=30)
             assert proc.returncode == 0 and 'Traceback' not in err, err
-            while pub.get_subscription_count() > 0 and time.monotonic() < deadline:
-                time.sleep(0.02)
+            wait_until(lambda: pub.get_subscription_count() == 0, 30.0,
+                       "the ended controller's subscription to go", interval=0.02)
     finally:
         probe.destroy_node()
         _rclpy.shutdown(context=ctx)
