@@ -77,6 +77,8 @@ time.sleep(1.0)  # the window the rate is measured over (in controller time)
 t1, q1 = r.getTimestamp(), r.getActualQ()
 st = ctl('state')
 stopped = c.speedStop(5.0)
+# speedStop returns as the arm comes to rest; the receive client's sample may be one behind
+wait(lambda: max(map(abs, r.getActualQd())) < 1e-3, 3.0)
 out(ok=ok, latency=latency, rate=[(b - a) / (t1 - t0) for a, b in zip(q0, q1)], state=st,
     stopped=stopped, qd_after=r.getActualQd(), after=ctl('state'))
 """)
