@@ -92,6 +92,10 @@ class Driver:
             self.h.spin_for(every)
         return count
 
+    def send_until(self, values, predicate, what, timeout=10.0):
+        """Publish ``values`` in 0.05 s bursts until ``predicate()``; fail past ``timeout``."""
+        wait_until(lambda: self.send(values, 0.05) and predicate(), timeout, what, interval=0.0)
+
     def recover(self, timeout=10.0):
         assert self.recover_client.wait_for_service(timeout_sec=5.0)
         future = self.recover_client.call_async(Trigger.Request())
@@ -294,8 +298,9 @@ def test_killed_stand_in_is_reported_then_reconnected_and_held_until_recover(sta
     assert np.abs(st['dq']).max() < 1e-3
     assert d.counts()['connects'] == 2 and d.counts()['commands_sent'] == sent
     assert d.recover().success and d.wait_state('running', 1.0)
-    d.send([0, 0, 0, 0, 0.2, 0], 0.3)
-    assert s2.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
+    # read while the command is live (a read after the stream may see the timeout's ramp)
+    d.send_until([0, 0, 0, 0, 0.2, 0], lambda: s2.ctl('state')['dq'][4] == pytest.approx(
+        0.2, abs=1e-3), 'joint 4 at the commanded 0.2 rad/s')
 
 
 def test_resume_after_reconnect_accepts_commands_at_once(standin, driver):
@@ -413,8 +418,9 @@ def test_recovery_never_replays_the_command_the_fault_interrupted(standin, drive
     fastest, moved = still_for(s, 2.0)
     assert fastest < 1e-3 and moved < 1e-3, (fastest, moved)
     assert s.ctl('state')['motion'] in ('idle', 'stop')
-    d.send([0, 0, 0, 0, 0.2, 0], 0.3)  # a command newer than the recovery moves it
-    assert s.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
+    # a command newer than the recovery moves it (read while the command is live)
+    d.send_until([0, 0, 0, 0, 0.2, 0], lambda: s.ctl('state')['dq'][4] == pytest.approx(
+        0.2, abs=1e-3), 'joint 4 at the commanded 0.2 rad/s')
 
 
 def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(standin, driver):
@@ -439,8 +445,8 @@ def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(stan
     c = d.counts()
     assert c['client_restarts'] == 1 and c['client_last_exit'] == 'signal SIGSEGV'
     assert d.recover().success and d.wait_state('running', 1.0)
-    d.send([0, 0, 0, 0, 0.2, 0], 0.3)
-    assert s.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
+    d.send_until([0, 0, 0, 0, 0.2, 0], lambda: s.ctl('state')['dq'][4] == pytest.approx(
+        0.2, abs=1e-3), 'joint 4 at the commanded 0.2 rad/s')
 
 
 def test_killing_the_controller_mid_speedj_20_times_never_ends_the_driver(standin, driver):
