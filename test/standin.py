@@ -3,7 +3,11 @@ The UR controller stand-in as a test fixture: its own process, its control inter
 
 ``StandIn.run(snippet)`` runs a ur_rtde client snippet (after ``PRELUDE``) in its own process:
 ur_rtde's constructors block in C++ holding the GIL, so a client cannot share an interpreter
-with a test that must time out. The snippet prints one JSON line through ``out(...)``.
+with a test that must time out. The snippet prints one JSON line through ``out(...)``. In it,
+``wait(predicate, timeout)`` returns whether the predicate came true in time (a result to
+report), ``until(predicate, timeout, what)`` returns its value or ends the client with an
+error naming what it waited for (``StandIn.run`` shows it); ``unlock(dashboard)`` unlocks a
+protective stop once the unlock delay has passed.
 """
 
 import json
@@ -30,11 +34,30 @@ def ctl(command):
     return json.loads(line) if command == 'state' else line.strip()
 
 
-def wait(predicate, timeout):
+def wait(predicate, timeout, interval=0.002):
     end = time.perf_counter() + timeout
     while not predicate() and time.perf_counter() < end:
-        time.sleep(0.002)
+        time.sleep(interval)
     return predicate()
+
+
+def until(predicate, timeout, what, interval=0.002):
+    # wait() that fails: the client dies naming what it waited for (test/waiting.py)
+    value = wait(predicate, timeout, interval)
+    if not value:
+        raise TimeoutError(f'timed out after {timeout:g} s waiting for {what}')
+    return value
+
+
+def unlock(dashboard, timeout=5.0):
+    # unlock the protective stop as soon as the robot allows it (its --unlock-delay)
+    def tried():
+        try:
+            dashboard.unlockProtectiveStop()
+            return True
+        except Exception:  # 'Cannot unlock protective stop until ...'
+            return False
+    return until(tried, timeout, 'the protective stop to unlock (the unlock delay)', 0.05)
 
 
 def out(**values):

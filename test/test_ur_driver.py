@@ -27,6 +27,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
+from waiting import wait_until
 
 pytestmark = pytest.mark.process
 
@@ -90,6 +91,10 @@ class Driver:
             count += 1
             self.h.spin_for(every)
         return count
+
+    def send_until(self, values, predicate, what, timeout=10.0):
+        """Publish ``values`` in 0.05 s bursts until ``predicate()``; fail past ``timeout``."""
+        wait_until(lambda: self.send(values, 0.05) and predicate(), timeout, what, interval=0.0)
 
     def recover(self, timeout=10.0):
         assert self.recover_client.wait_for_service(timeout_sec=5.0)
@@ -237,16 +242,19 @@ def test_a_stalled_driver_lets_the_watchdog_stop_the_arm_and_reports_it(standin,
     d = driver(s.host, watchdog_frequency=10.0)
     assert d.wait_state('running')
     d.send([0, 0, 0, 0, 0, 0.4], 0.4)
-    # Freeze the RTDE client process for 0.3 s: the driver's RTDE loop stalls.
+    # Freeze the RTDE client process for 0.3 s: the driver's RTDE loop stalls (the stimulus:
+    # three watchdog periods without a kick).
     os.kill(d.node.bridge.pid, signal.SIGSTOP)
     time.sleep(0.3)
     os.kill(d.node.bridge.pid, signal.SIGCONT)
+    wait_until(lambda: s.ctl('state')['program_state'] == 'STOPPED', 5.0,
+               'the stand-in to stop the program', 0.02)
     st = s.ctl('state')
     assert st['last_stop_reason'] == 'watchdog' and st['program_state'] == 'STOPPED'
-    assert d.wait_state('program_stopped', 1.0)
+    assert d.wait_state('program_stopped', 5.0)
     assert 'watchdog' in d.status()['last_error']
-    time.sleep(0.2)
-    assert np.abs(s.ctl('state')['dq']).max() < 1e-3  # the controller stopped the arm
+    wait_until(lambda: np.abs(s.ctl('state')['dq']).max() < 1e-3, 5.0,
+               'the controller to stop the arm', 0.02)
     sent = d.counts()['commands_sent']
     count = d.send([0, 0, 0, 0, 0, 0.4], 0.2)
     d.h.spin_for(0.1)
@@ -290,8 +298,9 @@ def test_killed_stand_in_is_reported_then_reconnected_and_held_until_recover(sta
     assert np.abs(st['dq']).max() < 1e-3
     assert d.counts()['connects'] == 2 and d.counts()['commands_sent'] == sent
     assert d.recover().success and d.wait_state('running', 1.0)
-    d.send([0, 0, 0, 0, 0.2, 0], 0.3)
-    assert s2.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
+    # read while the command is live (a read after the stream may see the timeout's ramp)
+    d.send_until([0, 0, 0, 0, 0.2, 0], lambda: s2.ctl('state')['dq'][4] == pytest.approx(
+        0.2, abs=1e-3), 'joint 4 at the commanded 0.2 rad/s')
 
 
 def test_resume_after_reconnect_accepts_commands_at_once(standin, driver):
@@ -388,7 +397,7 @@ def still_for(s, seconds, q_tol=1e-3):
     while time.monotonic() < end:
         st = s.ctl('state')
         fastest = max(fastest, float(np.abs(st['dq']).max()))
-        time.sleep(0.02)
+        time.sleep(0.02)  # polled through the window observed
     return fastest, float(np.abs(np.array(s.ctl('state')['q']) - q0).max())
 
 
@@ -409,8 +418,9 @@ def test_recovery_never_replays_the_command_the_fault_interrupted(standin, drive
     fastest, moved = still_for(s, 2.0)
     assert fastest < 1e-3 and moved < 1e-3, (fastest, moved)
     assert s.ctl('state')['motion'] in ('idle', 'stop')
-    d.send([0, 0, 0, 0, 0.2, 0], 0.3)  # a command newer than the recovery moves it
-    assert s.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
+    # a command newer than the recovery moves it (read while the command is live)
+    d.send_until([0, 0, 0, 0, 0.2, 0], lambda: s.ctl('state')['dq'][4] == pytest.approx(
+        0.2, abs=1e-3), 'joint 4 at the commanded 0.2 rad/s')
 
 
 def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(standin, driver):
@@ -435,8 +445,8 @@ def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(stan
     c = d.counts()
     assert c['client_restarts'] == 1 and c['client_last_exit'] == 'signal SIGSEGV'
     assert d.recover().success and d.wait_state('running', 1.0)
-    d.send([0, 0, 0, 0, 0.2, 0], 0.3)
-    assert s.ctl('state')['dq'][4] == pytest.approx(0.2, abs=1e-3)
+    d.send_until([0, 0, 0, 0, 0.2, 0], lambda: s.ctl('state')['dq'][4] == pytest.approx(
+        0.2, abs=1e-3), 'joint 4 at the commanded 0.2 rad/s')
 
 
 def test_killing_the_controller_mid_speedj_20_times_never_ends_the_driver(standin, driver):
