@@ -73,7 +73,7 @@ class ServoSettings:
     period_s: float = 0.01              # nominal tick period: the longest step of the rate limit
     # rad/s: a joint further than this from the last reference freezes the integrals. Above
     # the steady lags of the joint loop that the integrals must carry (wrist 3's leftover
-    # Coulomb friction over its K_d: 0.16 rad/s, 0.044 with it fed forward; an unknown 1.5 kg
+    # Coulomb friction over its K_d: 0.16 rad/s, 0.006 with it fed forward; an unknown 1.5 kg
     # payload on 80 % of the masses, not adapted: 0.32 rad/s); inf: off
     windup_bound: float = 0.5
 
