@@ -176,16 +176,18 @@ def ros_value(value):
 def test_an_unknown_parameter_is_warned_of_with_the_closest_name():
     proc = subprocess.Popen(command('visual_servo_controller', [
         '--ros-args', '-p', 'K_pp:=2', '-p', 'K_p:=2', '-p', 'zzz:=1']),
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
     err = ''
     try:
         deadline = time.monotonic() + 60.0
         while 'unknown parameter' not in err and proc.poll() is None and \
                 time.monotonic() < deadline:
+            # the pipe's own bytes: a buffered readline() kept the warning that came with the
+            # start-up line in its buffer, where select() and communicate() never saw it
             if select.select([proc.stderr], [], [], 0.5)[0]:
-                err += proc.stderr.readline()
+                err += os.read(proc.stderr.fileno(), 65536).decode(errors='replace')
     finally:
         proc.terminate()
-        err += proc.communicate(timeout=30)[1]
+        err += proc.communicate(timeout=30)[1].decode(errors='replace')
     assert 'unknown parameters K_pp (did you mean K_p?), zzz: ignored' in err, err
     assert proc.returncode == 0, err  # K_p:=2, an integer for a double, was taken
