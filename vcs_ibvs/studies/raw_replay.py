@@ -1,0 +1,115 @@
+"""
+A raw stereo bag through the perception nodes as separate processes: pairs with features.
+
+Usage: ``python -m vcs_ibvs.studies.raw_replay [--runs 3] [--rate 1.0 ...] [--pairs 90]
+[--fps 30]``. Writes the raw bag (``vcs_ibvs.generators.make_raw_bag``: mono8 640x480, verged
+rig) into a temporary folder, then per run starts ``stereo_tracker`` (default parameters) and
+``virtual_composite`` (the bag's rig) as processes, plays the bag with ``bag_play --rate R``
+and counts the pairs (distinct stamps) that got features on ``/vcs/features/<role>`` and a
+visual pose on ``/vcs/visual_pose/<role>``. Prints one line per run.
+"""
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+from geometry_msgs.msg import PolygonStamped, PoseStamped
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from vcs_ibvs import topics
+from vcs_ibvs.demos.ur_demo import node_process, stop
+from vcs_ibvs.generators.make_bags import default_rig
+from vcs_ibvs.generators.make_raw_bag import write_raw_bag
+from vcs_ibvs.io import ros
+from vcs_ibvs.nodes.inprocess import Harness
+
+ROLES = ('end_effector', 'target')
+#: what the probe hears with: every message, from any publisher
+PROBE_QOS = QoSProfile(depth=1000, history=HistoryPolicy.KEEP_LAST,
+                       reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Counter:
+    """The probe's count of the distinct stamps heard on some topics."""
+
+    def __init__(self, harness, msg_type, names):
+        self.stamps, self.last = set(), time.monotonic()
+        for name in names:
+            harness.probe.create_subscription(msg_type, name, self._on, PROBE_QOS)
+
+    def _on(self, msg):
+        self.stamps.add(ros.to_ns(msg.header.stamp))
+        self.last = time.monotonic()
+
+
+def _spin(h, condition, seconds, what, procs):
+    """Spin the probe until ``condition()``; RuntimeError after ``seconds`` or a node's exit."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        h.executor.spin_once(timeout_sec=0.02)
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f'{", ".join(dead)} exited early')
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'{what} within {seconds:g} s')
+
+
+def replay(bag, rate=1.0, rig=None, pairs=90, timeout=60.0):
+    """Play ``bag`` once through the node processes; return {'features': n, 'poses': n}."""
+    h = Harness()
+    features = Counter(h, PolygonStamped, [topics.features(r) for r in ROLES])
+    poses = Counter(h, PoseStamped, [topics.visual_pose(r) for r in ROLES])
+    procs = {'stereo_tracker': node_process('stereo_tracker', None, 'events'),
+             'virtual_composite': node_process('virtual_composite', None, 'events',
+                                               f'rig_config:={rig or default_rig()}')}
+    try:
+        _spin(h, lambda: all(h.probe.count_publishers(topics.visual_pose(r)) and
+                             h.probe.count_publishers(topics.features(r)) for r in ROLES),
+              timeout, 'the nodes did not start', procs)
+        player = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.nodes.bag_play', bag,
+                                   '--rate', repr(rate)], stdout=subprocess.DEVNULL)
+        procs['bag_play'] = player
+        h.spin_until(lambda: player.poll() is not None, timeout + pairs / 30.0 / rate)
+        if player.poll() != 0:
+            raise RuntimeError(f'bag_play exited with {player.poll()}')
+        del procs['bag_play']
+        # the last features come within a second of the end of the bag
+        _spin(h, lambda: time.monotonic() - max(features.last, poses.last) > 1.0, timeout,
+              'the features did not stop coming', procs)
+    finally:
+        for proc in procs.values():
+            stop(proc)
+        h.close()
+    return {'features': len(features.stamps), 'poses': len(poses.stamps)}
+
+
+def main(argv=None):
+    """Write the raw bag, replay it ``--runs`` times at each ``--rate``; print each run."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser.add_argument('--runs', type=int, default=3)
+    parser.add_argument('--rate', type=float, nargs='+', default=[1.0])
+    parser.add_argument('--pairs', type=int, default=90)
+    parser.add_argument('--fps', type=float, default=30.0)
+    args = parser.parse_args(argv)
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    tmp = tempfile.mkdtemp(prefix='raw_replay_')
+    results = []
+    try:
+        bag = os.path.join(tmp, 'raw')
+        write_raw_bag(bag, args.pairs, args.fps)
+        for rate in args.rate:
+            for run in range(1, args.runs + 1):
+                got = replay(bag, rate, pairs=args.pairs)
+                results.append((rate, run, got))
+                print(f'--rate {rate:g} run {run}: features for {got["features"]} of '
+                      f'{args.pairs} pairs, poses for {got["poses"]}', flush=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return results
+
+
+if __name__ == '__main__':
+    main()
