@@ -1,5 +1,7 @@
 """QoS profiles as rosbag2 records them (offered_qos_profiles)."""
 
+import yaml
+
 
 # RMW_DURATION_INFINITE as rosbag2 writes it: what recorded offers carry for unset durations.
 INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}
@@ -69,3 +71,12 @@ def qos_profile(qos):
         profile[key] = _qos_duration(profile[key], f'QoS {key}')
     profile['avoid_ros_namespace_conventions'] = bool(profile['avoid_ros_namespace_conventions'])
     return profile
+
+
+def channel_qos(channel):
+    """Return the offered QoS profiles of an MCAP channel (its YAML metadata), [] if unreadable."""
+    try:
+        profiles = yaml.safe_load(channel.metadata.get('offered_qos_profiles', '') or '[]')
+        return [qos_profile(q) for q in profiles or []]
+    except (yaml.YAMLError, ValueError, TypeError, AttributeError):
+        return []  # unreadable offers: let the player choose, as rosbag2 does for []

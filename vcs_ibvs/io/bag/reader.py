@@ -8,6 +8,7 @@ from vcs_ibvs.io.bag.definitions import message_class
 from vcs_ibvs.io.bag.mcap_file import _mcap_files, _McapFile
 from vcs_ibvs.io.bag.metadata import _seconds, METADATA_FILE, read_metadata, \
     SERIALIZATION_FORMAT, STORAGE_IDENTIFIER
+from vcs_ibvs.io.bag.qos import channel_qos
 
 
 class BagReader:
@@ -109,6 +110,15 @@ class BagReader:
     def topics(self):
         """Return ``{topic: msg_type}``, in metadata order."""
         return dict(self._types)
+
+    def offered_qos(self):
+        """Return ``{topic: [offered QoS profile]}`` as recorded (MCAP channel metadata)."""
+        offers = {}
+        for store in self._stores:
+            for channel in store.channels.values():
+                if not offers.get(channel.topic):
+                    offers[channel.topic] = channel_qos(channel)
+        return {topic: offers.get(topic, []) for topic in self._types}
 
     def topic_counts(self):
         """Return ``{topic: message count}``."""

@@ -8,18 +8,9 @@ from vcs_ibvs import atomic
 from vcs_ibvs.io.bag.mcap_file import _Broken, _ChunkEnd, _data_records, _mcap_files, _McapFile
 from vcs_ibvs.io.bag.metadata import _bag_metadata, _seconds, dump_yaml, METADATA_FILE, \
     read_metadata
-from vcs_ibvs.io.bag.qos import qos_profile
+from vcs_ibvs.io.bag.qos import channel_qos
 from vcs_ibvs.io.bag.reader import BagReader
 from vcs_ibvs.io.bag.writer import DEFAULT_CHUNK_SIZE
-import yaml
-
-
-def _channel_qos(channel):
-    try:
-        profiles = yaml.safe_load(channel.metadata.get('offered_qos_profiles', '') or '[]')
-        return [qos_profile(q) for q in profiles or []]
-    except (yaml.YAMLError, ValueError, TypeError, AttributeError):
-        return []  # unreadable offers: let the player choose, as rosbag2 does for []
 
 
 def _rewrite(store, serialized_metadata):
@@ -110,7 +101,7 @@ def reindex(path):
             schema = store.schemas.get(channel.schema_id)
             topic = topics.setdefault(channel.topic, {
                 'name': channel.topic, 'type': schema.name if schema else '',
-                'format': channel.message_encoding, 'qos': _channel_qos(channel),
+                'format': channel.message_encoding, 'qos': channel_qos(channel),
                 'hash': channel.metadata.get('topic_type_hash', ''), 'count': 0})
             topic['count'] += store.statistics.channel_message_counts.get(channel_id, 0)
     entries = [(os.path.basename(s.path),
