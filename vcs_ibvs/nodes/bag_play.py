@@ -4,10 +4,13 @@ Console script ``bag_play``: replay a rosbag2 MCAP bag with its recorded timing.
 ``bag_play BAG [--rate R] [--loop] [--start-offset S] [--remap FROM:=TO ...] [--topics T ...]
 [--wait-for T ... | --no-wait] [--wait-timeout S] [--catch-up] [--ros-args ...]``. Messages are
 published as recorded (serialized CDR, no decoding), each at its log time divided by the rate,
-relative to the first one played; ``--loop`` starts over (stamps then go backwards, which the
-tracker's pairing treats as a restart). A topic whose message type is not installed is skipped
-with a warning, as rosbag2 does; a bag that was not closed plays what is intact, with a warning
-of what was recovered.
+relative to the first one played, with the QoS the bag recorded for the topic (MCAP channel
+metadata ``offered_qos_profiles``: ``vcs_ibvs.io.qos_match.offered``; reliable, volatile,
+keep_last 10 where none is recorded) and ROS 2's QoS overrides
+(``-p qos_overrides./topic.publisher.reliability:=best_effort``). ``--loop`` starts over
+(stamps then go backwards, which the tracker's pairing treats as a restart). A topic whose
+message type is not installed is skipped with a warning, as rosbag2 does; a bag that was not
+closed plays what is intact, with a warning of what was recovered.
 
 Every frame reaches the nodes: before the first message it waits until each of its camera
 topics (Image, CompressedImage, CameraInfo; ``--wait-for`` names others) has a matching
@@ -30,6 +33,8 @@ from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
 from vcs_ibvs.io import recorded_rig
 from vcs_ibvs.io.bag import BagReader, message_class
+from vcs_ibvs.io.qos_match import offered
+from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import split_ros_args
 
 
@@ -80,6 +85,7 @@ class BagPlayer(Node):
         self.topics = topics
         remap = remap or {}
         self.pubs, self.skipped = {}, {}
+        recorded = self.reader.offered_qos()
         for topic, msg_type in self.reader.topics().items():
             if topics and topic not in topics:
                 continue
@@ -89,7 +95,8 @@ class BagPlayer(Node):
                 self.skipped[topic] = msg_type
                 self.get_logger().warning(f'skipping topic {topic}: {exc}')
                 continue
-            self.pubs[topic] = self.create_publisher(msg_class, remap.get(topic, topic), 10)
+            self.pubs[topic] = qos.publisher(self, msg_class, remap.get(topic, topic),
+                                             qos.from_names(offered(recorded.get(topic))))
         if not self.pubs:
             if self.skipped:
                 raise ValueError(f'{path}: no topic to play: the message types of '

@@ -28,6 +28,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop
 from vcs_ibvs.core.joint_loop_host import JointLoopHost, RobotState
 from vcs_ibvs.io import ros
+from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop
 from vcs_ibvs.nodes.parameters import declare
@@ -99,19 +100,19 @@ class SimArmNode(Node):
         self.host = JointLoopHost(JointLoop(limits, settings, theta0),
                                   ArmSimRobot(self.sim, self.stop_deceleration), self._report)
         self.joint_loop = self.host.loop
-        self.pub = self.create_publisher(JointState, topics.JOINT_STATES, 10)
+        self.pub = qos.publisher(self, JointState, topics.JOINT_STATES, 10)
         self.guard = commander_guard(self.host.latch)
         events = self.guard.events
-        self.create_subscription(Float64MultiArray, topics.EFFORT_COMMANDS,
-                                 lambda m: self._command(m, self.sim.set_torque), 10,
-                                 event_callbacks=events())
-        self.create_subscription(Float64MultiArray, topics.VELOCITY_COMMANDS,
-                                 lambda m: self._command(m, self.sim.set_velocity), 10,
-                                 event_callbacks=events())
-        self.create_subscription(JointTrajectory, topics.JOINT_REFERENCE, self._reference, 10,
-                                 event_callbacks=events())
+        qos.subscription(self, Float64MultiArray, topics.EFFORT_COMMANDS,
+                         lambda m: self._command(m, self.sim.set_torque), 10,
+                         event_callbacks=events())
+        qos.subscription(self, Float64MultiArray, topics.VELOCITY_COMMANDS,
+                         lambda m: self._command(m, self.sim.set_velocity), 10,
+                         event_callbacks=events())
+        qos.subscription(self, JointTrajectory, topics.JOINT_REFERENCE, self._reference, 10,
+                         event_callbacks=events())
         self.create_service(Trigger, '~/recover', self._recover)
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.SIM_ARM_STATUS, 10)
+        self.status_pub = qos.publisher(self, DiagnosticArray, topics.SIM_ARM_STATUS, 10)
         self.create_timer(0.5, self._publish_status)
         self.names = [self.prefix + n for n in JOINT_NAMES]
         self.t0 = self.get_clock().now().nanoseconds

@@ -26,6 +26,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
+from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, existing_file, topic_prefix
 from vcs_ibvs.nodes.status import diagnostics, Latencies
@@ -110,14 +111,14 @@ class StereoCameraSimNode(Node):
         self.t0 = self.get_clock().now().nanoseconds
         image_type = CompressedImage if self.compressed else Image
         suffix = 'image_raw/compressed' if self.compressed else 'image_raw'
-        self.image_pubs = {s: self.create_publisher(image_type, f'{self.ns}/{s}/{suffix}', 5)
+        self.image_pubs = {s: qos.publisher(self, image_type, f'{self.ns}/{s}/{suffix}', 5)
                            for s in FRAME_IDS}
-        self.info_pubs = {s: self.create_publisher(CameraInfo, f'{self.ns}/{s}/camera_info', 5)
+        self.info_pubs = {s: qos.publisher(self, CameraInfo, f'{self.ns}/{s}/camera_info', 5)
                           for s in FRAME_IDS}
-        self.truth_pubs = {r: self.create_publisher(PoseStamped, topics.ground_truth(r), 10)
+        self.truth_pubs = {r: qos.publisher(self, PoseStamped, topics.ground_truth(r), 10)
                            for r in ('end_effector', 'target')}
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.CAMERA_SIM_STATUS, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 10)
+        self.status_pub = qos.publisher(self, DiagnosticArray, topics.CAMERA_SIM_STATUS, 10)
+        qos.subscription(self, JointState, topics.JOINT_STATES, self._on_joints, 10)
         self.create_timer(1.0 / rate, self._render)
         self.create_timer(1.0, self._publish_status)
         self.get_logger().info(

@@ -14,10 +14,10 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from vcs_ibvs import topics
 from vcs_ibvs.io import ros
+from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, distinct, topic_names, topic_prefix
 from vcs_ibvs.nodes.stamp_latency import StampLatencies
@@ -96,27 +96,24 @@ class StereoTrackerNode(Node):
         self.arrival_s, self.latency_s = StampLatencies(), StampLatencies()
         self._stopping = False
         self._busy = False  # the worker is tracking a pair
-        self.pubs = {r: self.create_publisher(PolygonStamped, topics.features(r), 10)
+        self.pubs = {r: qos.publisher(self, PolygonStamped, topics.features(r), 10)
                      for r in names}
-        self.debug_pub = self.create_publisher(Image, topics.DEBUG_IMAGE, 2)
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.TRACKER_STATUS, 10)
+        self.debug_pub = qos.publisher(self, Image, topics.DEBUG_IMAGE, 2)
+        self.status_pub = qos.publisher(self, DiagnosticArray, topics.TRACKER_STATUS, 10)
         msg_type = Image if transport == 'raw' else CompressedImage
         suffix = 'image_raw' if transport == 'raw' else 'image_raw/compressed'
         self.decode = ros.image_to_array if transport == 'raw' else ros.compressed_to_array
-        image_qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
-                               history=HistoryPolicy.KEEP_LAST)
         self.image_topics = [f'{ns}/{side}/{suffix}' for side in ('left', 'right')]
         other = 'image_raw/compressed' if transport == 'raw' else 'image_raw'
         self.other_topics = [f'{ns}/{side}/{other}' for side in ('left', 'right')]
         self.transport = transport
         self.last_image = self._now()  # the silence is counted from the start
         self.silence = ''
+        # reliability and durability follow the publishers found (qos.adaptive)
         for side, topic in zip(('left', 'right'), self.image_topics):
-            self.create_subscription(msg_type, topic,
-                                     lambda m, s=side: self._on_image(s, m), image_qos)
-            self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
-                                     lambda m, s=side: self._on_camera_info(s, m),
-                                     qos_profile_sensor_data)
+            qos.adaptive(self, msg_type, topic, lambda m, s=side: self._on_image(s, m), depth)
+            qos.adaptive(self, CameraInfo, f'{ns}/{side}/camera_info',
+                         lambda m, s=side: self._on_camera_info(s, m), 5)
         self.create_timer(period, self._publish_status)
         self._worker = threading.Thread(target=self._work, name='stereo_tracker', daemon=True)
         self._worker.start()

@@ -35,6 +35,7 @@ from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs import topics
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.io import ros
+from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, DEGRADE
 from vcs_ibvs.nodes.parameters import declare
@@ -116,21 +117,21 @@ class URDriverNode(Node):
         status_rate = declare(self, 'status_rate', 2.0, '/ur_driver/status rate (Hz), besides '
                               'every state change', True, above=0.0, high=100.0)
         self.names = [prefix + n for n in JOINT_NAMES]
-        self.joint_pub = self.create_publisher(JointState, topics.JOINT_STATES, 10)
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.UR_DRIVER_STATUS, 10)
+        self.joint_pub = qos.publisher(self, JointState, topics.JOINT_STATES, 10)
+        self.status_pub = qos.publisher(self, DiagnosticArray, topics.UR_DRIVER_STATUS, 10)
         self._last_published = None
         self.bridge = BridgeProcess(config, Limits.of(model), on_state=self._on_state,
                                     on_event=self._publish_status, log=self._log)
         self.guard = commander_guard(self.bridge.halt)
         events = self.guard.events
-        self.create_subscription(Float64MultiArray, topics.VELOCITY_COMMANDS,
-                                 lambda m: self._command('velocity', m), 10,
-                                 event_callbacks=events())
-        self.create_subscription(Float64MultiArray, topics.EFFORT_COMMANDS,
-                                 lambda m: self._command('torque', m), 10,
-                                 event_callbacks=events())
-        self.create_subscription(JointTrajectory, topics.JOINT_REFERENCE, self._reference, 10,
-                                 event_callbacks=events())
+        qos.subscription(self, Float64MultiArray, topics.VELOCITY_COMMANDS,
+                         lambda m: self._command('velocity', m), 10,
+                         event_callbacks=events())
+        qos.subscription(self, Float64MultiArray, topics.EFFORT_COMMANDS,
+                         lambda m: self._command('torque', m), 10,
+                         event_callbacks=events())
+        qos.subscription(self, JointTrajectory, topics.JOINT_REFERENCE, self._reference, 10,
+                         event_callbacks=events())
         self.create_service(Trigger, '~/recover', self._recover)
         self.create_service(Trigger, '~/reconnect', self._reconnect)
         self.create_timer(1.0 / status_rate, lambda: self._publish_status(self.bridge.status()))

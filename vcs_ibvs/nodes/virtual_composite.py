@@ -16,7 +16,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseStamped
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Float64MultiArray, String
 from vcs_ibvs import topics
@@ -24,6 +24,7 @@ from vcs_ibvs.core.camera import camera_info_key, PinholeCamera
 from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.io import recorded_rig, ros
+from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, existing_file, frame_name, topic_names, topic_prefix
 from vcs_ibvs.nodes.stamp_latency import StampLatencies
@@ -179,25 +180,25 @@ class VirtualCompositeNode(Node):
         # status periods, so it returns to OK after a fault
         self.refused = RecentCounts(10 * period, ('refused/features', 'refused/camera_info'))
         self.last_error = ''
-        self.pose_pubs = {r: self.create_publisher(PoseStamped, f'/vcs/visual_pose/{r}', 10)
+        self.pose_pubs = {r: qos.publisher(self, PoseStamped, f'/vcs/visual_pose/{r}', 10)
                           for r in roles}
-        self.jac_pubs = {r: self.create_publisher(Float64MultiArray, f'/vcs/jacobian/{r}', 10)
+        self.jac_pubs = {r: qos.publisher(self, Float64MultiArray, f'/vcs/jacobian/{r}', 10)
                          for r in roles}
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.COMPOSITE_STATUS, 10)
+        self.status_pub = qos.publisher(self, DiagnosticArray, topics.COMPOSITE_STATUS, 10)
+        # the features' and camera_info's reliability and durability follow their publishers
         for r in roles:
-            self.create_subscription(PolygonStamped, f'/vcs/features/{r}',
-                                     lambda m, role=r: self._on_features(role, m), 10)
+            qos.adaptive(self, PolygonStamped, f'/vcs/features/{r}',
+                         lambda m, role=r: self._on_features(role, m), 10)
         # camera_info is always heard: with intrinsics_from_camera_info it replaces the rig
         # file's K and distortion; without, a K that differs from the rig file's is refused
         # (the tracker undistorts with camera_info's K, this node would use the rig file's)
         self.mismatch = {}  # side -> what differs ('' nothing)
         for side in ('left', 'right'):
-            self.create_subscription(CameraInfo, f'{ns}/{side}/camera_info',
-                                     lambda m, s=side: self._on_info(s, m),
-                                     qos_profile_sensor_data)
-        self.create_subscription(String, recorded_rig.TOPIC, self._on_recorded_rig,
-                                 QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                            reliability=ReliabilityPolicy.RELIABLE))
+            qos.adaptive(self, CameraInfo, f'{ns}/{side}/camera_info',
+                         lambda m, s=side: self._on_info(s, m), 5)
+        qos.subscription(self, String, recorded_rig.TOPIC, self._on_recorded_rig,
+                         QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                                    reliability=ReliabilityPolicy.RELIABLE))
         self.create_timer(period, self._publish_status)
         rig = self.model.rig
         self.get_logger().info(

@@ -38,6 +38,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.io import ros
+from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.commander_guard import full_name, publishers
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, existing_file
@@ -144,18 +145,18 @@ class VisualServoControllerNode(Node):
         self.last_stamp_used = None
         self.last = None
         self.stopped = False
-        self.pub = self.create_publisher(JointTrajectory, topics.JOINT_REFERENCE, 10)
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.CONTROLLER_STATUS, 10)
-        self.create_subscription(PoseStamped, topics.visual_pose('end_effector'),
-                                 self._on_end_effector, 10)
-        self.create_subscription(Float64MultiArray, topics.jacobian('end_effector'),
-                                 self._on_jacobian, 10)
-        self.create_subscription(PoseStamped, topics.visual_pose('target'), self._on_target, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 10)
+        self.pub = qos.publisher(self, JointTrajectory, topics.JOINT_REFERENCE, 10)
+        self.status_pub = qos.publisher(self, DiagnosticArray, topics.CONTROLLER_STATUS, 10)
+        qos.subscription(self, PoseStamped, topics.visual_pose('end_effector'),
+                         self._on_end_effector, 10)
+        qos.subscription(self, Float64MultiArray, topics.jacobian('end_effector'),
+                         self._on_jacobian, 10)
+        qos.subscription(self, PoseStamped, topics.visual_pose('target'), self._on_target, 10)
+        qos.subscription(self, JointState, topics.JOINT_STATES, self._on_joints, 10)
         for topic in topics.ARM_STATUS_TOPICS:
-            self.create_subscription(DiagnosticArray, topic,
-                                     lambda msg, topic=topic: self._on_arm_status(topic, msg),
-                                     10)
+            qos.subscription(self, DiagnosticArray, topic,
+                             lambda msg, topic=topic: self._on_arm_status(topic, msg),
+                             10)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.timer = self.create_timer(1.0 / rate, self._tick)
         self.create_timer(0.1, self._publish_status)
