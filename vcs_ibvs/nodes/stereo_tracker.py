@@ -61,6 +61,11 @@ class StereoTrackerNode(Node):
                                   'tracked in order; beyond it the oldest is skipped (1: always '
                                   'the newest, lowest latency; 2 rides out a stall of one pair)',
                                   True, low=1, high=100)
+        self.replay_pair_queue = declare(
+            self, 'replay_pair_queue', 100, 'complete pairs kept instead while the stamps are a '
+            "replay's (pair_arrival_ms_clock replay: a bag played): every pair of a bag is "
+            'tracked, late rather than skipped, when the machine is slower than the bag', True,
+            low=1, high=10000)
         self.debug = declare(self, 'publish_debug_image', False, 'annotated /vcs/debug/image',
                              True)
         every = declare(self, 'full_frame_every', 10, 'search the whole image at least every N '
@@ -157,7 +162,9 @@ class StereoTrackerNode(Node):
                     del self._waiting[:overflow]
             else:
                 self._queue.extend(pairs)
-                overflow = len(self._queue) - self.pair_queue
+                replay = self.arrival_s.clock == 'replay'
+                overflow = len(self._queue) - (self.replay_pair_queue if replay else
+                                               self.pair_queue)
                 if overflow > 0:
                     self.skipped += overflow
                     del self._queue[:overflow]
