@@ -422,10 +422,12 @@ def test_no_images_are_reported_naming_the_other_transport(model):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize('queue,tracked', [(2, 3), (1, 2)])
+@pytest.mark.parametrize('queue,tracked,live', [(2, 3, True), (1, 2, True), (1, 3, False)])
 def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
-        model, renderer, queue, tracked):
+        model, renderer, queue, tracked, live):
+    # live stamps: pair_queue; a replay's (stamps far from the clock): replay_pair_queue
     import threading
+    import time
     h = Harness(node(StereoTrackerNode, pair_queue=queue))
     try:
         h.listen(PolygonStamped, topics.features('end_effector'))
@@ -438,8 +440,9 @@ def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
             return real(*args)
         tracker.tracker.process = slow
         left, right, _ = renderer.render(scene(model))
+        start = time.time_ns() if live else 5_000_000_000
         for k in range(3):
-            send(h, model, left, right, 5_000_000_000 + k * 33_000_000)
+            send(h, model, left, right, start + k * 33_000_000)
         assert h.spin_until(lambda: tracker.sync.pairs == 3, 10.0)
         busy.set()
         assert h.spin_until(
@@ -448,7 +451,7 @@ def test_pairs_that_come_while_the_tracker_is_busy_are_queued_up_to_pair_queue(
         stamps = [ros.to_ns(m.header.stamp) for m in h.received[topics.features('end_effector')]]
         assert len(stamps) == tracked and stamps == sorted(stamps)  # in order
         assert tracker.skipped == 3 - tracked
-        assert stamps[-1] == 5_066_000_000  # the newest is never the one skipped
+        assert stamps[-1] == start + 66_000_000  # the newest is never the one skipped
     finally:
         h.close()
 
