@@ -11,7 +11,7 @@ pytestmark = [pytest.mark.process, pytest.mark.slow]
 
 @pytest.fixture(scope='module')
 def raw_bag(tmp_path_factory):
-    """The raw bag: 90 mono8 640x480 pairs at 30 fps (written here, not shipped)."""
+    """Write the raw bag: 90 mono8 640x480 pairs at 30 fps (written here, not shipped)."""
     path = tmp_path_factory.mktemp('raw') / 'raw'
     assert len(write_raw_bag(path, 90, 30.0)) == 90
     return os.fspath(path)
