@@ -3,12 +3,13 @@ A raw stereo bag through the perception nodes as separate processes: pairs with 
 
 Usage: ``python -m vcs_ibvs.studies.raw_replay [--runs 3] [--rate 1.0 ...] [--pairs 90]
 [--fps 30] [--camera-sim S]``. Writes the raw bag (``vcs_ibvs.generators.make_raw_bag``:
-mono8 640x480, verged rig) into a temporary folder, then per run starts ``stereo_tracker`` (default parameters) and
-``virtual_composite`` (the bag's rig) as processes, plays the bag with ``bag_play --rate R``
-and counts the pairs (distinct stamps) that got features on ``/vcs/features/<role>`` and a
-visual pose on ``/vcs/visual_pose/<role>``. Prints one line per run, with the tracker's
-status figures. ``--camera-sim S``: then ``stereo_camera_sim`` (raw, 30 Hz) into
-``stereo_tracker`` for S seconds, the frames rendered and those with the target's features.
+mono8 640x480, verged rig) into a temporary folder, then per run starts ``stereo_tracker``
+(default parameters) and ``virtual_composite`` (the bag's rig) as processes, plays the bag
+with ``bag_play --rate R`` and counts the pairs (distinct stamps) that got features on
+``/vcs/features/<role>`` and a visual pose on ``/vcs/visual_pose/<role>``. Prints one line
+per run, with the tracker's status figures. ``--camera-sim S``: then ``stereo_camera_sim``
+(raw, 30 Hz) into ``stereo_tracker`` for S seconds, the frames rendered and those with the
+target's features.
 """
 
 import argparse
