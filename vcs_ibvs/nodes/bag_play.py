@@ -108,7 +108,7 @@ class BagPlayer(Node):
                              f'({", ".join(self.reader.topics())})')
         rig = recorded_rig.from_custom_data((self.reader.metadata or {}).get('custom_data'))
         if rig is not None:  # latched: a composite node started later hears it too
-            self.rig_pub = self.create_publisher(String, recorded_rig.TOPIC, QoSProfile(
+            self.rig_pub = qos.publisher(self, String, recorded_rig.TOPIC, QoSProfile(
                 depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
                 reliability=ReliabilityPolicy.RELIABLE))
             self.rig_pub.publish(String(data=rig[1]))
