@@ -20,8 +20,6 @@ import json
 import math
 import os
 import re
-import signal
-import subprocess
 import sys
 import time
 
@@ -35,6 +33,7 @@ from vcs_ibvs.demos.cpu_load import start_load, stop_load
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.executors import make_executor
+from vcs_ibvs.nodes.processes import node_process, stop, wait_for
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, control, \
@@ -48,15 +47,6 @@ RECORDER_NICENESS = 10
 STANDIN_NICENESS = 5
 NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
          'visual_servo_controller')
-
-
-def node_process(name, params_file, executor, *overrides):
-    """Start ``python -m vcs_ibvs.nodes.<name>`` with its executor, parameter file, overrides."""
-    args = [sys.executable, '-m', f'vcs_ibvs.nodes.{name}', '--executor', executor,
-            '--ros-args'] + (['--params-file', params_file] if params_file else [])
-    for override in overrides:
-        args += ['-p', override]
-    return subprocess.Popen(args)
 
 
 def cpu_seconds(pids):
@@ -84,30 +74,6 @@ def cpu_seconds(pids):
         grown = bool(more)
         tree |= more
     return sum(stats[p][1] for p in tree if p in stats) / os.sysconf('SC_CLK_TCK')
-
-
-def stop(proc, timeout=5.0):
-    """SIGINT a process, then SIGKILL it if it has not exited within ``timeout``."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout)
-    return proc.returncode
-
-
-def wait_for(executor, condition, seconds, what, procs):
-    """Spin until ``condition()``; RuntimeError after ``seconds`` or if a node exited."""
-    deadline = time.monotonic() + seconds
-    while not condition():
-        executor.spin_once(timeout_sec=0.02)
-        dead = [n for n, p in procs.items() if p.poll() is not None]
-        if dead:
-            raise RuntimeError(f'{", ".join(dead)} exited early')
-        if time.monotonic() > deadline:
-            raise RuntimeError(f'{what} within {seconds:g} s')
 
 
 def call(executor, client, request, procs):

@@ -24,13 +24,13 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PolygonStamped, PoseStamped
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from vcs_ibvs import topics
-from vcs_ibvs.demos.ur_demo import node_process, stop
-from vcs_ibvs.generators.make_bags import default_rig
-from vcs_ibvs.generators.make_raw_bag import write_raw_bag
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
+from vcs_ibvs.nodes.processes import node_process, stop, wait_for
+from vcs_ibvs.resources import config_path
 
 ROLES = ('end_effector', 'target')
+RIG = config_path('stereo_verged.yaml')   # the raw bag's (make_raw_bag's default)
 #: the tracker's status values printed with each run: where the pairs without features went
 STATUS = ('pairs_processed', 'pairs_skipped', 'sync_dropped_left', 'sync_dropped_right',
           'processing_ms_median')
@@ -52,19 +52,15 @@ class Counter:
         self.last = time.monotonic()
 
 
-def _spin(h, condition, seconds, what, procs):
-    """Spin the probe until ``condition()``; RuntimeError after ``seconds`` or a node's exit."""
-    deadline = time.monotonic() + seconds
-    while not condition():
-        h.executor.spin_once(timeout_sec=0.02)
-        dead = [n for n, p in procs.items() if p.poll() is not None]
-        if dead:
-            raise RuntimeError(f'{", ".join(dead)} exited early')
-        if time.monotonic() > deadline:
-            raise RuntimeError(f'{what} within {seconds:g} s')
+def tracker_status(h):
+    """Return a dict that the probe keeps filled with the tracker's last status values."""
+    status = {}
+    h.probe.create_subscription(DiagnosticArray, topics.TRACKER_STATUS, lambda m: status.update(
+        (v.key, v.value) for v in m.status[0].values), 10)
+    return status
 
 
-def replay(bag, rate=1.0, rig=None, pairs=90, timeout=60.0):
+def replay(bag, rate=1.0, rig=RIG, pairs=90, timeout=60.0):
     """
     Play ``bag`` once through the node processes.
 
@@ -73,16 +69,15 @@ def replay(bag, rate=1.0, rig=None, pairs=90, timeout=60.0):
     h = Harness()
     features = Counter(h, PolygonStamped, [topics.features(r) for r in ROLES])
     poses = Counter(h, PoseStamped, [topics.visual_pose(r) for r in ROLES])
-    status = {}
-    h.probe.create_subscription(DiagnosticArray, topics.TRACKER_STATUS, lambda m: status.update(
-        (v.key, v.value) for v in m.status[0].values), 10)
+    status = tracker_status(h)
     procs = {'stereo_tracker': node_process('stereo_tracker', None, 'events'),
              'virtual_composite': node_process('virtual_composite', None, 'events',
-                                               f'rig_config:={rig or default_rig()}')}
+                                               f'rig_config:={rig}')}
     try:
-        _spin(h, lambda: all(h.probe.count_publishers(topics.visual_pose(r)) and
-                             h.probe.count_publishers(topics.features(r)) for r in ROLES),
-              timeout, 'the nodes did not start', procs)
+        wait_for(h.executor, lambda: all(h.probe.count_publishers(topics.visual_pose(r)) and
+                                         h.probe.count_publishers(topics.features(r))
+                                         for r in ROLES),
+                 timeout, 'the nodes did not start', procs)
         player = subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.nodes.bag_play', bag,
                                    '--rate', repr(rate)], stdout=subprocess.DEVNULL)
         procs['bag_play'] = player
@@ -91,8 +86,8 @@ def replay(bag, rate=1.0, rig=None, pairs=90, timeout=60.0):
             raise RuntimeError(f'bag_play exited with {player.poll()}')
         del procs['bag_play']
         # the last features come within a second of the end of the bag
-        _spin(h, lambda: time.monotonic() - max(features.last, poses.last) > 1.5, timeout,
-              'the features did not stop coming', procs)
+        wait_for(h.executor, lambda: time.monotonic() - max(features.last, poses.last) > 1.5,
+                 timeout, 'the features did not stop coming', procs)
     finally:
         for proc in procs.values():
             stop(proc)
@@ -111,20 +106,18 @@ def camera_sim(seconds=10.0, timeout=60.0):
     h = Harness()
     truth = Counter(h, PoseStamped, [topics.ground_truth('target')])
     features = Counter(h, PolygonStamped, [topics.features('target')])
-    status = {}
-    h.probe.create_subscription(DiagnosticArray, topics.TRACKER_STATUS, lambda m: status.update(
-        (v.key, v.value) for v in m.status[0].values), 10)
+    status = tracker_status(h)
     procs = {name: node_process(name, None, 'events')
              for name in ('stereo_tracker', 'stereo_camera_sim')}
     try:
-        _spin(h, lambda: features.stamps, timeout, 'no features', procs)
+        wait_for(h.executor, lambda: features.stamps, timeout, 'no features', procs)
         truth.stamps.clear()
         first = time.monotonic()
-        _spin(h, lambda: time.monotonic() - first >= seconds, seconds + 1.0, '', procs)
+        wait_for(h.executor, lambda: time.monotonic() - first >= seconds, seconds + 1.0, '', procs)
         frames = set(truth.stamps)
         stop(procs.pop('stereo_camera_sim'))
-        _spin(h, lambda: time.monotonic() - features.last > 1.0, timeout,
-              'the features did not stop coming', procs)
+        wait_for(h.executor, lambda: time.monotonic() - features.last > 1.0, timeout,
+                 'the features did not stop coming', procs)
     finally:
         for proc in procs.values():
             stop(proc)
@@ -152,7 +145,9 @@ def main(argv=None):
     results = []
     try:
         bag = os.path.join(tmp, 'raw')
-        write_raw_bag(bag, args.pairs, args.fps)
+        # a process: the generators import the studies
+        subprocess.run([sys.executable, '-m', 'vcs_ibvs.generators.make_raw_bag', bag,
+                        '--pairs', str(args.pairs), '--fps', repr(args.fps)], check=True)
         for rate in args.rate:
             for run in range(1, args.runs + 1):
                 got = replay(bag, rate, pairs=args.pairs)

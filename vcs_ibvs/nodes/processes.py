@@ -1,0 +1,39 @@
+"""Node processes for the demos and studies: start one, wait on a condition, stop it."""
+
+import signal
+import subprocess
+import sys
+import time
+
+
+def node_process(name, params_file, executor, *overrides):
+    """Start ``python -m vcs_ibvs.nodes.<name>`` with its executor, parameter file, overrides."""
+    args = [sys.executable, '-m', f'vcs_ibvs.nodes.{name}', '--executor', executor,
+            '--ros-args'] + (['--params-file', params_file] if params_file else [])
+    for override in overrides:
+        args += ['-p', override]
+    return subprocess.Popen(args)
+
+
+def stop(proc, timeout=5.0):
+    """SIGINT a process, then SIGKILL it if it has not exited within ``timeout``."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout)
+    return proc.returncode
+
+
+def wait_for(executor, condition, seconds, what, procs):
+    """Spin until ``condition()``; RuntimeError after ``seconds`` or if a node exited."""
+    deadline = time.monotonic() + seconds
+    while not condition():
+        executor.spin_once(timeout_sec=0.02)
+        dead = [n for n, p in procs.items() if p.poll() is not None]
+        if dead:
+            raise RuntimeError(f'{", ".join(dead)} exited early')
+        if time.monotonic() > deadline:
+            raise RuntimeError(f'{what} within {seconds:g} s')
