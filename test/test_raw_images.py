@@ -1,10 +1,18 @@
 """Raw images at camera rate through the perception node processes: a raw bag, the simulator."""
 
 import os
+import time
 
+from geometry_msgs.msg import PolygonStamped
 import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from vcs_ibvs import topics
 from vcs_ibvs.generators.make_raw_bag import write_raw_bag
-from vcs_ibvs.studies.raw_replay import camera_sim, replay
+from vcs_ibvs.io import ros
+from vcs_ibvs.io.bag import BagReader
+from vcs_ibvs.nodes.inprocess import Harness
+from vcs_ibvs.nodes.processes import node_process, stop, wait_for
+from vcs_ibvs.studies.raw_replay import camera_sim, Counter, replay
 
 pytestmark = [pytest.mark.process, pytest.mark.slow]
 
@@ -36,3 +44,37 @@ def test_the_camera_simulator_raw_at_30_hz_reaches_the_tracker_frame_by_frame():
     for side in ('left', 'right'):
         assert tracker[f'sync_dropped_{side}'] == '0', got
     assert got['features'] >= 0.8 * got['frames'], got
+
+
+def test_a_best_effort_camera_reaches_the_tracker_process(raw_bag):
+    # in the node's own executor (EventsExecutor) the subscriptions are re-made best effort
+    first = {}
+    reader = BagReader(raw_bag)
+    for topic, _, msg in reader.read_messages():
+        first.setdefault(topic, msg)
+    h = Harness()
+    features = Counter(h, PolygonStamped, [topics.features('target')])
+    best_effort = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
+    pubs = {t: h.publisher(type(m), t, best_effort) for t, m in first.items()}
+    procs = {'stereo_tracker': node_process('stereo_tracker', None, 'events')}
+    try:
+        wait_for(h.executor, lambda: all(p.get_subscription_count() for p in pubs.values()),
+                 30.0, 'the tracker did not match the best-effort publishers', procs)
+        sent = []
+        start = time.monotonic()
+        for k in range(60):   # 2 s at 30 Hz
+            wait_for(h.executor, lambda: time.monotonic() >= start + k / 30.0, 1.0, '', procs)
+            stamp = time.time_ns()
+            for topic, msg in first.items():
+                msg.header.stamp = ros.from_ns(stamp)
+                pubs[topic].publish(msg)
+            sent.append(stamp)
+        wait_for(h.executor, lambda: time.monotonic() - features.last > 1.0, 10.0,
+                 'the features did not stop coming', procs)
+    finally:
+        for proc in procs.values():
+            stop(proc)
+        h.close()
+    # heard at all: best effort itself loses raw images (42 of 60 here; the issue's plain
+    # subscriber: 68 and 82 of 90), which a reliable camera does not (the tests above)
+    assert len(features.stamps & set(sent)) >= 30, len(features.stamps)
