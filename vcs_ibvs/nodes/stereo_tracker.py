@@ -54,7 +54,7 @@ class StereoTrackerNode(Node):
                        low=0.0, high=1.0)
         queue = declare(self, 'queue_size', 10, 'images kept per camera while pairing', True,
                         low=1, high=100)
-        depth = declare(self, 'image_qos_depth', 5, 'images each subscription keeps until the '
+        depth = declare(self, 'image_qos_depth', 10, 'images each subscription keeps until the '
                         'node takes them (the tracker works in its own thread)', True, low=1,
                         high=100)
         self.pair_queue = declare(self, 'pair_queue', 2, 'complete pairs kept for the tracker, '
