@@ -31,10 +31,9 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
-from vcs_ibvs.io import recorded_rig
+from vcs_ibvs.io import qos, recorded_rig
 from vcs_ibvs.io.bag import BagReader, message_class
 from vcs_ibvs.io.qos_match import offered
-from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import split_ros_args
 
 

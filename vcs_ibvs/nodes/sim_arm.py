@@ -27,8 +27,7 @@ from vcs_ibvs.arm.sim import ArmSim, ArmSimConfig
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.core.joint_loop import JointLoop
 from vcs_ibvs.core.joint_loop_host import JointLoopHost, RobotState
-from vcs_ibvs.io import ros
-from vcs_ibvs.nodes import qos
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop
 from vcs_ibvs.nodes.parameters import declare

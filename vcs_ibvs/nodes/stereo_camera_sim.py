@@ -24,9 +24,8 @@ from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene, PATH_KINDS, recorded_path
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
-from vcs_ibvs.io import ros
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.io.bag import BagReader
-from vcs_ibvs.nodes import qos
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, existing_file, topic_prefix
 from vcs_ibvs.nodes.status import diagnostics, Latencies

@@ -16,8 +16,7 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from vcs_ibvs import topics
-from vcs_ibvs.io import ros
-from vcs_ibvs.nodes import qos
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, distinct, topic_names, topic_prefix
 from vcs_ibvs.nodes.stamp_latency import StampLatencies

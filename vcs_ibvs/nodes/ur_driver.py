@@ -34,8 +34,7 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs import topics
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
-from vcs_ibvs.io import ros
-from vcs_ibvs.nodes import qos
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.joint_loop_params import declare_commander, declare_joint_loop, DEGRADE
 from vcs_ibvs.nodes.parameters import declare

@@ -23,8 +23,7 @@ from vcs_ibvs import topics
 from vcs_ibvs.core.camera import camera_info_key, PinholeCamera
 from vcs_ibvs.core.composite import ANGULAR_MODES, VirtualCompositeCamera
 from vcs_ibvs.core.rig import StereoRig
-from vcs_ibvs.io import recorded_rig, ros
-from vcs_ibvs.nodes import qos
+from vcs_ibvs.io import qos, recorded_rig, ros
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, existing_file, frame_name, topic_names, topic_prefix
 from vcs_ibvs.nodes.stamp_latency import StampLatencies

@@ -37,8 +37,7 @@ from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
-from vcs_ibvs.io import ros
-from vcs_ibvs.nodes import qos
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.nodes.commander_guard import full_name, publishers
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, existing_file

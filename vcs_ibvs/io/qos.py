@@ -82,9 +82,10 @@ def subscription(node, msg_type, topic, callback, qos, **kwargs):
 
 
 def offers(node, topic):
-    """Return the QoS offers of the publishers of ``topic`` as qos_match takes them."""
+    """Return the QoS offers of the publishers of ``topic`` as qos_match and bags take them."""
     return [{'reliability': i.qos_profile.reliability.name.lower(),
-             'durability': i.qos_profile.durability.name.lower()}
+             'durability': i.qos_profile.durability.name.lower(),
+             'history': i.qos_profile.history.name.lower(), 'depth': i.qos_profile.depth}
             for i in node.get_publishers_info_by_topic(node.resolve_topic_name(topic))]
 
 
