@@ -40,7 +40,6 @@ import numpy as np
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from trajectory_msgs.msg import JointTrajectory
@@ -50,7 +49,7 @@ from vcs_ibvs.arm.ur5 import JOINT_NAMES, UR5Model
 from vcs_ibvs.calibration import hand_eye as he
 from vcs_ibvs.cli import number
 from vcs_ibvs.core.rig import StereoRig
-from vcs_ibvs.io import ros
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.io.bag import BagWriter
 from vcs_ibvs.vision.markers import MarkerDetector
 from vcs_ibvs.vision.render import DICTIONARIES
@@ -223,13 +222,11 @@ class PoseCollector(Node):
         self.info_topics = {s: f'{ns}/{s}/camera_info' for s in ('left', 'right')}
         self.images = {s: deque(maxlen=10) for s in ('left', 'right')}
         self.infos = {}
-        qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT,
-                         history=HistoryPolicy.KEEP_LAST)
-        for side in ('left', 'right'):
-            self.create_subscription(image_type, self.image_topics[side],
-                                     lambda m, s=side: self._on_image(s, m), qos)
-            self.create_subscription(CameraInfo, self.info_topics[side],
-                                     lambda m, s=side: self.infos.__setitem__(s, m), qos)
+        for side in ('left', 'right'):  # reliability and durability follow the publishers
+            qos.adaptive(self, image_type, self.image_topics[side],
+                         lambda m, s=side: self._on_image(s, m), 5)
+            qos.adaptive(self, CameraInfo, self.info_topics[side],
+                         lambda m, s=side: self.infos.__setitem__(s, m), 5)
         self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 50)
         for topic in topics.ARM_STATUS_TOPICS:
             self.create_subscription(DiagnosticArray, topic, self._on_status, 10)

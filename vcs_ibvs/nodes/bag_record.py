@@ -15,11 +15,10 @@ import sys
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser
-from vcs_ibvs.io import recorded_rig
+from vcs_ibvs.io import qos, recorded_rig
 from vcs_ibvs.io.bag import BagWriter, DEFAULT_CHUNK_SIZE, message_class
 from vcs_ibvs.nodes.common import split_ros_args
 
@@ -40,8 +39,6 @@ class BagRecorder(Node):
         self.wanted = [t if t.startswith('/') else '/' + t for t in topics]
         self.subs = {}
         self.recorded = 0
-        # best effort subscribes to reliable and best-effort publishers alike
-        self.qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.create_timer(0.1, self._discover)
         # wall time, also on simulated time: the bound is on what a crash loses
         self.create_timer(min(0.1, chunk_interval / 2), self.writer.flush_if_due,
@@ -52,10 +49,12 @@ class BagRecorder(Node):
         for topic, types in self.get_topic_names_and_types():
             if topic in self.wanted and topic not in self.subs and types:
                 msg_type = types[0]
-                self.writer.add_topic(topic, msg_type)
-                self.subs[topic] = self.create_subscription(
-                    message_class(msg_type), topic, lambda data, t=topic: self._write(t, data),
-                    self.qos, raw=True)
+                # as rosbag2: the publishers' offers recorded, the subscription adapted to
+                # them (reliable from reliable publishers: best effort lost raw images)
+                self.writer.add_topic(topic, msg_type, qos.offers(self, topic))
+                self.subs[topic] = qos.adaptive(
+                    self, message_class(msg_type), topic,
+                    lambda data, t=topic: self._write(t, data), 100, raw=True)
 
     def _write(self, topic, data):
         if not self.writer.closed:

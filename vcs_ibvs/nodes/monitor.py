@@ -25,11 +25,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from vcs_ibvs import stopping, topics
 from vcs_ibvs.cli import ArgumentParser, number
-from vcs_ibvs.io import ros
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.io.bag import message_class
+from vcs_ibvs.io.qos_match import BEST_EFFORT, requested, VOLATILE
 from vcs_ibvs.nodes.common import init, split_ros_args
 from vcs_ibvs.nodes.status import RecentCounts
 import yaml
@@ -60,20 +61,13 @@ COUNTERS = ('frames', 'pairs_processed', 'features_published', 'poses', 'ticks')
 LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 SILENT_S = 3.0  # a status older than this is marked silent
 RATE_WINDOW_S = 2.0
+NO_PUBLISHER = {'reliability': BEST_EFFORT, 'durability': VOLATILE}  # before any publisher
 LONGEST = 32  # --echo: longer sequences are shown as '<N values>' unless --all
 
 
 def _qos(node, topic):
     """Return a QoS that matches every publisher of ``topic`` (reliable/latched if all are)."""
-    infos = node.get_publishers_info_by_topic(topic)
-    reliable = bool(infos) and all(
-        i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
-    latched = bool(infos) and all(
-        i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-    return QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE if reliable else
-                      ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else
-                      DurabilityPolicy.VOLATILE)
+    return qos.from_names(requested(qos.offers(node, topic), NO_PUBLISHER), 10)
 
 
 class Monitor(Node):
@@ -87,9 +81,9 @@ class Monitor(Node):
         self.rates = RecentCounts(RATE_WINDOW_S, max_keys=1000)
         self.last_seen = {}  # topic: arrival s of its last message
         self.since = {}      # topic: when its subscription was made (s)
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+        status_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
         for topic in topics.STATUS_TOPICS:
-            self._listen_status(topic, qos)
+            self._listen_status(topic, status_qos)
         self.discover()
 
     def _listen_status(self, topic, qos):
