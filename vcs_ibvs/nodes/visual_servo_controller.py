@@ -42,7 +42,7 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.servo import ServoSettings, VisualServo
 from vcs_ibvs.core.sliding_mode import SlidingModeGains
 from vcs_ibvs.core.visual_laws import INTERACTIONS, LawOptions, LAWS, make_law
-from vcs_ibvs.io import ros
+from vcs_ibvs.io import qos, ros
 from vcs_ibvs.nodes.commander_guard import full_name, publishers
 from vcs_ibvs.nodes.common import run
 from vcs_ibvs.nodes.parameters import declare, existing_file
@@ -159,23 +159,23 @@ class VisualServoControllerNode(Node):
         self.last_stamp_used = None
         self.last = None
         self.stopped = False
-        self.pub = self.create_publisher(JointTrajectory, topics.JOINT_REFERENCE, 10)
-        self.status_pub = self.create_publisher(DiagnosticArray, topics.CONTROLLER_STATUS, 10)
-        self.create_subscription(PoseStamped, topics.visual_pose('end_effector'),
-                                 self._on_end_effector, 10)
-        self.create_subscription(Float64MultiArray, topics.jacobian('end_effector'),
-                                 self._on_jacobian, 10)
-        self.create_subscription(PoseStamped, topics.visual_pose('target'), self._on_target, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES, self._on_joints, 10)
+        self.pub = qos.publisher(self, JointTrajectory, topics.JOINT_REFERENCE, 10)
+        self.status_pub = qos.publisher(self, DiagnosticArray, topics.CONTROLLER_STATUS, 10)
+        qos.subscription(self, PoseStamped, topics.visual_pose('end_effector'),
+                         self._on_end_effector, 10)
+        qos.subscription(self, Float64MultiArray, topics.jacobian('end_effector'),
+                         self._on_jacobian, 10)
+        qos.subscription(self, PoseStamped, topics.visual_pose('target'), self._on_target, 10)
+        qos.subscription(self, JointState, topics.JOINT_STATES, self._on_joints, 10)
         if self.servo.law.needs_features:  # the corners, as virtual_composite takes them
             self.counts['refused/features'] = 0
             for role in ('end_effector', 'target'):
-                self.create_subscription(PolygonStamped, topics.features(role),
-                                         lambda m, role=role: self._on_features(role, m), 10)
+                qos.subscription(self, PolygonStamped, topics.features(role),
+                                 lambda m, role=role: self._on_features(role, m), 10)
         for topic in topics.ARM_STATUS_TOPICS:
-            self.create_subscription(DiagnosticArray, topic,
-                                     lambda msg, topic=topic: self._on_arm_status(topic, msg),
-                                     10)
+            qos.subscription(self, DiagnosticArray, topic,
+                             lambda msg, topic=topic: self._on_arm_status(topic, msg),
+                             10)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.timer = self.create_timer(1.0 / rate, self._tick)
         self.create_timer(0.1, self._publish_status)
