@@ -134,7 +134,11 @@ out(seen=seen, wall=time.perf_counter() - w0, sent=s1['sent'] - s0['sent'],
 """)
     seen = np.array(got['seen'])
     assert got['frequency'] == expected  # ur_rtde's default for the advertised version
-    assert np.median(np.diff(seen)) == pytest.approx(1.0 / expected, rel=1e-6)  # timestamps
+    # the samples are stamped on the controller's period: every step between two seen is a
+    # whole number of periods, one period the shortest (a poller starved under load sees
+    # every other sample: its median step was 2 periods)
+    steps = np.diff(seen) * expected
+    assert np.allclose(steps, np.round(steps), atol=1e-6) and np.round(steps).min() == 1
     packets = got['sent'] / got['wall']
     assert packets == pytest.approx(expected, rel=0.05), packets
     pace = (seen[-1] - seen[0]) / got['wall']

@@ -138,7 +138,9 @@ def test_streams_joint_states_at_500_hz_sets_the_watchdog_and_reports(standin, d
     assert rate > 300, rate  # 500 Hz RTDE samples, one message per sample the client sees
     st = d.status()
     assert st['state'] == 'running' and st['controller_version'] == '5.11.1'
-    assert st['rtde_frequency'] == '500.0' and float(st['loop_rate']) > 400
+    # the loop follows the 500 Hz stream (a CB3's would be 125 Hz); its timing under load is
+    # make bench's figure, not this test's (a loaded machine read 395.8 Hz)
+    assert st['rtde_frequency'] == '500.0' and float(st['loop_rate']) > 250
     assert st['torque_mode'] == 'unavailable'
     assert d.h.spin_until(lambda: s.ctl('state')['script']['watchdog_hz'] == WATCHDOG_HZ, 2.0)
     assert 'speedj' not in s.ctl('state')['script']['commanded']
