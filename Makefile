@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 ROS_ENV := AMENT_PREFIX_PATH=$(abspath $(VENV)) ROS_DOMAIN_ID=$${ROS_DOMAIN_ID:-42} \
 	ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 
-.PHONY: all venv demo paper test test-fast bench lint clean
+.PHONY: all venv demo paper test test-fast bench study lint clean
 
 all: test
 
@@ -38,6 +38,10 @@ test-fast: $(STAMP)
 
 bench: $(STAMP)
 	$(ROS_ENV) $(PY) -m vcs_ibvs.studies.bench --json runs/bench.json
+
+# the closed-loop study's full preset (docs/study.md); resumable: run it again to go on
+study: $(STAMP)
+	$(ROS_ENV) $(PY) -m vcs_ibvs.studies.study.runner --preset full --out runs/study $(STUDY_ARGS)
 
 lint: $(STAMP)
 	$(ROS_ENV) $(PY) -m pytest test -q -m linter

@@ -55,6 +55,7 @@ setup(
             'visual_servo_controller = vcs_ibvs.nodes.visual_servo_controller:main',
             'vcs_ibvs_calibrate = vcs_ibvs.calibration.cli:main',
             'vcs_ibvs_monitor = vcs_ibvs.nodes.monitor:main',
+            'vcs_ibvs_study = vcs_ibvs.studies.study.runner:main',
         ],
     },
 )

@@ -30,6 +30,7 @@ OPTIONS = {  # what the --help of the other scripts must name
     'vcs_ibvs_sim': ['--config', '--mode', '--target-motion', '--seconds', '--record'],
     'vcs_ibvs_calibrate': ['SUBCOMMAND', 'stereo', 'hand-eye'],
     'vcs_ibvs_monitor': ['--once', '--echo'],
+    'vcs_ibvs_study': ['--preset', '--tables', '--out', '--only', '--scheduler', '--workers'],
 }
 BAD_YAML = 'sim_arm:\n  ros__parameters:\n    sim_rate: [1\n'
 # (script, arguments, a word the one line must contain); {tmp}: a fresh folder
@@ -61,6 +62,7 @@ BAD = [
     ('vcs_ibvs_calibrate', ['calibrate-everything'], 'calibrate-everything'),
     ('vcs_ibvs_monitor', ['--echo'], '--echo'),
     ('vcs_ibvs_monitor', ['--ros-args', '-p', 'x'], "'-p x'"),
+    ('vcs_ibvs_study', ['--tables', 'Z', '--out', '{tmp}/study'], '--tables'),
 ] + [(name, ['--bogus'], '--bogus') for name in NODES if name != 'ur_driver']
 
 

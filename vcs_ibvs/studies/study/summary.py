@@ -1,0 +1,115 @@
+"""
+summary.csv and pairs.csv, computed from trials.csv (never by hand).
+
+summary.csv: one row per cell (table, the knobs, method, mode): ``n``, ``successes``, ``rate``
+and its Wilson 95 % interval ``ci_low``/``ci_high``, the same for Cartesian success
+(``successes_cartesian``, ``rate_cartesian``), and over the trials that converged the median
+and the 90th percentile of each of :data:`SUMMARY_METRICS` (``median_X``, ``p90_X``).
+pairs.csv: per cell without the method, per pair of methods, the replicates both ran, how many
+only the first or only the second succeeded, and McNemar's exact p on those discordant pairs.
+"""
+
+import csv
+import itertools
+import math
+
+from vcs_ibvs.studies.study.design import cell_columns, KNOBS, METHODS
+from vcs_ibvs.studies.study.metrics import METRICS
+from vcs_ibvs.studies.study.statistics import mcnemar_exact, quantile, wilson
+
+SUMMARY_METRICS = ('converged_s', 'final_px', 'final_deg', 'final_mm', 'max_joint_speed',
+                   'not_servoing_share', 'limit_share', 'command_tv', 'chatter_share',
+                   'chatter_rms', 'path_ratio', 'retreat_mm', 'fov_loss_share')
+SUCCESS = ('success', 'success_cartesian')
+
+
+def text(value):
+    """Return a CSV field: floats with 12 significant digits, booleans as 1/0."""
+    if isinstance(value, bool):
+        return str(int(value))
+    if isinstance(value, float):
+        return f'{value:.12g}'
+    return str(value)
+
+
+def read_rows(path):
+    """Return the rows of a trials.csv as dicts of strings (a torn last line left out)."""
+    with open(path, newline='', encoding='utf-8') as f:
+        reader = csv.DictReader(f)
+        return [r for r in reader if None not in r and None not in r.values()]
+
+
+def _number(value):
+    try:
+        return float(value)
+    except ValueError:
+        return math.nan
+
+
+def summary_rows(rows):
+    """Return the summary.csv rows of trials.csv's rows, cells in order of first appearance."""
+    keys = cell_columns()
+    cells = {}
+    for r in rows:
+        cells.setdefault(tuple(r[k] for k in keys), []).append(r)
+    out = []
+    for cell, members in cells.items():
+        n = len(members)
+        row = dict(zip(keys, cell))
+        row['n'] = n
+        for name, suffix in zip(SUCCESS, ('', '_cartesian')):
+            k = sum(int(m[name]) for m in members)
+            low, high = wilson(k, n)
+            row.update({f'successes{suffix}': k, f'rate{suffix}': k / n,
+                        f'ci_low{suffix}': low, f'ci_high{suffix}': high})
+        converged = [m for m in members if int(m['success'])]
+        for metric in SUMMARY_METRICS:
+            values = [_number(m[metric]) for m in converged]
+            row[f'median_{metric}'] = quantile(values, 0.5)
+            row[f'p90_{metric}'] = quantile(values, 0.9)
+        out.append(row)
+    return out
+
+
+def pair_rows(rows):
+    """Return the pairs.csv rows: McNemar between every two methods of a cell, paired by rep."""
+    keys = ['table', *KNOBS, 'mode']
+    groups = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in keys), {}).setdefault(
+            r['method'], {})[r['rep']] = int(r['success'])
+    out = []
+    for group, by_method in groups.items():
+        methods = [m for m in METHODS if m in by_method]
+        for a, b in itertools.combinations(methods, 2):
+            reps = sorted(set(by_method[a]) & set(by_method[b]))
+            a_only = sum(1 for r in reps if by_method[a][r] and not by_method[b][r])
+            b_only = sum(1 for r in reps if by_method[b][r] and not by_method[a][r])
+            out.append({**dict(zip(keys, group)), 'method_a': a, 'method_b': b,
+                        'pairs': len(reps), 'a_only': a_only, 'b_only': b_only,
+                        'p_mcnemar': mcnemar_exact(a_only, b_only)})
+    return out
+
+
+def write_csv(path, rows, columns):
+    """Write rows (dicts) with the given columns."""
+    with open(path, 'w', newline='', encoding='utf-8') as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        for r in rows:
+            writer.writerow([text(r[c]) for c in columns])
+
+
+def write_summaries(trials_path, summary_path, pairs_path):
+    """Compute summary.csv and pairs.csv from trials.csv; return (cells, pairs) counts."""
+    rows = read_rows(trials_path)
+    cells, pairs = summary_rows(rows), pair_rows(rows)
+    columns = cell_columns() + ['n']
+    for suffix in ('', '_cartesian'):
+        columns += [f'successes{suffix}', f'rate{suffix}', f'ci_low{suffix}',
+                    f'ci_high{suffix}']
+    columns += [f'{q}_{m}' for m in SUMMARY_METRICS for q in ('median', 'p90')]
+    write_csv(summary_path, cells, columns)
+    write_csv(pairs_path, pairs, ['table', *KNOBS, 'mode', 'method_a', 'method_b', 'pairs',
+                                  'a_only', 'b_only', 'p_mcnemar'])
+    return len(cells), len(pairs)
