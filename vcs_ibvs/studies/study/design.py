@@ -42,7 +42,7 @@ class Table:
     One table of the study: its factors' levels, fixed knobs, methods, modes and sizes.
 
     ``reps`` is the replicates per cell of each preset; ``smoke`` the factor levels the smoke
-    preset keeps (default: all).
+    preset keeps (default: all), ``smoke_modes`` its modes (default: all).
     """
 
     name: str
@@ -54,6 +54,12 @@ class Table:
     methods: tuple = METHODS
     modes: tuple = MODES
     smoke: tuple = ()         # ((knob, (levels...)), ...) kept by the smoke preset
+    smoke_modes: tuple = ()
+
+    def modes_of(self, preset):
+        """Return the modes a preset runs."""
+        small = preset in ('smoke', 'tiny') and self.smoke_modes
+        return self.smoke_modes if small else self.modes
 
     def levels(self, preset):
         """Return the factors' levels a preset runs, ((knob, levels), ...)."""
@@ -87,26 +93,26 @@ class Trial:
 TABLES = {t.name: t for t in (
     Table('A', 'large motions and local minima (Sec. IV-A, Remark 1)',
           (('start_set', ('S1', 'S2', 'S3')),), seconds=10.0,
-          reps={'tiny': 1, 'smoke': 1, 'medium': 6, 'full': 40}),
+          reps={'tiny': 1, 'smoke': 1, 'medium': 6, 'full': 30}, smoke_modes=('velocity',)),
     Table('B', 'chattering and corner noise (Sec. V-A)',
           (('pixel_noise', (0.0, 0.05, 0.2, 0.5)),), seconds=8.0,
-          reps={'tiny': 1, 'smoke': 1, 'medium': 5, 'full': 25},
-          smoke=(('pixel_noise', (0.0, 0.5)),)),
+          reps={'tiny': 1, 'smoke': 1, 'medium': 5, 'full': 20},
+          smoke=(('pixel_noise', (0.0, 0.5)),), smoke_modes=('torque',)),
     Table('C', 'latency and camera rate (a sampled loop)',
           (('latency_s', (0.0, 0.033, 0.066, 0.1)), ('camera_rate_hz', (10.0, 30.0, 60.0)),
            ('predict', ('on', 'off'))), seconds=8.0,
-          reps={'tiny': 1, 'smoke': 1, 'medium': 2, 'full': 8},
+          reps={'tiny': 1, 'smoke': 1, 'medium': 2, 'full': 6},
           fixed=(('pixel_noise', 0.2),), modes=('torque',),
-          smoke=(('latency_s', (0.1,)), ('camera_rate_hz', (10.0, 30.0)))),
+          smoke=(('latency_s', (0.1,)), ('camera_rate_hz', (10.0,)))),
     Table('D', 'calibration error of the robot base (IBVS robust to calibration?)',
           (('base_deg', (0.0, 0.5, 2.0)), ('base_mm', (0.0, 10.0))), seconds=8.0,
-          reps={'tiny': 1, 'smoke': 1, 'medium': 3, 'full': 12},
-          smoke=(('base_deg', (2.0,)), ('base_mm', (10.0,)))),
+          reps={'tiny': 1, 'smoke': 1, 'medium': 3, 'full': 10},
+          smoke=(('base_deg', (2.0,)), ('base_mm', (10.0,))), smoke_modes=('velocity',)),
     Table('E', 'robot uncertainty: payload, Theta, adaptation (Sec. V-A)',
           (('payload_kg', (0.0, 2.5, 5.0)), ('theta_scale', (0.8, 1.0, 1.2)),
            ('gamma', (0.0, 2.0))), seconds=8.0,
-          reps={'tiny': 1, 'smoke': 1, 'medium': 2, 'full': 6}, modes=('torque',),
-          smoke=(('payload_kg', (5.0,)), ('theta_scale', (0.8,)))),
+          reps={'tiny': 1, 'smoke': 1, 'medium': 2, 'full': 5}, modes=('torque',),
+          smoke=(('payload_kg', (5.0,)), ('theta_scale', (0.8,)), ('gamma', (2.0,)))),
 )}
 PRESETS = ('tiny', 'smoke', 'medium', 'full')
 IMPLEMENTED = ('A', 'B', 'C', 'D', 'E')
@@ -123,8 +129,8 @@ def _text(value):
 
 def trial_id(table, cell, rep, method, mode):
     """Return the id of a trial: table, factor levels, replicate, method, mode."""
-    parts = [table] + [f'{SHORT[k]}{_text(v)}' for k, v in cell] + [f'r{rep:03d}', method,
-                                                                     mode]
+    levels = [f'{SHORT[k]}{_text(v)}' for k, v in cell]
+    parts = [table, *levels, f'r{rep:03d}', method, mode]
     return '-'.join(parts)
 
 
@@ -139,7 +145,7 @@ def table_trials(table, preset):
             cell = tuple(zip(names, values))
             knobs = {**KNOBS, **dict(table.fixed), **dict(cell)}
             for method in table.methods:
-                for mode in table.modes:
+                for mode in table.modes_of(preset):
                     out.append(Trial(trial_id(table.name, cell, rep, method, mode),
                                      table.name, method, mode,
                                      tuple((k, knobs[k]) for k in KNOBS), rep,

@@ -6,9 +6,10 @@ summary's ``converged_s`` is finite). Success in Cartesian space: the tool marke
 :data:`CARTESIAN_MM` and :data:`CARTESIAN_DEG` of its true goal over the last second. The rest:
 final errors, max joint speed, the share of visual ticks not servoing (waiting, holding), the
 share of joint-loop steps with the reference at the velocity limit, the command's total
-variation per second and its share and RMS of power above 10 Hz over the last 3 s (chattering; N m in
-torque mode, rad/s in velocity mode), the marker's path over its straight line, its retreat
-from the cameras beyond the start and the goal, the share of frames without the tool marker.
+variation per second and the share and RMS of its power above 10 Hz over the last 3 s
+(chattering; N m in torque mode, rad/s in velocity mode), the marker's path over its
+straight line, its retreat from the cameras beyond the start and the goal, the share of frames
+without the tool marker.
 """
 
 import math

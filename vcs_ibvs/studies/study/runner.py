@@ -32,7 +32,7 @@ def parse(argv):
     """Return the parsed command line."""
     parser = ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument('--preset', choices=PRESETS, default='smoke',
-                        help='the tables\' sizes (tiny: the tests\'; default smoke)')
+                        help="the tables' sizes (tiny: the tests'; default smoke)")
     parser.add_argument('--tables', default=','.join(IMPLEMENTED),
                         help=f'comma-separated tables (default {",".join(IMPLEMENTED)})')
     parser.add_argument('--out', default='runs/study', help='output folder (default runs/study)')
@@ -176,8 +176,8 @@ def _dask(todo, scheduler, workers):
 def run(args, stream=sys.stderr):
     """Run the study of parsed ``args``; return (ran, failed, rows of ``--only``)."""
     os.makedirs(args.out, exist_ok=True)
-    paths = {n: os.path.join(args.out, f'{n}.csv') for n in ('trials', 'summary', 'pairs',
-                                                               'failed')}
+    names = ('trials', 'summary', 'pairs', 'failed')
+    paths = {n: os.path.join(args.out, f'{n}.csv') for n in names}
     store = TrialsFile(paths['trials'])
     todo = [t for t in args.trials if t.trial_id not in store.done]
     progress = Progress(len(todo), len(args.trials) - len(todo), stream)

@@ -14,8 +14,7 @@ import itertools
 import math
 
 from vcs_ibvs.studies.study.design import cell_columns, KNOBS, METHODS
-from vcs_ibvs.studies.study.metrics import METRICS
-from vcs_ibvs.studies.study.statistics import mcnemar_exact, quantile, wilson
+from vcs_ibvs.studies.study.stats import mcnemar_exact, quantile, wilson
 
 SUMMARY_METRICS = ('converged_s', 'final_px', 'final_deg', 'final_mm', 'max_joint_speed',
                    'not_servoing_share', 'limit_share', 'command_tv', 'chatter_share',

@@ -53,7 +53,7 @@ def mcnemar_exact(b, c):
 
 
 def quantile(values, q):
-    """Return the ``q`` quantile (linear interpolation) of the finite values; NaN if none."""
+    """Return the finite values' ``q``-quantile, linearly interpolated; NaN if there are none."""
     xs = sorted(v for v in values if v is not None and math.isfinite(v))
     if not xs:
         return math.nan
