@@ -7,13 +7,13 @@ import os
 
 import numpy as np
 import pytest
-from vcs_ibvs.studies.study import design, runner
+from vcs_ibvs.studies.study import design, report, runner
 from vcs_ibvs.studies.study.harness import calibration_of, stale_timeout
 from vcs_ibvs.studies.study.metrics import high_frequency, METRICS
 from vcs_ibvs.studies.study.start_poses import START_SETS, StartPoses
 from vcs_ibvs.studies.study.stats import mcnemar_exact, quantile, wilson, \
     wilson_half_width
-from vcs_ibvs.studies.study.summary import pair_rows, SUMMARY_METRICS, summary_rows
+from vcs_ibvs.studies.study.summary import pair_rows, SUMMARY_METRICS, summary_rows, text
 
 pytestmark = pytest.mark.unit
 
@@ -130,6 +130,11 @@ def test_summary_and_pairs_from_rows():
             pair['b_only']) == ('composite_sosm', 'classical', 10, 9, 0)
     assert pair['p_mcnemar'] == pytest.approx(mcnemar_exact(9, 0))
     assert set(SUMMARY_METRICS) <= set(METRICS)
+    printed = report.lines([{k: text(v) for k, v in c.items()} for c in cells],
+                           [{k: text(v) for k, v in pair.items()}])
+    assert printed[1].startswith('B: ') and printed[2].split()[:3] == ['noise', 'method', 'mode']
+    assert printed[3].split()[:5] == ['0', 'composite_sosm', 'torque', '10', '1.00']
+    assert printed[-1].startswith('  McNemar noise=0 torque: composite_sosm only 9, classical')
 
 
 def read(path):

@@ -157,7 +157,8 @@ def trials(preset, tables=IMPLEMENTED):
     """
     Return the trials of a preset for the named tables, in table order.
 
-    ``tiny`` (the tests' preset): the first two trials of each table, 2 s long.
+    ``tiny`` (the tests' preset): the first two trials of each table, 2 s long, as table
+    ``<name>tiny`` (their own cells, never mixed into a table's).
     """
     if preset not in PRESETS:
         raise ValueError(f'preset {preset!r} not in {PRESETS}')
@@ -167,14 +168,14 @@ def trials(preset, tables=IMPLEMENTED):
             raise ValueError(f'table {name!r} not in {", ".join(TABLES)}')
         chosen = table_trials(TABLES[name], preset)
         if preset == 'tiny':
-            chosen = [Trial(t.trial_id.replace(f'{name}-', f'{name}tiny-', 1), *_rest(t),
-                            seconds=2.0) for t in chosen[:2]]
+            chosen = [Trial(t.trial_id.replace(f'{name}-', f'{name}tiny-', 1), f'{name}tiny',
+                            *_rest(t), seconds=2.0) for t in chosen[:2]]
         out += chosen
     return out
 
 
 def _rest(trial):
-    return trial.table, trial.method, trial.mode, trial.knobs, trial.rep, trial.seed
+    return trial.method, trial.mode, trial.knobs, trial.rep, trial.seed
 
 
 def every_trial(tables=IMPLEMENTED):

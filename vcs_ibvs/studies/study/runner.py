@@ -22,7 +22,7 @@ from vcs_ibvs.cli import ArgumentParser, number
 from vcs_ibvs.studies.study.design import every_trial, IMPLEMENTED, KNOBS, PRESETS, \
     trials as preset_trials
 from vcs_ibvs.studies.study.metrics import METRICS
-from vcs_ibvs.studies.study.summary import read_rows, text, write_summaries
+from vcs_ibvs.studies.study.summary import read_rows, text, write_csv, write_summaries
 
 COLUMNS = ['trial_id', 'table', 'method', 'mode', *KNOBS, 'rep', 'seed', *METRICS]
 PROGRESS_S = 5.0
@@ -196,10 +196,8 @@ def run(args, stream=sys.stderr):
     finally:
         store.close()
         progress.show(final=True)
-        with open(paths['failed'], 'w', newline='', encoding='utf-8') as f:
-            writer = csv.writer(f)
-            writer.writerow(['trial_id', 'error'])
-            writer.writerows(failures)
+        write_csv(paths['failed'], [dict(zip(('trial_id', 'error'), f)) for f in failures],
+                  ['trial_id', 'error'])
     cells, pairs = write_summaries(paths['trials'], paths['summary'], paths['pairs'])
     print(f'study: {paths["trials"]}, {paths["summary"]} ({cells} cells), {paths["pairs"]} '
           f'({pairs} pairs)', file=stream)

@@ -10,10 +10,12 @@ only the first or only the second succeeded, and McNemar's exact p on those disc
 """
 
 import csv
+import io
 import itertools
 import math
 
-from vcs_ibvs.studies.study.design import cell_columns, KNOBS, METHODS
+from vcs_ibvs.atomic import write_text
+from vcs_ibvs.studies.study.design import cell_columns, KNOBS, METHODS, MODES
 from vcs_ibvs.studies.study.stats import mcnemar_exact, quantile, wilson
 
 SUMMARY_METRICS = ('converged_s', 'final_px', 'final_deg', 'final_mm', 'max_joint_speed',
@@ -45,14 +47,28 @@ def _number(value):
         return math.nan
 
 
+def _order(keys, cell):
+    """Return a sort key of a cell: table, knobs (numbers as numbers), method, mode."""
+    key = []
+    for name, value in zip(keys, cell):
+        if name == 'method':
+            key.append((METHODS.index(value) if value in METHODS else len(METHODS), value))
+        elif name == 'mode':
+            key.append((MODES.index(value) if value in MODES else len(MODES), value))
+        else:
+            number = _number(value)
+            key.append((0, number, '') if math.isfinite(number) else (1, 0.0, value))
+    return key
+
+
 def summary_rows(rows):
-    """Return the summary.csv rows of trials.csv's rows, cells in order of first appearance."""
+    """Return the summary.csv rows of trials.csv's rows, cells in the design's order."""
     keys = cell_columns()
     cells = {}
     for r in rows:
         cells.setdefault(tuple(r[k] for k in keys), []).append(r)
     out = []
-    for cell, members in cells.items():
+    for cell, members in sorted(cells.items(), key=lambda item: _order(keys, item[0])):
         n = len(members)
         row = dict(zip(keys, cell))
         row['n'] = n
@@ -91,12 +107,13 @@ def pair_rows(rows):
 
 
 def write_csv(path, rows, columns):
-    """Write rows (dicts) with the given columns."""
-    with open(path, 'w', newline='', encoding='utf-8') as f:
-        writer = csv.writer(f)
-        writer.writerow(columns)
-        for r in rows:
-            writer.writerow([text(r[c]) for c in columns])
+    """Write rows (dicts) with the given columns, atomically (a reader sees old or new)."""
+    buffer = io.StringIO(newline='')
+    writer = csv.writer(buffer)
+    writer.writerow(columns)
+    for r in rows:
+        writer.writerow([text(r[c]) for c in columns])
+    write_text(path, buffer.getvalue())
 
 
 def write_summaries(trials_path, summary_path, pairs_path):
