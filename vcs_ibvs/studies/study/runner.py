@@ -9,7 +9,7 @@ a crash loses the running trials only), skips the trials already there (resumabl
 trials done / failed / ETA to stderr every few seconds, and at the end computes DIR/summary.csv
 and DIR/pairs.csv from DIR/trials.csv. ``--only ID ...`` runs the named trials (of any preset)
 and prints their rows. Trials that raised are listed in DIR/failed.csv and run again next time.
-Exit status: 0, or 1 if a trial failed.
+Exit status: 0, 1 if a trial failed, 130 when stopped by Ctrl-C (the same command goes on).
 """
 
 import csv
@@ -18,6 +18,7 @@ import os
 import sys
 import time
 
+from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser, number
 from vcs_ibvs.studies.study.design import every_trial, IMPLEMENTED, KNOBS, PRESETS, \
     trials as preset_trials
@@ -125,7 +126,7 @@ class Progress:
         elapsed = time.monotonic() - self.start
         left = self.total - finished
         eta = elapsed / finished * left if finished else float('nan')
-        what = 'done' if final else f'ETA {_duration(eta)}'
+        what = ('done' if left == 0 else 'stopped') if final else f'ETA {_duration(eta)}'
         print(f'study: {finished}/{self.total} trials ({self.done} ok, {self.failed} failed, '
               f'{self.skipped} already in trials.csv), {_duration(elapsed)} elapsed, {what}',
               file=self.stream, flush=True)
@@ -207,7 +208,13 @@ def run(args, stream=sys.stderr):
 def main(argv=None):
     """Run the study from the command line; exit status 1 if a trial failed."""
     args = parse(argv)
-    ran, failed, rows = run(args)
+    stopping.release()  # Ctrl-C is KeyboardInterrupt, one while it started too
+    try:
+        ran, failed, rows = run(args)
+    except KeyboardInterrupt:
+        print(f'study: stopped; the finished trials are in {args.out}/trials.csv, the same '
+              'command goes on', file=sys.stderr)
+        return 130
     if args.only:
         known = {r['trial_id']: r for r in read_rows(os.path.join(args.out, 'trials.csv'))}
         writer = csv.writer(sys.stdout)
