@@ -76,6 +76,8 @@ def test_a_best_effort_camera_reaches_the_tracker_process(raw_bag):
         for proc in procs.values():
             stop(proc)
         h.close()
-    # heard at all: best effort itself loses raw images (42 of 60 here; the plain
-    # subscriber: 68 and 82 of 90), which a reliable camera does not (the tests above)
-    assert len(features.stamps & set(sent)) >= 30, len(features.stamps)
+    # heard at all (a subscription that kept reliable would hear none of a best-effort
+    # publisher): best effort itself loses raw images, more on a loaded machine (42 of 60 here,
+    # 29 in a CI run; the plain subscriber: 68 and 82 of 90), which a reliable camera
+    # does not (the tests above)
+    assert len(features.stamps & set(sent)) >= 10, len(features.stamps)

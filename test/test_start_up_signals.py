@@ -50,8 +50,10 @@ PROGRAMS = {
     'vcs_ibvs_calibrate': (['poses', '--bag', '{tmp}/poses', '--rig', RIG, '--marker-id', '1',
                             '--marker-size', '0.05'], 1, 1, False),
     'vcs_ibvs_monitor': ([], 0, 0, True),
+    'vcs_ibvs_study': (['--preset', 'smoke', '--out', '{tmp}/study', '--scheduler', 'inline'],
+                       130, -15, False),
 }
-TOOLS = ('bag_info', 'bag_reindex', 'bag_process')
+TOOLS = ('bag_info', 'bag_reindex', 'bag_process', 'vcs_ibvs_study')
 # from the signal to the exit: 0.1-3 s on an idle machine (the demo writes its report: 6 s),
 # 20 s for the demo at a load of 20 on two cores; a lost signal runs on (the simulations: 60 s
 # simulated, minutes)

@@ -208,8 +208,8 @@ def run(args, stream=sys.stderr):
 def main(argv=None):
     """Run the study from the command line; exit status 1 if a trial failed."""
     args = parse(argv)
-    stopping.release()  # Ctrl-C is KeyboardInterrupt, one while it started too
     try:
+        stopping.release()  # Ctrl-C is the KeyboardInterrupt below, one while it started too
         ran, failed, rows = run(args)
     except KeyboardInterrupt:
         print(f'study: stopped; the finished trials are in {args.out}/trials.csv, the same '
