@@ -93,6 +93,7 @@ def test_apriltag_corners_are_as_accurate_as_4x4_markers(figures, condition):
     assert april['corner_rms_px'] <= 1.2 * aruco['corner_rms_px'] + 0.005
 
 
+@pytest.mark.slow
 def test_edge_refinement_is_applied_to_apriltags(figures):
     for condition in mf.CONDITIONS:
         f = figures[(APRILTAG, 0.1, condition)]

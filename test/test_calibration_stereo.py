@@ -129,6 +129,7 @@ def test_pairs_out_of_sync_are_dropped_and_named(rendered):
     assert 'dropped view03 (stereo)' in '\n'.join(result.summary())
 
 
+@pytest.mark.slow
 def test_refusals_of_too_few_views_and_too_little_coverage_or_tilt(rendered):
     truth, _, views, sizes, _ = rendered['verged']
     with pytest.raises(CalibrationError, match=r'too few views: 6 show the board in both '
@@ -194,6 +195,7 @@ def check_rig(path, truth, max_mm=1.0, max_deg=0.05):
     return rig
 
 
+@pytest.mark.slow
 def test_cli_on_an_image_folder(tmp_path, capsys, rendered):
     truth, images, _, _, _ = rendered['verged']
     write_folder(tmp_path / 'views', images[:12])
@@ -244,6 +246,7 @@ def test_cli_refuses_and_writes_nothing(tmp_path, capsys, rendered):
     assert sorted(p.name for p in tmp_path.iterdir()) == ['views']  # no temporary file left
 
 
+@pytest.mark.slow
 def test_cli_on_the_shipped_bag(tmp_path, capsys):
     truth = StereoRig.from_yaml(ca.rig_path('verged'))
     code, out, err = run_cli(capsys, 'stereo', '--bag', SHIPPED_BAG, '--board',
@@ -253,6 +256,7 @@ def test_cli_on_the_shipped_bag(tmp_path, capsys):
     check_rig(tmp_path / 'rig.yaml', truth)
 
 
+@pytest.mark.slow
 def test_cli_on_a_bag_of_raw_images_every_second_pair(tmp_path, capsys, rendered):
     truth, images, _, _, _ = rendered['verged']
     with BagWriter(tmp_path / 'raw', compression='zstd') as writer:

@@ -146,6 +146,7 @@ def renders(rig):
             'all': cr.scene_pairs(rig, ALL, 8, 3)}
 
 
+@pytest.mark.slow
 def test_with_the_response_given_corners_stay_sub_pixel(rig, renders):
     given, tracker = corner_figures(rig, renders['all'], 'gamma:2.2')
     assert given['found'] == given['truth'] == 16
@@ -184,6 +185,7 @@ def board_pairs(rig, effects, views=10):
     return list(ca.render_views(rig, poses, 1, effects=effects, renderer=renderer))
 
 
+@pytest.mark.slow
 def test_the_response_is_estimated_from_board_views(rig):
     views, _, _, responses, figures = response_fit.detect_with_response(
         board_pairs(rig, ALL), BOARD)
@@ -199,6 +201,7 @@ def test_the_response_is_estimated_from_board_views(rig):
     assert abs(figures['left']['gamma'] - 1.0) < 0.05
 
 
+@pytest.mark.slow
 def test_a_curve_that_is_no_gamma_is_tabulated(rig):
     k = 30.0
     curve = (np.exp(np.arange(256) / 255 * np.log(1 + k)) - 1) / k  # a log-like response
@@ -212,6 +215,7 @@ def test_a_curve_that_is_no_gamma_is_tabulated(rig):
         'step_residual_rms']['gamma']
 
 
+@pytest.mark.slow
 def test_the_verdict_flags_the_bias_a_wrong_response_leaves(rig):
     pairs = board_pairs(rig, Effects(**BASE, response='gamma:2.2'), 12)
     settings = Settings(min_views=6, jackknife=False)
@@ -228,6 +232,7 @@ def test_the_verdict_flags_the_bias_a_wrong_response_leaves(rig):
     assert verdicts['gamma:2.2'] == ''
 
 
+@pytest.mark.slow
 def test_calibrate_writes_the_estimated_response_for_the_tracker(rig, tmp_path, capsys):
     folder = tmp_path / 'boards'
     cr.board_images(str(folder), rig, ALL, 0, views=12)  # ALL has the JPEG
@@ -288,6 +293,7 @@ def test_bag_process_refuses_a_bad_response(capsys):
         in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_the_shipped_camera_effects_bag(tmp_path):
     reader = BagReader(BAG)
     meb.write_effects_bag(tmp_path / 'bag', count=2)

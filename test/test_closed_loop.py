@@ -149,6 +149,7 @@ def test_theta_does_not_adapt_on_the_visual_loops_hold(scene):
     assert hold_adaptation(False, scene) > 1e-3   # the old joint loop, every reference alike
 
 
+@pytest.mark.slow
 def test_the_friction_the_arm_leaves_is_fed_forward(scene):
     """Wrist 3 (K_d = 1) against its 0.16 N m: fed forward, it stalls far less at the goal."""
     runs = {}
