@@ -244,3 +244,21 @@ def test_the_robot_meshes_are_served_and_nothing_outside_their_package():
         assert ok and data == f.read()
     assert client.assets[escape][0] is False
     assert {link for link, *_ in drawing.meshes} == set(geometry.LINKS) - {'tool0'}
+
+
+@pytest.mark.process
+def test_the_viewer_runs_niced_or_at_idle_priority_and_refuses_a_bad_nice():
+    assert fv.build_parser().parse_args([]).nice == 10
+    assert fv.build_parser().parse_args(["--nice", "idle"]).nice == "idle"
+    assert fv.build_parser().parse_args(['--nice', '7']).nice == 7
+    code = ('import os; from vcs_ibvs.nodes import foxglove_view as fv; fv.lower_priority("idle");'
+            'import threading; out = [];'
+            't = threading.Thread(target=lambda: out.append(os.sched_getscheduler(0))); t.start();'
+            't.join(); print(os.sched_getscheduler(0) == os.SCHED_IDLE, out[0] == os.SCHED_IDLE)')
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60, cwd=ROOT)
+    assert done.stdout.split() == ['True', 'True'], done.stderr  # its threads inherit it
+    bad = subprocess.run([sys.executable, '-m', 'vcs_ibvs.nodes.foxglove_view', '--nice', '20'],
+                         capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert bad.returncode == 2
+    assert "argument --nice: must be 'idle' or an integer 0-19, got '20'" in bad.stderr

@@ -115,6 +115,17 @@ def number(low=None, above=None, integer=False, high=None):
     return parse
 
 
+def niceness(text):
+    """Parse a process priority option: ``idle`` (Linux SCHED_IDLE) or a niceness 0-19."""
+    if text == 'idle':
+        return text
+    try:
+        return number(low=0, high=19, integer=True)(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be 'idle' or an integer 0-19, got {text!r}") \
+            from None
+
+
 def checked(check):
     """
     Return an argparse ``type`` from a ``declare`` check: one rule for parameter and option.

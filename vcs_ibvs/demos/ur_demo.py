@@ -29,7 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from std_srvs.srv import SetBool, Trigger
 from vcs_ibvs.arm.scene import load_scene
-from vcs_ibvs.cli import ArgumentParser, checked, number
+from vcs_ibvs.cli import ArgumentParser, checked, niceness, number
 from vcs_ibvs.core.visual_laws import LAWS
 from vcs_ibvs.demos import run_report
 from vcs_ibvs.demos.cpu_load import start_load, stop_load
@@ -154,6 +154,8 @@ def build_parser():
                         type=number(low=0, high=65535, integer=True),
                         help='serve the run live to Foxglove (vcs_ibvs_foxglove) on PORT, '
                         '8765 if none is given')
+    parser.add_argument('--foxglove-nice', type=niceness, metavar='N|idle',
+                        help="the viewer's --nice (default: its own)")
     return parser
 
 
@@ -312,8 +314,9 @@ def run(args, out, executor='events'):
         for name, options in cell_processes(args.perception, overrides):
             procs[name] = node_process(name, args.config, executor, *options)
         if args.foxglove is not None:  # the live view, for as long as the nodes run
+            nice = [] if args.foxglove_nice is None else ['--nice', str(args.foxglove_nice)]
             procs['vcs_ibvs_foxglove'] = viewer_process(args.foxglove, '--transport',
-                                                        args.transport)
+                                                        args.transport, *nice)
         wait_for(spinner, lambda: progress.status is not None, 60.0,
                  'the controller did not come up', procs)
         q0 = ','.join(str(v) for v in load_scene().initial_positions)

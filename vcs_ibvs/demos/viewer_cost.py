@@ -22,6 +22,7 @@ import sys
 import time
 
 import numpy as np
+from vcs_ibvs.cli import niceness
 from vcs_ibvs.demos import demo, run_report, ur_demo
 from vcs_ibvs.viz.foxglove_client import FoxgloveClient
 
@@ -37,10 +38,12 @@ FIGURES = (('latency_features_published_ms_median', 'features median (ms)'),
            ('viewer_messages', 'viewer messages'))
 
 
-def run_once(seconds, out, port=None, host='127.0.0.124'):
+def run_once(seconds, out, port=None, host='127.0.0.124', nice=None):
     """Run the UR demo once into ``out``, with a viewer connected if ``port``; return figures."""
     args = ur_demo.build_parser().parse_args(['--seconds', str(seconds), '--out', out,
-                                              '--host', host])
+                                              '--host', host] +
+                                             ([] if nice is None else ['--foxglove-nice',
+                                                                       str(nice)]))
     args.law = args.law[0]
     args.foxglove = port
     client = None if port is None else FoxgloveClient(f'ws://127.0.0.1:{port}').start()
@@ -104,6 +107,8 @@ def main(argv=None):
     parser.add_argument('--port', type=int, default=8765, help="the viewer's port")
     parser.add_argument('--host', default='127.0.0.124', help="the stand-in's loopback address "
                         "(not the UR demo's 127.0.0.2: another run may use it)")
+    parser.add_argument('--viewer-nice', type=niceness, metavar='N|idle',
+                        help="the viewer's --nice in the UR demo (default: its own)")
     parser.add_argument('--out', default=os.path.join(
         'runs', 'viewer_cost', time.strftime('%Y%m%d-%H%M%S')), help='output folder')
     args = parser.parse_args(argv)
@@ -114,14 +119,16 @@ def main(argv=None):
         out = os.path.join(args.out, f"run_{i + 1}_{'viewer' if viewer else 'alone'}")
         port = args.port if viewer else None
         load = os.getloadavg()[0]
-        figures = run_once(args.seconds, out, port, args.host) if args.demo == 'ur' else \
+        figures = run_once(args.seconds, out, port, args.host, args.viewer_nice) \
+            if args.demo == 'ur' else \
             run_sim_once(args.seconds, out, port)
         figures.setdefault('load_average', load)
         results.append((viewer, figures))
         print(f'run {i + 1} done (viewer: {viewer})', flush=True)
     text = table(results)
+    nice = 'its default' if args.viewer_nice is None else args.viewer_nice
     print(f'\n{args.demo} demo, {args.runs} runs each, {args.seconds:g} s of servoing, '
-          f'alternating\n{text}')
+          f'alternating, viewer --nice {nice}\n{text}')
     with open(os.path.join(args.out, 'viewer_cost.json'), 'w', encoding='utf-8') as f:
         json.dump([{'viewer': v, **r} for v, r in results], f, indent=2,
                   default=lambda v: None)

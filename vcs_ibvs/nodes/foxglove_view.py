@@ -44,7 +44,6 @@ import foxglove
 from geometry_msgs.msg import PolygonStamped, PoseStamped
 import numpy as np
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
@@ -52,9 +51,10 @@ from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs import stopping, topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES, ur5_urdf
-from vcs_ibvs.cli import ArgumentParser, number
+from vcs_ibvs.cli import ArgumentParser, niceness, number
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import init, split_ros_args
+from vcs_ibvs.nodes.executors import make_executor
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.viz import foxglove_messages as fm
 from vcs_ibvs.viz import geometry
@@ -325,6 +325,23 @@ def serve(args, context):
     return server, node
 
 
+def lower_priority(nice):
+    """
+    Give this process (and the threads it starts later) the viewer's low CPU priority.
+
+    ``idle``: Linux's SCHED_IDLE, below every niceness: the viewer runs only on a core that
+    nothing else wants (a lockstep ``vcs_ibvs_demo`` fills both cores here, and a viewer at
+    idle then sends nothing); where the system has no SCHED_IDLE, niceness 19.
+    """
+    if nice == 'idle':
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            return
+        except (AttributeError, OSError):
+            nice = 19
+    os.nice(nice)
+
+
 def build_parser():
     """Return the command line parser."""
     parser = ArgumentParser(prog='vcs_ibvs_foxglove',
@@ -341,10 +358,12 @@ def build_parser():
                         help='image topics to show: image_raw or image_raw/compressed')
     parser.add_argument('--rate', type=number(above=0.0, high=100.0), default=30.0,
                         help='most sends per second of each channel (Hz)')
-    parser.add_argument('--nice', type=number(low=0, high=19, integer=True), default=10,
-                        help='niceness added to the process: a viewer takes what the loop '
-                        'leaves of the CPU (on two cores at 0 it added 37 %% to the UR '
-                        "demo's latency, docs/troubleshooting.md)")
+    parser.add_argument('--nice', type=niceness, default=10, metavar='N|idle',
+                        help="the viewer's CPU priority: a niceness 0-19 added to the process, "
+                        'or idle (Linux SCHED_IDLE: it runs only on a core nothing else '
+                        'wants, and shows nothing while the lockstep demo fills both); on two '
+                        "cores at 0 it added 37 %% to the UR demo's latency "
+                        '(docs/troubleshooting.md)')
     parser.add_argument('--write-layout', metavar='FILE', help='write the Foxglove layout '
                         'and exit')
     return parser
@@ -360,7 +379,7 @@ def main(argv=None):
         with open(args.write_layout, 'w', encoding='utf-8') as f:
             f.write(layout_text())
         return 0
-    os.nice(args.nice)  # before the node's threads: they inherit it
+    lower_priority(args.nice)  # before the node's threads: they inherit it
     context = rclpy.Context()
     init(parser.prog, ros_args, context)
     try:
@@ -371,7 +390,8 @@ def main(argv=None):
         return 2
     print(f'{parser.prog}: serving ws://{args.host}:{server.port} (layout: '
           f'{config_path(LAYOUT)})', flush=True)
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(sim_time=node.get_parameter('use_sim_time').value,
+                             context=context)
     executor.add_node(node)
     try:
         while not stopping.requested.is_set():
