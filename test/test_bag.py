@@ -112,6 +112,8 @@ def test_bag_reader_returns_every_message_in_log_time_order(recorded):
     only = list(reader.messages(topics='/marker/pose'))
     assert [m[2] for m in only] == [ns for t, _, ns, _ in expected if t == '/marker/pose']
     assert list(reader.messages(topics=['/not/in/bag'])) == []
+    sent = list(reader.messages(publish_time=True))  # the send times, as written
+    assert [m[:4] for m in sent] == got and [m[4] for m in sent] == [m[2] - 1000 for m in got]
 
 
 def test_bare_mcap_file_reads_the_same(recorded):

@@ -199,6 +199,10 @@ def test_record_until_ctrl_c_keeps_every_message(tmp_path, stop):
     stamps = [ros.to_ns(reader.deserialize(t, d).header.stamp)
               for _, t, _, d in reader.messages()]
     assert stamps == [START + k for k in range(25)]
+    # the publisher's send time is recorded (DDS source timestamp), before the receive time
+    sent = [(log, publish) for _, _, log, _, publish in reader.messages(publish_time=True)]
+    assert all(0 <= log - publish < 5e9 for log, publish in sent), sent[:3]
+    assert any(log != publish for log, publish in sent)
     assert '25 messages' in err
 
 

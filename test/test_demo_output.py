@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from vcs_ibvs.demos import demo, run_report
 
@@ -146,3 +147,25 @@ def test_the_ur_demo_runs_the_perception_composed_or_separate():
                               'visual_servo_controller']
     assert separate['stereo_tracker'] == ['image_transport:=compressed']
     assert separate['virtual_composite'] == []
+
+
+def test_the_package_latency_runs_from_the_images_sent_to_the_first_reference_from_them(
+        tmp_path):
+    from vcs_ibvs import topics
+    from vcs_ibvs.io import ros
+    from vcs_ibvs.io.bag import BagReader, BagWriter
+    ms, t0 = 1_000_000, 1_700_000_000_000_000_000
+    path = str(tmp_path / 'bag')
+    with BagWriter(path) as writer:
+        for k, stamp in enumerate((t0, t0 + 33 * ms, t0 + 66 * ms)):
+            for role, after in (('target', 1), ('end_effector', 2)):  # the later one counts
+                writer.write(topics.ground_truth(role), ros.pose_msg(
+                    stamp, 'x', [0, 0, 0], np.eye(3)), stamp + 9 * ms, stamp + after * ms)
+            for n, hold in enumerate((True, False, False)):  # controller: float seconds
+                writer.write(topics.JOINT_REFERENCE, ros.joint_reference_msg(  # as the
+                    list('abcdef'), int(stamp * 1e-9 * 1e9), [0] * 6, [0] * 6, hold=hold),
+                    stamp + 20 * ms, stamp + (10 + k + n) * ms)
+    with BagReader(path) as reader:
+        got = run_report.package_latencies_ms(reader)
+    # published 2 ms after the stamp; the first servoing reference 11, 12, 13 ms after it
+    assert np.allclose(got, [9.0, 10.0, 11.0])

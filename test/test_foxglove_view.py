@@ -249,7 +249,7 @@ def test_the_robot_meshes_are_served_and_nothing_outside_their_package():
 @pytest.mark.process
 def test_the_viewer_runs_niced_or_at_idle_priority_and_refuses_a_bad_nice():
     assert fv.build_parser().parse_args([]).nice == 10
-    assert fv.build_parser().parse_args(["--nice", "idle"]).nice == "idle"
+    assert fv.build_parser().parse_args(['--nice', 'idle']).nice == 'idle'
     assert fv.build_parser().parse_args(['--nice', '7']).nice == 7
     code = ('import os; from vcs_ibvs.nodes import foxglove_view as fv; fv.lower_priority("idle");'
             'import threading; out = [];'

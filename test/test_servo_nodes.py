@@ -362,6 +362,7 @@ def test_vcs_ibvs_sim_command_line_records_a_bag(tmp_path):
     assert figures['joint_loop_rate_hz'] > 400 and 'joint loop rate' in text
     assert figures['initial_position_px'] > 100
     assert figures['final_position_px'] < figures['initial_position_px']
+    assert 0 < figures['package_latency_ms_median'] <= figures['package_latency_ms_p99'] < 5e3
     assert sorted(os.listdir(tmp_path / 'report')) == [
         'cartesian_errors.png', 'commands.png', 'errors_log.png', 'feature_paths.png',
         'summary.json', 'visual_errors.png']

@@ -41,10 +41,41 @@ STAGES = ((topics.CAMERA_SIM_STATUS, 'publish_latency_ms', 'images_published'),
           (topics.COMPOSITE_STATUS, 'pose_latency_ms', 'pose_published'))
 
 
+STAMP_MATCH_NS = 1000  # a reference's stamp is its image's through float seconds (~0.25 us)
+
+
 def _read(reader, topic):
     """Return [(log time s, message)] of one topic."""
     return [(t * 1e-9, reader.deserialize(msg_type, data))
             for _, msg_type, t, data in reader.messages(topic)]
+
+
+def package_latencies_ms(reader):
+    """
+    Return ms from each image published to the first joint reference computed from it.
+
+    The package's own share of the latency, the camera's excluded: the images' send time is
+    the camera simulator's ground truth of the same stamp (published right after both
+    images), the reference's its send time (the bag's publish times, DDS source
+    timestamps); a servoing reference carries its image's stamp, to the controller's float
+    seconds (within ``STAMP_MATCH_NS``).
+    """
+    published = {}
+    for _, msg_type, _, data, sent in reader.messages(
+            [topics.ground_truth(r) for r in topics.ROLES], publish_time=True):
+        stamp = ros.to_ns(reader.deserialize(msg_type, data).header.stamp)
+        published[stamp] = max(sent, published.get(stamp, 0))
+    stamps = np.array(sorted(published), dtype=np.int64)
+    first = {}
+    for _, msg_type, _, data, sent in reader.messages(topics.JOINT_REFERENCE, publish_time=True):
+        msg = reader.deserialize(msg_type, data)
+        if ros.reference_is_hold(msg) or not stamps.size:
+            continue
+        stamp = ros.to_ns(msg.header.stamp)
+        k = int(np.argmin(np.abs(stamps - stamp)))
+        if abs(int(stamps[k]) - stamp) <= STAMP_MATCH_NS:
+            first.setdefault(int(stamps[k]), sent)
+    return np.array([(first[s] - published[s]) * 1e-6 for s in sorted(first)])
 
 
 def log_from_bag(path, scene=None):
@@ -76,6 +107,7 @@ def log_from_bag(path, scene=None):
         stages = {topic: [ros.diagnostic_values(m) for _, m in _read(reader, topic)]
                   for topic, _, _ in STAGES if topic in in_bag}
         status = [ros.diagnostic_values(m) for _, m in status_msgs]
+        package = package_latencies_ms(reader)
     if not commands or not joints:
         raise ValueError(f'{path}: no joint references or joint states recorded')
     # time 0: servoing starts (the demos enable it after every node is up)
@@ -138,6 +170,9 @@ def log_from_bag(path, scene=None):
     for topic, key, figure in STAGES:
         for end in ('median', 'p99'):
             extras[f'latency_{figure}_ms_{end}'] = last(stages.get(topic, []), f'{key}_{end}')
+    for end, q in (('median', 50), ('p99', 99)):
+        extras[f'package_latency_ms_{end}'] = float(np.percentile(package, q)) \
+            if package.size else math.nan
     return log.finish(), extras, own
 
 
@@ -214,6 +249,9 @@ def table(figures):
                        f"{figures[f'latency_{name}_ms_p99']:.0f}" for _, _, name in STAGES)
              + f", {figures['visual_latency_ms_median']:.0f}/"
                f"{figures['visual_latency_ms_p99']:.0f} ms"),
+            ('image published to its first joint reference median / p99 (the package)',
+             f"{figures['package_latency_ms_median']:.1f} / "
+             f"{figures['package_latency_ms_p99']:.1f} ms"),
             ('age of the image every joint reference acts on median / p99',
              f"{figures['visual_age_ms_median']:.1f} / {figures['visual_age_ms_p99']:.1f} ms"),
             ('joint loop rate, period median / p99',

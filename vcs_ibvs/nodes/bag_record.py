@@ -54,11 +54,14 @@ class BagRecorder(Node):
                 self.writer.add_topic(topic, msg_type, qos.offers(self, topic))
                 self.subs[topic] = qos.adaptive(
                     self, message_class(msg_type), topic,
-                    lambda data, t=topic: self._write(t, data), 100, raw=True)
+                    lambda data, info, t=topic: self._write(t, data, info), 100, raw=True)
 
-    def _write(self, topic, data):
+    def _write(self, topic, data, info):
+        # log time: the receive time on the node's clock (what a replay plays by); publish
+        # time: the publisher's send time (DDS source timestamp), as rosbag2 records it
         if not self.writer.closed:
-            self.writer.write(topic, data, self.get_clock().now().nanoseconds)
+            self.writer.write(topic, data, self.get_clock().now().nanoseconds,
+                              info.get('source_timestamp') or None)
             self.recorded += 1
 
     def close(self):

@@ -245,7 +245,8 @@ class _McapFile:
                             continue
                         schema = self.schemas.get(channel.schema_id)
                         msg_type = types.get(channel.topic) or (schema.name if schema else '')
-                        yield channel.topic, msg_type, record.log_time, record.data
+                        yield channel.topic, msg_type, record.log_time, record.data, \
+                            record.publish_time
                 except _Broken:  # where the scan on opening stopped, already reported
                     pass
         except OSError as exc:
@@ -261,7 +262,8 @@ class _McapFile:
                 reader = make_reader(f, validate_crcs=True)
                 for schema, channel, message in reader.iter_messages(topics=topics):
                     msg_type = types.get(channel.topic) or (schema.name if schema else '')
-                    yield channel.topic, msg_type, message.log_time, message.data
+                    yield channel.topic, msg_type, message.log_time, message.data, \
+                        message.publish_time
         except OSError as exc:
             raise ValueError(f'{self.path}: cannot read MCAP file: {exc.strerror or exc}') \
                 from None

@@ -167,20 +167,21 @@ class BagReader:
         return sum(e.stat().st_size for e in os.scandir(self.path) if e.is_file())
 
     # messages --------------------------------------------------------------------------
-    def messages(self, topics=None):
+    def messages(self, topics=None, publish_time=False):
         """
         Yield ``(topic, msg_type, log_time_ns, cdr_bytes)`` in log-time order.
 
         ``topics`` (a name or a list) restricts the output; names not in the bag are
-        ignored, as rosbag2's topic filter does. Corrupt data raises ValueError.
+        ignored, as rosbag2's topic filter does. ``publish_time``: each tuple ends with the
+        message's MCAP publish time too (ns; the sender's time where the recorder had it).
+        Corrupt data raises ValueError.
         """
         wanted = [topics] if isinstance(topics, str) else (
             None if topics is None else list(topics))
         streams = [store.messages(wanted, self._types) for store in self._stores]
-        if len(streams) == 1:
-            yield from streams[0]
-        else:
-            yield from heapq.merge(*streams, key=lambda item: item[2])
+        merged = streams[0] if len(streams) == 1 else heapq.merge(
+            *streams, key=lambda item: item[2])
+        yield from (merged if publish_time else (item[:4] for item in merged))
 
     @staticmethod
     def deserialize(msg_type, cdr_bytes):
