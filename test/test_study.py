@@ -1,6 +1,7 @@
 """The closed-loop study (vcs_ibvs.studies.study): statistics, design, start poses, the runner."""
 
 import csv
+import gzip
 import io
 import math
 import os
@@ -424,3 +425,23 @@ def test_the_report_writes_plots_and_the_verdict_block(tmp_path):
     points = plots.series(rows, 'pixel_noise', 'success')[('classical', 'torque')]
     assert [p[0] for p in points] == ['0', '0.2']
     assert points[0][1] == pytest.approx(4 / 6) and points[0][2:] == wilson(4, 6)
+
+
+def test_the_report_reads_the_committed_trials_csv_gz_as_the_plain_file(tmp_path, capsys):
+    rows = [_trial_row('B', m, i, i % 3 > 0, pixel_noise=n) for m in ('composite_sosm',
+            'classical') for n in (0.0, 0.2) for i in range(6)]
+    from vcs_ibvs.studies.study.summary import read_rows, write_csv, write_summaries
+    plain, packed = tmp_path / 'plain', tmp_path / 'packed'
+    for folder in (plain, packed):
+        folder.mkdir()
+        write_csv(folder / 'trials.csv', rows, runner.COLUMNS)
+        write_summaries(folder / 'trials.csv', folder / 'summary.csv', folder / 'pairs.csv')
+    with open(packed / 'trials.csv', 'rb') as f, gzip.open(packed / 'trials.csv.gz', 'wb') as z:
+        z.write(f.read())
+    os.remove(packed / 'trials.csv')
+    assert read_rows(str(packed / 'trials.csv.gz')) == read_rows(str(plain / 'trials.csv'))
+    printed = []
+    for folder in (plain, packed):
+        assert report.main([str(folder)]) == 0
+        printed.append(capsys.readouterr().out)
+    assert printed[0] == printed[1] and '- **B, chattering-free' in printed[1]

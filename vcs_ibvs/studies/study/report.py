@@ -82,7 +82,8 @@ def write_verdicts(path, block):
 def main(argv=None):
     """Print the report of a study folder; optionally write its plots and verdicts."""
     parser = ArgumentParser(description=__doc__.splitlines()[1])
-    parser.add_argument('dir', help='the study folder (its summary.csv, pairs.csv, trials.csv)')
+    parser.add_argument('dir', help='the study folder (its summary.csv, pairs.csv, trials.csv '
+                        'or trials.csv.gz)')
     parser.add_argument('--plots', metavar='OUTDIR', help='write the PNG plots here')
     parser.add_argument('--verdicts', metavar='FILE',
                         help='write the verdicts as a markdown block to this file')
@@ -91,6 +92,8 @@ def main(argv=None):
     if not os.path.exists(path):
         parser.error(f'{path}: no such file (run vcs_ibvs_study --out {args.dir} first)')
     pairs_path, trials_path = (os.path.join(args.dir, f) for f in ('pairs.csv', 'trials.csv'))
+    if not os.path.exists(trials_path):  # the committed results hold it compressed
+        trials_path += '.gz'
     pairs = read_rows(pairs_path) if os.path.exists(pairs_path) else []
     trials = read_rows(trials_path) if os.path.exists(trials_path) else []
     summary = read_rows(path)

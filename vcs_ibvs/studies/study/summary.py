@@ -12,6 +12,7 @@ only the first or only the second succeeded, and McNemar's exact p on those disc
 """
 
 import csv
+import gzip
 import io
 import itertools
 import math
@@ -38,8 +39,13 @@ def text(value):
 
 
 def read_rows(path):
-    """Return the rows of a trials.csv as dicts of strings (a torn last line left out)."""
-    with open(path, newline='', encoding='utf-8') as f:
+    """
+    Return the rows of a trials.csv as dicts of strings (a torn last line left out).
+
+    A ``.gz`` path is read through gzip (the committed docs/study/trials.csv.gz).
+    """
+    opener = gzip.open if str(path).endswith('.gz') else open
+    with opener(path, 'rt', newline='', encoding='utf-8') as f:
         reader = csv.DictReader(f)
         return [r for r in reader if None not in r and None not in r.values()]
 
