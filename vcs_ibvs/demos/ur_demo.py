@@ -109,10 +109,10 @@ def build_parser():
                         help='wall-clock seconds of servoing')
     parser.add_argument('--config', default=config_path('sim_bringup.yaml'),
                         help='parameter file')
-    parser.add_argument('--transport', choices=('raw', 'compressed'), default='compressed',
-                        help='images between stereo_camera_sim and stereo_tracker: JPEG 90 '
-                        '(raw 300 KB best-effort images lost 25-30 %% of the frames in UDP '
-                        'fragments on a loaded machine)')
+    parser.add_argument('--image-transport', '--transport', dest='transport',
+                        choices=('raw', 'compressed'), default='compressed',
+                        help='images between stereo_camera_sim and stereo_tracker: JPEG 90, '
+                        'or raw 300 KB images (as bag_process --image-transport)')
     parser.add_argument('--camera', nargs='*', type=item, default=['supersample:=2'],
                         help='stereo_camera_sim overrides (name:=value); the camera runs at '
                         'the rate of the parameter file (30 Hz), rendered at 2x supersampling')
