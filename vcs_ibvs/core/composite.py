@@ -17,10 +17,11 @@ from functools import cached_property
 
 import numpy as np
 
+from vcs_ibvs.core.components import (add, affine, batch_of, cross, dot, first_bad, join,
+                                      matvec, norm, scale, split, sub, tmatvec)
 from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.core.rotations import rot_y, zyz_from_matrix
-from vcs_ibvs.core.validation import as_batch, first_index, SingularConfigurationError
-from vcs_ibvs.core.vectors import cross, norm
+from vcs_ibvs.core.validation import as_batch, SingularConfigurationError
 
 #: ArUco corner indices (0 TL, 1 TR, 2 BR, 3 BL) used as the paper's p1, p2, p3. With them
 #: p1 - p2 runs along the marker's +x and p2 - p3 along its +y, so R_s (eq. 15) matches the
@@ -31,31 +32,56 @@ ANGULAR_MODES = ('paper', 'exact')
 MIN_DEPTH = 1e-6  # metres; a point this close to a principal plane has no projection
 
 
+def _refuse(mask, batch, message, item=None, value=None):
+    """
+    Raise SingularConfigurationError if a mask is true anywhere, naming the first place.
+
+    ``message`` is formatted with ``place``, the batch index followed by ``item`` (e.g. the
+    point of a marker) where one is given, and ``value``, the value of ``value`` there.
+    """
+    if batch is None and not mask:
+        return
+    at = first_bad(mask, batch)
+    if at is None:
+        return
+    if item is None:
+        place = at
+    elif batch is None:
+        place = item
+    else:
+        place = (at if isinstance(at, tuple) else (at,)) + (item,)
+    if value is not None and batch is not None:
+        value = np.broadcast_to(value, batch)[at]
+    raise SingularConfigurationError(message.format(place=place, value=value))
+
+
 def diagonal_intersection(corners):
     """
     Return the intersection of a quad's diagonals (0-2 and 1-3): (..., 4, 2) -> (..., 2).
 
     The image of a planar square's center is this point, not the mean of the corner images.
     """
-    return _diagonal_intersection(as_batch(corners, (4, 2), 'corners'))
+    c, batch = split(as_batch(corners, (4, 2), 'corners'), (4, 2))
+    return join(_diagonal_intersection(c, batch), batch)
 
 
-def _diagonal_intersection(c):
-    """Return :func:`diagonal_intersection` of checked corners."""
-    # the homogeneous lines through corners 0-2 and 1-3 (p x q of (p, 1) and (q, 1)) at once
-    p, q = c[..., :2, :], c[..., 2:, :]
-    lines = np.empty(c.shape[:-2] + (2, 3))
-    lines[..., 0] = p[..., 1] - q[..., 1]
-    lines[..., 1] = q[..., 0] - p[..., 0]
-    lines[..., 2] = p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]
-    d1, d2 = lines[..., 0, :], lines[..., 1, :]
+def _line(p, q):
+    """Return the homogeneous line through two pixels: (p, 1) x (q, 1)."""
+    return (p[1] - q[1], q[0] - p[0], p[0] * q[1] - p[1] * q[0])
+
+
+def _diagonal_intersection(c, batch, quad='quad'):
+    """Return :func:`diagonal_intersection` of corner components, [u, v]."""
+    d1, d2 = _line(c[0], c[2]), _line(c[1], c[3])
     x = cross(d1, d2)
-    bad = np.abs(x[..., 2]) <= 1e-12 * norm(d1) * norm(d2)
-    if np.count_nonzero(bad):
-        raise SingularConfigurationError(
-            f'quad {first_index(bad) if bad.ndim else 0}: diagonals are parallel or coincide, '
-            'corners are degenerate')
-    return x[..., :2] / x[..., 2:]
+    _refuse(abs(x[2]) <= 1e-12 * norm(d1) * norm(d2), batch,
+            quad + ' {place}: diagonals are parallel or coincide, corners are degenerate')
+    return [x[0] / x[2], x[1] / x[2]]
+
+
+def _corner_mean(c, batch):
+    """Return the mean of four corner components (the center of a planar square)."""
+    return [(c[0][j] + c[1][j] + c[2][j] + c[3][j]) / 4.0 for j in range(len(c[0]))]
 
 
 def paper_points(corners):
@@ -66,17 +92,15 @@ def paper_points(corners):
     square give p4 as their mean (the same point). Shape (..., 4, 2) or (..., 4, 3).
     """
     c = np.asarray(corners, dtype=float)
-    if c.shape[-1:] == (2,):
-        return _paper_points(as_batch(c, (4, 2), 'corners'), _diagonal_intersection)
-    return _paper_points(as_batch(c, (4, 3), 'corners'), lambda c: c.mean(axis=-2))
+    tail, center = ((4, 2), _diagonal_intersection) if c.shape[-1:] == (2,) else \
+        ((4, 3), _corner_mean)
+    comps, batch = split(as_batch(c, tail, 'corners'), tail)
+    return join(_paper_points(comps, batch, center), batch)
 
 
-def _paper_points(c, center):
-    """Return [p1, p2, p3, p4] of checked corners, p4 = ``center(c)``."""
-    out = np.empty(c.shape)
-    out[..., :3, :] = c[..., PAPER_CORNERS, :]
-    out[..., 3, :] = center(c)
-    return out
+def _paper_points(c, batch, center, *args):
+    """Return [p1, p2, p3, p4] of corner components, p4 = ``center(c, batch, *args)``."""
+    return [c[k] for k in PAPER_CORNERS] + [center(c, batch, *args)]
 
 
 @dataclass(frozen=True)
@@ -108,25 +132,25 @@ def visual_rotation_frame(Xs1, Xs2, Xs3):
     [a/|a|, b/|b|, a/|a| x b/|b|] are not orthogonal in the anisotropic visual space; here
     x = a/|a| is kept as printed, y is b made orthogonal to x, z = x cross y.
     """
-    X2 = as_batch(Xs2, (3,), 'Xs2')
-    return _visual_rotation_frame(as_batch(Xs1, (3,), 'Xs1') - X2,
-                                  X2 - as_batch(Xs3, (3,), 'Xs3'))
+    (X1, b1), (X2, b2), (X3, b3) = (split(as_batch(X, (3,), name), (3,)) for X, name in
+                                    ((Xs1, 'Xs1'), (Xs2, 'Xs2'), (Xs3, 'Xs3')))
+    batch = batch_of(b1, b2, b3)
+    a, b = sub(X1, X2), sub(X2, X3)
+    return join(_visual_rotation_frame(a, b, batch), batch), join(a, batch), join(b, batch)
 
 
-def _visual_rotation_frame(a, b):
-    """Return :func:`visual_rotation_frame` from its edge vectors a and b."""
-    na = norm(a, keepdims=True)
-    if np.count_nonzero(na < 1e-12):
-        raise SingularConfigurationError('visual rotation undefined: X_s1 equals X_s2')
-    R = np.empty(a.shape + (3,))
-    x = R[..., 0] = a / na
-    b_perp = b - (x * b).sum(axis=-1, keepdims=True) * x
-    nb = norm(b_perp, keepdims=True)
-    if np.count_nonzero(nb <= 1e-9 * norm(b, keepdims=True)):  # nb = 0 too
-        raise SingularConfigurationError('visual rotation undefined: edge vectors are parallel')
-    y = R[..., 1] = b_perp / nb
-    R[..., 2] = cross(x, y)
-    return R, a, b
+def _visual_rotation_frame(a, b, batch):
+    """Return R_s of :func:`visual_rotation_frame` (rows of components) from its edges a, b."""
+    na = norm(a)
+    _refuse(na < 1e-12, batch, 'visual rotation undefined: X_s1 equals X_s2')
+    x = (a[0] / na, a[1] / na, a[2] / na)
+    b_perp = sub(b, scale(dot(x, b), x))
+    nb = norm(b_perp)
+    _refuse(nb <= 1e-9 * norm(b), batch,  # nb = 0 too
+            'visual rotation undefined: edge vectors are parallel')
+    y = (b_perp[0] / nb, b_perp[1] / nb, b_perp[2] / nb)
+    z = cross(x, y)
+    return ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]))
 
 
 class VirtualCompositeCamera:
@@ -158,16 +182,21 @@ class VirtualCompositeCamera:
                 raise ValueError(f'origin must have shape (3,), got {self.origin_in_left.shape}')
         Kl, Kr = rig.left.K, rig.right.K
         self.H = Kr @ self.R_v @ rig.R_lr @ np.linalg.inv(Kr)
-        self._Kl_inv = np.linalg.inv(Kl)
-        self._g = self.R_v @ self.center
-        # X_s = [u_l, v_l, u_rv] of a point is (rows . p) / depths, rows the left K's first two
-        # rows and K_r's first (virtual coordinates); its derivative is (rows - X_s e_z) / depths
-        self._rows = np.array([Kl[0], Kl[1], Kr[0] @ self.R_v])
-        self._depth_rows = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], self.R_v[2]])
         self.F = np.diag([Kl[0, 0], Kl[1, 1], Kr[0, 0]])
         self.C = np.array([Kl[0, 2], Kl[1, 2], Kr[0, 2]])
         self.z_l = float(self.origin_in_left[2])
         self.z_r = float((self.R_v @ (self.origin_in_left - self.center))[2])
+        # the constants of the component form, as Python floats (see vcs_ibvs.core.components)
+        self._H = self.H.tolist()
+        self._Kl_inv = np.linalg.inv(Kl).tolist()
+        self._Rv = self.R_v.tolist()
+        self._c = self.center.tolist()
+        self._o = self.origin_in_left.tolist()
+        self._g = (self.R_v @ self.center).tolist()
+        # X_s = [u_l, v_l, u_rv] of a point is (rows . p) / depths, rows the left K's first two
+        # rows and K_r's first (virtual coordinates); its derivative is (rows - X_s e_z) / depths
+        self._Kr0 = Kr[0].tolist()
+        self._rows = [Kl[0].tolist(), Kl[1].tolist(), (Kr[0] @ self.R_v).tolist()]
 
     def _paper_origin(self):
         """Place 0_w where the left optical axis meets the virtual camera's optical axis."""
@@ -219,51 +248,39 @@ class VirtualCompositeCamera:
 
     def depths(self, p0):
         """Return the depths of points in 0_w in the left and the virtual camera, (..., 2)."""
-        p_left = as_batch(p0, (3,), 'p0') + self.origin_in_left
-        return np.stack([p_left[..., 2], (p_left - self.center) @ self.R_v[2]], axis=-1)
-
-    def _left_and_virtual(self, p0):
-        """Return left-frame points and virtual-camera coordinates of (..., 3) points in 0_w."""
-        p_left = p0 + self.origin_in_left
-        q = (p_left - self.center) @ self.R_v.T
-        for name, depth in (('left', p_left[..., 2]), ('virtual', q[..., 2])):
-            bad = depth < MIN_DEPTH
-            if bad.any():
-                i = first_index(bad) if bad.ndim else 0
-                raise SingularConfigurationError(
-                    f'point {i} is behind or on the principal plane of the {name} camera '
-                    f'(depth {depth[i] if bad.ndim else depth:.3g} m)')
-        return p_left, q
+        p, batch = split(as_batch(p0, (3,), 'p0'), (3,))
+        p_left = add(p, self._o)
+        return join([p_left[2], dot(sub(p_left, self._c), self._Rv[2])], batch)
 
     def visual_position(self, p0):
         """Return X_s = [u_l, v_l, u_rv] (eq. 6-7, general form) of (..., 3) points."""
-        return self._projection(as_batch(p0, (3,), 'p0'))[0]
+        p, batch = split(as_batch(p0, (3,), 'p0'), (3,))
+        return join(self._projection(p, batch)[0], batch)
 
-    def _projection(self, p0):
-        """Return (X_s, the depths of X_s's three coordinates) of checked points in 0_w."""
-        p_left, q = self._left_and_virtual(p0)
-        depths = np.empty(p_left.shape)
-        depths[..., :2] = p_left[..., 2:]
-        depths[..., 2] = q[..., 2]
-        Xs = np.empty(p_left.shape)
-        Xs[..., :2] = p_left @ self.rig.left.K[:2].T
-        Xs[..., 2] = q @ self.rig.right.K[0]
-        Xs /= depths
-        return Xs, depths
+    def _projection(self, p, batch, item=None):
+        """Return (X_s, the depths of X_s's three coordinates) of a point's components in 0_w."""
+        p_left = add(p, self._o)
+        q = matvec(self._Rv, sub(p_left, self._c))  # virtual-camera coordinates
+        for name, depth in (('left', p_left[2]), ('virtual', q[2])):
+            _refuse(depth < MIN_DEPTH, batch, 'point {place} is behind or on the principal '
+                    f'plane of the {name} camera (depth {{value:.3g}} m)', item, depth)
+        z_l, z_v = p_left[2], q[2]
+        return ((dot(self._rows[0], p_left) / z_l, dot(self._rows[1], p_left) / z_l,
+                 dot(self._Kr0, q) / z_v), (z_l, z_l, z_v))
 
     def to_virtual(self, uv_right):
         """Map undistorted right-image pixels (..., 2) into the virtual camera through H."""
-        return self._to_virtual(as_batch(uv_right, (2,), 'uv_right'))
+        uv, batch = split(as_batch(uv_right, (2,), 'uv_right'), (2,))
+        return join(self._to_virtual(uv, batch), batch)
 
-    def _to_virtual(self, uv):
-        """Return :meth:`to_virtual` of checked pixels."""
-        h = uv @ self.H[:, :2].T + self.H[:, 2]
-        bad = h[..., 2] <= 1e-9 * np.abs(h).max(axis=-1)
-        if np.count_nonzero(bad):
-            raise SingularConfigurationError(
-                f'right pixel {first_index(bad) if bad.ndim else 0} maps behind or onto the '
-                'principal plane of the virtual camera')
-        return h[..., :2] / h[..., 2:]
+    def _to_virtual(self, uv, batch, item=None):
+        """Return :meth:`to_virtual` of a pixel's components, [u, v]."""
+        h = affine(self._H, uv[0], uv[1])
+        # h_z <= 1e-9 max |h_i|: h_z <= 0, or positive and small beside h_x or h_y
+        _refuse((h[2] <= 0.0) | (h[2] <= 1e-9 * abs(h[0])) | (h[2] <= 1e-9 * abs(h[1])), batch,
+                'right pixel {place} maps behind or onto the principal plane of the virtual '
+                'camera', item)
+        return (h[0] / h[2], h[1] / h[2])
 
     def visual_position_from_pixels(self, uv_left, uv_right):
         """Return X_s from undistorted left and right pixels (the measured path of eq. 6)."""
@@ -279,24 +296,19 @@ class VirtualCompositeCamera:
 
         (u_l, v_l) fix the left ray p = lambda d; u_rv fixes lambda, linearly.
         """
-        return self._points_from_visual(as_batch(Xs, (3,), 'Xs'))
+        X, batch = split(as_batch(Xs, (3,), 'Xs'), (3,))
+        return join(self._points_from_visual(X, batch), batch)
 
-    def _points_from_visual(self, X):
-        """Return :meth:`points_from_visual` of checked X_s."""
-        Kr, K_inv = self.rig.right.K, self._Kl_inv
-        d = X[..., :2] @ K_inv[:, :2].T + K_inv[:, 2]
-        e = d @ self.R_v.T
-        row = np.empty(X.shape)  # (K_r row 0 - u_rv e_z) . q = 0
-        row[...] = Kr[0]
-        row[..., 2] -= X[..., 2]
-        num = row @ self._g
-        den = (row * e).sum(axis=-1)
-        bad = np.abs(den) < 1e-10 * norm(row) * norm(e)
-        if np.count_nonzero(bad):
-            raise SingularConfigurationError(
-                f'visual point {first_index(bad) if bad.ndim else 0} lies on the singular set '
-                'of J_v (depth unobservable)')
-        return (num / den)[..., None] * d - self.origin_in_left
+    def _points_from_visual(self, X, batch, item=None):
+        """Return :meth:`points_from_visual` of X_s's components."""
+        d = affine(self._Kl_inv, X[0], X[1])
+        e = matvec(self._Rv, d)
+        Kr0 = self._Kr0
+        row = (Kr0[0], Kr0[1], Kr0[2] - X[2])  # (K_r row 0 - u_rv e_z) . q = 0
+        den = dot(row, e)
+        _refuse(abs(den) < 1e-10 * norm(row) * norm(e), batch,
+                'visual point {place} lies on the singular set of J_v (depth unobservable)', item)
+        return sub(scale(dot(row, self._g) / den, d), self._o)
 
     # -- Jacobians --------------------------------------------------------------------------
 
@@ -308,13 +320,18 @@ class VirtualCompositeCamera:
         the left ray, seen from above, passes through the right center (the paper's
         condition iii, x0 = z0 + z_l, is this set only when z_l = z_r).
         """
-        return self._linear_jacobian(as_batch(p0, (3,), 'p0'))
+        p, batch = split(as_batch(p0, (3,), 'p0'), (3,))
+        return join(self._linear_jacobian(p, batch), batch)
 
-    def _linear_jacobian(self, p0):
-        """Return :meth:`linear_jacobian` of checked points."""
-        # d(k . p / z)/dp = (k - (k . p / z) e_z) / z for an image row k of a pinhole camera
-        Xs, depths = self._projection(p0)
-        return (self._rows - Xs[..., :, None] * self._depth_rows) / depths[..., :, None]
+    def _linear_jacobian(self, p, batch, item=None):
+        """Return :meth:`linear_jacobian` of a point's components (rows)."""
+        # d(k . p / z)/dp = (k - (k . p / z) dz/dp) / z for an image row k of a pinhole camera;
+        # dz/dp is e_z in the left camera, the virtual camera's optical axis (R_v row 2) in it
+        (X0, X1, X2), (z_l, _, z_v) = self._projection(p, batch, item)
+        (k0, k1, k2), e = self._rows, self._Rv[2]
+        return ((k0[0] / z_l, k0[1] / z_l, (k0[2] - X0) / z_l),
+                (k1[0] / z_l, k1[1] / z_l, (k1[2] - X1) / z_l),
+                ((k2[0] - X2 * e[0]) / z_v, (k2[1] - X2 * e[1]) / z_v, (k2[2] - X2 * e[2]) / z_v))
 
     def visual_rotation(self, Xs1, Xs2, Xs3):
         """Return the orthonormalised visual rotation R_s of eq. (15)-(16), (..., 3, 3)."""
@@ -347,41 +364,40 @@ class VirtualCompositeCamera:
         Corner velocities dp_k = v + w x (p_k - p4) pass through J_img_v (eq. 8) and the
         derivative of the Gram-Schmidt frame of :func:`visual_rotation_frame`.
         """
-        P = _paper_point_array(points)
-        return self._rotation_jacobian(P, points, self._linear_jacobian(P[..., :3, :]))
+        P, batch = _paper_point_components(points)
+        J = [self._linear_jacobian(P[k], batch, k) for k in range(3)]
+        return join(self._rotation_jacobian(P, points, J, batch), batch)
 
-    def _rotation_jacobian(self, P, points, J):
+    def _rotation_jacobian(self, P, points, J, batch):
         """
-        Return :meth:`rotation_jacobian` from p1..p4 and J_img_v at p1..p3.
+        Return :meth:`rotation_jacobian` (rows) from p1..p4 and J_img_v at p1..p3.
 
         A :class:`VisualPose` brings its own X_s and R_s (no second eq. 6 and frame).
         """
-        # dp_k = v + w x (p_k - p4): the w block of J dp_k/d[v, w] is -J S(p_k - p4), whose rows
-        # are (p_k - p4) x J's rows
-        G = np.empty(J.shape[:-1] + (6,))
-        G[..., :3] = J
-        G[..., 3:] = cross((P[..., :3, :] - P[..., 3:, :])[..., None, :], J)
         if isinstance(points, VisualPose):
-            Xs, R = points.points_visual, points.rotation
-            a, b = Xs[..., 0, :] - Xs[..., 1, :], Xs[..., 1, :] - Xs[..., 2, :]
+            Xs = split(points.points_visual, (4, 3))[0]
+            R = split(points.rotation, (3, 3))[0]
         else:
-            Xs = self.visual_position(P)
-            R, a, b = visual_rotation_frame(Xs[..., 0, :], Xs[..., 1, :], Xs[..., 2, :])
+            Xs = [self._projection(P[k], batch, k)[0] for k in range(3)]
+            R = None
+        a, b = sub(Xs[0], Xs[1]), sub(Xs[1], Xs[2])
+        if R is None:
+            R = _visual_rotation_frame(a, b, batch)
         # R = [x, y, z] with x = a / |a|, y = (b - (x.b) x) / nb: |a| = x.a, nb = y.b
-        Rt = np.swapaxes(R, -1, -2)
-        ab = np.empty(a.shape + (2,))
-        ab[..., 0], ab[..., 1] = a, b
-        ab = Rt @ ab
-        na, xb, nb = ab[..., 0, 0, None], ab[..., 0, 1, None], ab[..., 1, 1, None]
+        x, y, z = zip(*R)
+        na, xb, nb = dot(x, a), dot(x, b), dot(y, b)
         # w_s = M_a da + M_b db, the derivative of the Gram-Schmidt frame, in R's axes: w_s = R C,
-        # C's rows (z.db - (x.b) z.da / |a|) / nb, -z.da / |a| and y.da / |a|
-        W = Rt[..., None, :, :] @ (G[..., :2, :, :] - G[..., 1:, :, :])  # R^T da, R^T db
-        W1, W2 = W[..., 0, :, :], W[..., 1, :, :]
-        C = np.empty(W1.shape)
-        C[..., 0, :] = (W2[..., 2, :] - xb / na * W1[..., 2, :]) / nb
-        C[..., 1, :] = -W1[..., 2, :] / na
-        C[..., 2, :] = W1[..., 1, :] / na
-        return R @ C
+        # C's rows (z.db - (x.b) z.da / |a|) / nb, -z.da / |a| and y.da / |a|, with
+        # da = dp_1 - dp_2 and db = dp_2 - dp_3 of the twist [v, w]
+        d = [sub(P[k], P[3]) for k in range(3)]
+        z_dp = [_along(z, J[k], d[k]) for k in range(3)]
+        y_dp = [_along(y, J[k], d[k]) for k in range(2)]
+        s = xb / na
+        C = [[(z2 - z3 - s * (z1 - z2)) / nb for z1, z2, z3 in zip(*z_dp)],
+             [(z2 - z1) / na for z1, z2 in zip(z_dp[0], z_dp[1])],
+             [(y1 - y2) / na for y1, y2 in zip(*y_dp)]]
+        return [[R_r[0] * c0 + R_r[1] * c1 + R_r[2] * c2 for c0, c1, c2 in zip(*C)]
+                for R_r in R]
 
     def angular_jacobian(self, points=None, mode='exact'):
         """Return J_img_w (3x3): eq. (12) (``paper``) or the exact dw_s/dw (``exact``)."""
@@ -400,18 +416,18 @@ class VirtualCompositeCamera:
         ``paper``: blockdiag(J_img_v(p4), eq. 12). ``exact``: the true derivative of
         [X_s, w_s], block lower-triangular: the visual rotation also moves when p4 translates.
         """
-        P = _paper_point_array(points)
-        out = np.zeros(P.shape[:-2] + (6, 6))
-        if mode == 'paper':
-            out[..., :3, :3] = self._linear_jacobian(P[..., 3, :])
-            out[..., 3:, 3:] = self.paper_angular_jacobian()
-        elif mode == 'exact':
-            J = self._linear_jacobian(P)  # p1..p4 at once: p4's is the linear block
-            out[..., :3, :3] = J[..., 3, :, :]
-            out[..., 3:, :] = self._rotation_jacobian(P, points, J[..., :3, :, :])
-        else:
+        if mode not in ANGULAR_MODES:
             raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
-        return out
+        P, batch = _paper_point_components(points)
+        zeros = (0.0, 0.0, 0.0)
+        if mode == 'paper':
+            J = self._linear_jacobian(P[3], batch, 3)
+            angular = [zeros + tuple(w) for w in self.paper_angular_jacobian().tolist()]
+        else:
+            J = [self._linear_jacobian(P_k, batch, k) for k, P_k in enumerate(P)]
+            angular = self._rotation_jacobian(P, points, J[:3], batch)
+            J = J[3]
+        return join([J_i + zeros for J_i in J] + angular, batch)
 
     # -- visual pose ------------------------------------------------------------------------
 
@@ -427,25 +443,27 @@ class VirtualCompositeCamera:
         if cl.shape != cr.shape:
             raise ValueError(f'corners_left {cl.shape} and corners_right {cr.shape} differ in '
                              'shape')
-        # both images' paper points in one pass, then X_s = [u_l, v_l, u_rv] (eq. 6)
-        both = np.empty(cl.shape[:-2] + (2, 4, 2))
-        both[..., 0, :, :], both[..., 1, :, :] = cl, cr
-        both = _paper_points(both, _diagonal_intersection)
-        Xs = np.empty(cl.shape[:-1] + (3,))
-        Xs[..., :2] = both[..., 0, :, :]
-        Xs[..., 2] = self._to_virtual(both[..., 1, :, :])[..., 0]
-        return self._pose(Xs, self._points_from_visual(Xs))
+        (left, batch), (right, _) = split(cl, (4, 2)), split(cr, (4, 2))
+        left = _paper_points(left, batch, _diagonal_intersection, 'left quad')
+        right = _paper_points(right, batch, _diagonal_intersection, 'right quad')
+        # X_s = [u_l, v_l, u_rv] (eq. 6)
+        Xs = [[uv[0], uv[1], self._to_virtual(uv_r, batch, k)[0]]
+              for k, (uv, uv_r) in enumerate(zip(left, right))]
+        return self._pose(Xs, [self._points_from_visual(X, batch, k) for k, X in enumerate(Xs)],
+                          batch)
 
     def visual_pose_of_corners(self, corners_0w):
         """Return the :class:`VisualPose` of square markers from 3-D corners (..., 4, 3)."""
-        P = paper_points(as_batch(corners_0w, (4, 3), 'corners_0w'))
-        return self._pose(self.visual_position(P), P)
+        c, batch = split(as_batch(corners_0w, (4, 3), 'corners_0w'), (4, 3))
+        P = _paper_points(c, batch, _corner_mean)
+        return self._pose([self._projection(P_k, batch, k)[0] for k, P_k in enumerate(P)], P,
+                          batch)
 
-    def _pose(self, Xs, points):
-        a, b = Xs[..., 0, :] - Xs[..., 1, :], Xs[..., 1, :] - Xs[..., 2, :]
-        R_s = _visual_rotation_frame(a, b)[0]
-        return VisualPose(position=Xs[..., 3, :].copy(), rotation=R_s, points_visual=Xs,
-                          points=points)
+    def _pose(self, Xs, points, batch):
+        """Return the :class:`VisualPose` of X_s and 0_w components of p1..p4."""
+        R_s = _visual_rotation_frame(sub(Xs[0], Xs[1]), sub(Xs[1], Xs[2]), batch)
+        return VisualPose(position=join(Xs[3], batch), rotation=join(R_s, batch),
+                          points_visual=join(Xs, batch), points=join(points, batch))
 
     def __repr__(self):
         return (f'VirtualCompositeCamera({self.rig.name!r}, virtual_rotation_deg='
@@ -453,8 +471,18 @@ class VirtualCompositeCamera:
                 f'{np.round(self.origin_in_left, 4).tolist()})')
 
 
-def _paper_point_array(points):
-    """Return p1..p4 (..., 4, 3) from an array or a :class:`VisualPose`."""
-    if isinstance(points, VisualPose):
-        return points.points
-    return as_batch(points, (4, 3), 'points')
+def _along(u, J, d):
+    """
+    Return u . dp/d[v, w] (6 components) of a point p at d from p4, J = J_img_v at p.
+
+    dp = J (v + w x d): the rows of the derivative are [J_i, d x J_i], and u's combination
+    of them is [J^T u, d x J^T u].
+    """
+    Ju = tmatvec(J, u)
+    return Ju + cross(d, Ju)
+
+
+def _paper_point_components(points):
+    """Return (components, batch) of p1..p4 (..., 4, 3) from an array or a VisualPose."""
+    P = points.points if isinstance(points, VisualPose) else as_batch(points, (4, 3), 'points')
+    return split(P, (4, 3))

@@ -1,6 +1,12 @@
 """Input checks shared by the core: shapes, finiteness and geometric validity."""
 
+import math
+
 import numpy as np
+
+# up to this many elements the finiteness check reads Python floats (no numpy reduction: a
+# 3x3's check costs 1 us instead of 3)
+_SMALL = 64
 
 
 class SingularConfigurationError(ValueError):
@@ -17,13 +23,20 @@ def as_array(value, shape, name):
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f'{name} must be numeric, got {value!r}') from exc
-    if arr.ndim != len(shape) or any(
-            want is not None and got != want for got, want in zip(arr.shape, shape)):
+    if arr.shape != shape and (arr.ndim != len(shape) or any(
+            want is not None and got != want for got, want in zip(arr.shape, shape))):
         want = 'x'.join('N' if s is None else str(s) for s in shape)
         raise ValueError(f'{name} must have shape ({want}), got {arr.shape}')
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise ValueError(f'{name} contains non-finite values')
     return arr
+
+
+def all_finite(arr):
+    """Return whether every element of a float array is finite."""
+    if arr.size <= _SMALL:
+        return all(map(math.isfinite, arr.ravel().tolist()))
+    return bool(np.isfinite(arr).all())
 
 
 def as_points(value, dim, name):
@@ -38,16 +51,16 @@ def as_points(value, dim, name):
     return pts, single
 
 
-_EYE3 = np.eye(3)
-
-
 def as_rotation(value, name, tol=1e-6):
     """Return ``value`` as a 3x3 rotation matrix, or raise ValueError if it is not one."""
     R = as_array(value, (3, 3), name)
-    err = np.abs(R.T @ R - _EYE3).max()
+    # R^T R - I and det on floats (numpy costs microseconds an operation on a 3x3)
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    err = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0),
+              abs(c * c + f * f + i * i - 1.0), abs(a * b + d * e + g * h),
+              abs(a * c + d * f + g * i), abs(b * c + e * f + h * i))
     if err > tol:
         raise ValueError(f'{name} is not orthonormal (max |R^T R - I| = {err:.2e})')
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()  # det on floats: np.linalg.det costs 5 us
     det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
     if det < 0:
         raise ValueError(f'{name} is a reflection (det = {det:.3f}), not a rotation')
@@ -68,7 +81,7 @@ def as_batch(value, tail, name):
     if arr.ndim < n or arr.shape[arr.ndim - n:] != tuple(tail):
         want = 'x'.join(str(s) for s in tail)
         raise ValueError(f'{name} must have shape (..., {want}), got {arr.shape}')
-    if not np.isfinite(arr).all():
+    if not all_finite(arr):
         raise ValueError(f'{name} contains non-finite values')
     return arr
 

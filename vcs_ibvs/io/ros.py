@@ -126,14 +126,15 @@ def pose_msg(stamp_ns, frame_id, position, rotation, near=None):
     -q, the same rotation), e.g. the last message's, so that a stream of them does not flip
     sign where w crosses 0; without one, w >= 0.
     """
-    msg = PoseStamped(header=_header(stamp_ns, frame_id))
-    p = as_array(position, (3,), 'position')
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p)
-    q = quaternion_from_matrix(rotation)
-    if near is not None and float(np.dot(q, near)) < 0.0:
-        q = -q
+    msg = PoseStamped()  # filled in place: a Header built and replaced costs 5 us
+    _stamp(msg.header, stamp_ns, frame_id)
+    p = msg.pose.position
+    p.x, p.y, p.z = as_array(position, (3,), 'position').tolist()
+    q = quaternion_from_matrix(rotation).tolist()
+    if near is not None and sum(a * b for a, b in zip(q, near)) < 0.0:
+        q = [-v for v in q]
     o = msg.pose.orientation
-    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    o.x, o.y, o.z, o.w = q
     return msg
 
 
@@ -277,7 +278,8 @@ def matrix_msg(matrix):
     M = np.asarray(matrix, float)
     if M.ndim != 2:
         raise ValueError(f'matrix must be 2-D, got shape {M.shape}')
-    msg = Float64MultiArray(data=M.ravel().tolist())
+    msg = Float64MultiArray()
+    msg.data = array.array('d', M.tobytes())  # row-major; the setter checks no element
     rows, cols = M.shape
     msg.layout.dim = [MultiArrayDimension(label='rows', size=rows, stride=rows * cols),
                       MultiArrayDimension(label='cols', size=cols, stride=cols)]
@@ -310,6 +312,13 @@ def matrix_from_msg(msg, shape=None):
 
 def _header(stamp_ns, frame_id):
     return Header(stamp=from_ns(stamp_ns), frame_id=frame_id)
+
+
+def _stamp(header, stamp_ns, frame_id):
+    """Set a message's header in place."""
+    ns = int(stamp_ns)
+    header.stamp.sec, header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    header.frame_id = frame_id
 
 
 def message_to_data(msg, longest=None):
