@@ -121,6 +121,11 @@ def tmatvec(M, v):
             r[2] * v[0] + s[2] * v[1] + t[2] * v[2])
 
 
+def affine3(M, v):
+    """Return M (v, 1) of a matrix with four columns (rows) and a 3-vector."""
+    return [r[0] * v[0] + r[1] * v[1] + r[2] * v[2] + r[3] for r in M]
+
+
 def affine(M, u, v):
     """Return M (u, v, 1) of a 3x3 matrix (rows): a homogeneous pixel's image."""
     r, s, t = M

@@ -17,8 +17,8 @@ from functools import cached_property
 
 import numpy as np
 
-from vcs_ibvs.core.components import (add, affine, batch_of, cross, dot, first_bad, join,
-                                      matvec, norm, scale, split, sub, tmatvec)
+from vcs_ibvs.core.components import (affine, affine3, batch_of, cross, dot, first_bad, join,
+                                      norm, scale, split, sub, tmatvec)
 from vcs_ibvs.core.rig import load_yaml, StereoRig
 from vcs_ibvs.core.rotations import rot_y, zyz_from_matrix
 from vcs_ibvs.core.validation import as_batch, SingularConfigurationError
@@ -188,15 +188,20 @@ class VirtualCompositeCamera:
         self.z_r = float((self.R_v @ (self.origin_in_left - self.center))[2])
         # the constants of the component form, as Python floats (see vcs_ibvs.core.components)
         self._H = self.H.tolist()
-        self._Kl_inv = np.linalg.inv(Kl).tolist()
+        Kl_inv, o, c = np.linalg.inv(Kl), self.origin_in_left, self.center
+        self._Kl_inv = Kl_inv.tolist()
+        self._ray_in_virtual = (self.R_v @ Kl_inv).tolist()  # pixel -> virtual ray direction
         self._Rv = self.R_v.tolist()
-        self._c = self.center.tolist()
-        self._o = self.origin_in_left.tolist()
-        self._g = (self.R_v @ self.center).tolist()
-        # X_s = [u_l, v_l, u_rv] of a point is (rows . p) / depths, rows the left K's first two
-        # rows and K_r's first (virtual coordinates); its derivative is (rows - X_s e_z) / depths
+        self._o = o.tolist()
+        self._g = (self.R_v @ c).tolist()
         self._Kr0 = Kr[0].tolist()
-        self._rows = [Kl[0].tolist(), Kl[1].tolist(), (Kr[0] @ self.R_v).tolist()]
+        # X_s = [u_l, v_l, u_rv] of a point p in 0_w is (rows . p + offsets) / depths, rows the
+        # left K's first two rows and K_r's first in left axes, and the depths (left, virtual)
+        # are affine in p too: one 5x4 map [rows; depth rows | offsets]
+        rows = np.array([Kl[0], Kl[1], Kr[0] @ self.R_v, [0.0, 0.0, 1.0], self.R_v[2]])
+        offsets = rows @ o - np.array([0.0, 0.0, rows[2] @ c, 0.0, self.R_v[2] @ c])
+        self._rows = rows[:3].tolist()
+        self._projection_map = np.column_stack([rows, offsets]).tolist()
 
     def _paper_origin(self):
         """Place 0_w where the left optical axis meets the virtual camera's optical axis."""
@@ -249,8 +254,7 @@ class VirtualCompositeCamera:
     def depths(self, p0):
         """Return the depths of points in 0_w in the left and the virtual camera, (..., 2)."""
         p, batch = split(as_batch(p0, (3,), 'p0'), (3,))
-        p_left = add(p, self._o)
-        return join([p_left[2], dot(sub(p_left, self._c), self._Rv[2])], batch)
+        return join(affine3(self._projection_map[3:], p), batch)
 
     def visual_position(self, p0):
         """Return X_s = [u_l, v_l, u_rv] (eq. 6-7, general form) of (..., 3) points."""
@@ -259,14 +263,12 @@ class VirtualCompositeCamera:
 
     def _projection(self, p, batch, item=None):
         """Return (X_s, the depths of X_s's three coordinates) of a point's components in 0_w."""
-        p_left = add(p, self._o)
-        q = matvec(self._Rv, sub(p_left, self._c))  # virtual-camera coordinates
-        for name, depth in (('left', p_left[2]), ('virtual', q[2])):
-            _refuse(depth < MIN_DEPTH, batch, 'point {place} is behind or on the principal '
-                    f'plane of the {name} camera (depth {{value:.3g}} m)', item, depth)
-        z_l, z_v = p_left[2], q[2]
-        return ((dot(self._rows[0], p_left) / z_l, dot(self._rows[1], p_left) / z_l,
-                 dot(self._Kr0, q) / z_v), (z_l, z_l, z_v))
+        n0, n1, n2, z_l, z_v = affine3(self._projection_map, p)
+        _refuse(z_l < MIN_DEPTH, batch, 'point {place} is behind or on the principal plane of '
+                'the left camera (depth {value:.3g} m)', item, z_l)
+        _refuse(z_v < MIN_DEPTH, batch, 'point {place} is behind or on the principal plane of '
+                'the virtual camera (depth {value:.3g} m)', item, z_v)
+        return (n0 / z_l, n1 / z_l, n2 / z_v), (z_l, z_l, z_v)
 
     def to_virtual(self, uv_right):
         """Map undistorted right-image pixels (..., 2) into the virtual camera through H."""
@@ -302,7 +304,7 @@ class VirtualCompositeCamera:
     def _points_from_visual(self, X, batch, item=None):
         """Return :meth:`points_from_visual` of X_s's components."""
         d = affine(self._Kl_inv, X[0], X[1])
-        e = matvec(self._Rv, d)
+        e = affine(self._ray_in_virtual, X[0], X[1])  # R_v d
         Kr0 = self._Kr0
         row = (Kr0[0], Kr0[1], Kr0[2] - X[2])  # (K_r row 0 - u_rv e_z) . q = 0
         den = dot(row, e)
