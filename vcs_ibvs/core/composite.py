@@ -391,15 +391,20 @@ class VirtualCompositeCamera:
         # w_s = M_a da + M_b db, the derivative of the Gram-Schmidt frame, in R's axes: w_s = R C,
         # C's rows (z.db - (x.b) z.da / |a|) / nb, -z.da / |a| and y.da / |a|, with
         # da = dp_1 - dp_2 and db = dp_2 - dp_3 of the twist [v, w]
-        d = [sub(P[k], P[3]) for k in range(3)]
-        z_dp = [_along(z, J[k], d[k]) for k in range(3)]
-        y_dp = [_along(y, J[k], d[k]) for k in range(2)]
+        p4 = P[3]
+        z1, z2, z3 = (_along(z, J_k, sub(P_k, p4)) for J_k, P_k in zip(J, P))
+        y1, y2 = (_along(y, J_k, sub(P_k, p4)) for J_k, P_k in zip(J[:2], P))
         s = xb / na
-        C = [[(z2 - z3 - s * (z1 - z2)) / nb for z1, z2, z3 in zip(*z_dp)],
-             [(z2 - z1) / na for z1, z2 in zip(z_dp[0], z_dp[1])],
-             [(y1 - y2) / na for y1, y2 in zip(*y_dp)]]
-        return [[R_r[0] * c0 + R_r[1] * c1 + R_r[2] * c2 for c0, c1, c2 in zip(*C)]
-                for R_r in R]
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        w0, w1, w2 = [], [], []  # the rows of R C, column by column of the twist
+        for z1_c, z2_c, z3_c, y1_c, y2_c in zip(z1, z2, z3, y1, y2):
+            c0 = (z2_c - z3_c - s * (z1_c - z2_c)) / nb
+            c1 = (z2_c - z1_c) / na
+            c2 = (y1_c - y2_c) / na
+            w0.append(r00 * c0 + r01 * c1 + r02 * c2)
+            w1.append(r10 * c0 + r11 * c1 + r12 * c2)
+            w2.append(r20 * c0 + r21 * c1 + r22 * c2)
+        return [w0, w1, w2]
 
     def angular_jacobian(self, points=None, mode='exact'):
         """Return J_img_w (3x3): eq. (12) (``paper``) or the exact dw_s/dw (``exact``)."""

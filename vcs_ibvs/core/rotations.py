@@ -497,8 +497,7 @@ def quaternion_from_matrix(R):
         q[a] = 0.5 * r
         q[b] = (R[a][b] + R[b][a]) / (2 * r)
         q[c] = (R[a][c] + R[c][a]) / (2 * r)
-    q = np.array(q)
-    return -q if q[3] < 0 else q
+    return np.array([-v for v in q] if q[3] < 0 else q)
 
 
 def matrix_from_quaternion(q):
