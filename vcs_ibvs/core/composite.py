@@ -38,6 +38,8 @@ def _refuse(mask, batch, message, item=None, value=None):
 
     ``message`` is formatted with ``place``, the batch index followed by ``item`` (e.g. the
     point of a marker) where one is given, and ``value``, the value of ``value`` there.
+    Callers test ``bad is not False`` first: one item's mask is a bool, and a false one then
+    costs no call (a marker's pose and Jacobian check about twenty).
     """
     if batch is None and not mask:
         return
@@ -74,8 +76,10 @@ def _diagonal_intersection(c, batch, quad='quad'):
     """Return :func:`diagonal_intersection` of corner components, [u, v]."""
     d1, d2 = _line(c[0], c[2]), _line(c[1], c[3])
     x = cross(d1, d2)
-    _refuse(abs(x[2]) <= 1e-12 * norm(d1) * norm(d2), batch,
-            quad + ' {place}: diagonals are parallel or coincide, corners are degenerate')
+    bad = abs(x[2]) <= 1e-12 * norm(d1) * norm(d2)
+    if bad is not False:
+        _refuse(bad, batch, quad + ' {place}: diagonals are parallel or coincide, corners are '
+                'degenerate')
     return [x[0] / x[2], x[1] / x[2]]
 
 
@@ -142,12 +146,15 @@ def visual_rotation_frame(Xs1, Xs2, Xs3):
 def _visual_rotation_frame(a, b, batch):
     """Return R_s of :func:`visual_rotation_frame` (rows of components) from its edges a, b."""
     na = norm(a)
-    _refuse(na < 1e-12, batch, 'visual rotation undefined: X_s1 equals X_s2')
+    bad = na < 1e-12
+    if bad is not False:
+        _refuse(bad, batch, 'visual rotation undefined: X_s1 equals X_s2')
     x = (a[0] / na, a[1] / na, a[2] / na)
     b_perp = sub(b, scale(dot(x, b), x))
     nb = norm(b_perp)
-    _refuse(nb <= 1e-9 * norm(b), batch,  # nb = 0 too
-            'visual rotation undefined: edge vectors are parallel')
+    bad = nb <= 1e-9 * norm(b)  # nb = 0 too
+    if bad is not False:
+        _refuse(bad, batch, 'visual rotation undefined: edge vectors are parallel')
     y = (b_perp[0] / nb, b_perp[1] / nb, b_perp[2] / nb)
     z = cross(x, y)
     return ((x[0], y[0], z[0]), (x[1], y[1], z[1]), (x[2], y[2], z[2]))
@@ -264,10 +271,14 @@ class VirtualCompositeCamera:
     def _projection(self, p, batch, item=None):
         """Return (X_s, the depths of X_s's three coordinates) of a point's components in 0_w."""
         n0, n1, n2, z_l, z_v = affine3(self._projection_map, p)
-        _refuse(z_l < MIN_DEPTH, batch, 'point {place} is behind or on the principal plane of '
-                'the left camera (depth {value:.3g} m)', item, z_l)
-        _refuse(z_v < MIN_DEPTH, batch, 'point {place} is behind or on the principal plane of '
-                'the virtual camera (depth {value:.3g} m)', item, z_v)
+        bad = z_l < MIN_DEPTH
+        if bad is not False:
+            _refuse(bad, batch, 'point {place} is behind or on the principal plane of the left '
+                    'camera (depth {value:.3g} m)', item, z_l)
+        bad = z_v < MIN_DEPTH
+        if bad is not False:
+            _refuse(bad, batch, 'point {place} is behind or on the principal plane of the '
+                    'virtual camera (depth {value:.3g} m)', item, z_v)
         return (n0 / z_l, n1 / z_l, n2 / z_v), (z_l, z_l, z_v)
 
     def to_virtual(self, uv_right):
@@ -279,9 +290,10 @@ class VirtualCompositeCamera:
         """Return :meth:`to_virtual` of a pixel's components, [u, v]."""
         h = affine(self._H, uv[0], uv[1])
         # h_z <= 1e-9 max |h_i|: h_z <= 0, or positive and small beside h_x or h_y
-        _refuse((h[2] <= 0.0) | (h[2] <= 1e-9 * abs(h[0])) | (h[2] <= 1e-9 * abs(h[1])), batch,
-                'right pixel {place} maps behind or onto the principal plane of the virtual '
-                'camera', item)
+        bad = (h[2] <= 0.0) | (h[2] <= 1e-9 * abs(h[0])) | (h[2] <= 1e-9 * abs(h[1]))
+        if bad is not False:
+            _refuse(bad, batch, 'right pixel {place} maps behind or onto the principal plane of '
+                    'the virtual camera', item)
         return (h[0] / h[2], h[1] / h[2])
 
     def visual_position_from_pixels(self, uv_left, uv_right):
@@ -308,8 +320,10 @@ class VirtualCompositeCamera:
         Kr0 = self._Kr0
         row = (Kr0[0], Kr0[1], Kr0[2] - X[2])  # (K_r row 0 - u_rv e_z) . q = 0
         den = dot(row, e)
-        _refuse(abs(den) < 1e-10 * norm(row) * norm(e), batch,
-                'visual point {place} lies on the singular set of J_v (depth unobservable)', item)
+        bad = abs(den) < 1e-10 * norm(row) * norm(e)
+        if bad is not False:
+            _refuse(bad, batch, 'visual point {place} lies on the singular set of J_v (depth '
+                    'unobservable)', item)
         return sub(scale(dot(row, self._g) / den, d), self._o)
 
     # -- Jacobians --------------------------------------------------------------------------
