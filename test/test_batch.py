@@ -4,10 +4,12 @@ from conftest import marker_corners, rig_path, valid_poses
 import numpy as np
 import pytest
 from vcs_ibvs.core import classical
-from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.core.composite import (diagonal_intersection, paper_points, VirtualCompositeCamera,
+                                     visual_rotation_frame)
 from vcs_ibvs.core.laws import (ClassicalLaw, CompositeLaw, condition_number, least_squares,
                                 PBVSLaw, select, StereoObservation)
 from vcs_ibvs.core.pbvs import fit_pose, square_marker_model
+from vcs_ibvs.core.validation import SingularConfigurationError
 from vcs_ibvs.sim.kinematic_sim import observe
 
 pytestmark = pytest.mark.unit
@@ -107,3 +109,57 @@ def test_fast_linear_algebra_matches_the_reference():
     sv = np.linalg.svd(L, compute_uv=False)
     assert np.allclose(condition_number(L), sv[:, 0] / sv[:, -1], rtol=1e-8)
     assert condition_number(np.diag([1.0, 0.0])) == float('inf')
+
+
+def test_one_item_runs_on_floats_as_a_batch_runs_on_arrays(composite):
+    """Every composite method: one item (Python floats) is the batch's entry, to 1e-13."""
+    corners, _ = batch_of(composite, 54, n=5)
+    obs = observe(composite.rig, composite.origin_in_left, corners)
+    P = paper_points(corners)
+    Xs = composite.visual_position(P)
+    calls = {
+        'depths': (composite.depths, (P,)),
+        'visual_position': (composite.visual_position, (P,)),
+        'to_virtual': (composite.to_virtual, (obs.right,)),
+        'visual_position_from_pixels': (composite.visual_position_from_pixels,
+                                        (obs.left, obs.right)),
+        'points_from_visual': (composite.points_from_visual, (Xs,)),
+        'linear_jacobian': (composite.linear_jacobian, (P,)),
+        'visual_rotation': (composite.visual_rotation, (Xs[:, 0], Xs[:, 1], Xs[:, 2])),
+        'rotation_jacobian': (composite.rotation_jacobian, (P,)),
+        'angular_jacobian': (composite.angular_jacobian, (P,)),
+        'jacobian': (composite.jacobian, (P,)),
+        'paper jacobian': (lambda p: composite.jacobian(p, 'paper'), (P,)),
+        'diagonal_intersection': (diagonal_intersection, (obs.left,)),
+        'paper_points 2-D': (paper_points, (obs.right,)),
+        'paper_points 3-D': (paper_points, (corners,)),
+        'pose_of_corners': (lambda c: composite.visual_pose_of_corners(c).rotation, (corners,)),
+    }
+    for name, (fn, args) in calls.items():
+        batch = fn(*args)
+        assert batch.shape[0] == len(corners), name
+        for i in range(len(corners)):
+            single = fn(*(a[i] for a in args))
+            assert single.shape == batch.shape[1:], name
+            assert np.abs(single - batch[i]).max() <= 1e-13 * max(np.abs(batch[i]).max(), 1.0), \
+                name
+    R, a, b = visual_rotation_frame(Xs[:, 0], Xs[1, 1], Xs[:, 2])  # a batch and one X_s2
+    assert R.shape == a.shape[:1] + (3, 3) and np.allclose(b, Xs[1, 1] - Xs[:, 2])
+
+
+def test_one_item_and_a_batch_refuse_alike(composite):
+    """A singular input raises the same error on floats (one item) and in a batch (its index)."""
+    corners, _ = batch_of(composite, 55, n=3)
+    obs = observe(composite.rig, composite.origin_in_left, corners)
+    left = obs.left.copy()
+    left[2] = left[2, [0, 1, 0, 3]]  # marker 2's left quad: corner 2 on corner 0
+    with pytest.raises(SingularConfigurationError, match=r'left quad 0: .*degenerate'):
+        composite.visual_pose(left[2], obs.right[2])
+    with pytest.raises(SingularConfigurationError, match=r'left quad 2: .*degenerate'):
+        composite.visual_pose(left, obs.right)
+    P = paper_points(corners)
+    P[1, 3, 2] = -composite.origin_in_left[2] - 1.0  # marker 1's p4 behind the left camera
+    with pytest.raises(SingularConfigurationError, match=r'point 3 is behind .* left camera'):
+        composite.jacobian(P[1])
+    with pytest.raises(SingularConfigurationError, match=r'point \(1, 3\) is behind .* left'):
+        composite.jacobian(P)

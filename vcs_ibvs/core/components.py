@@ -48,6 +48,8 @@ def join(nested, batch):
     """
     if batch is None:
         return np.array(nested, dtype=float)
+    if not isinstance(nested, (list, tuple)):  # one component
+        return np.array(np.broadcast_to(nested, batch), dtype=float)
     shape, item = [], nested
     while isinstance(item, (list, tuple)):
         shape.append(len(item))
@@ -92,11 +94,6 @@ def norm(a):
     return (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]) ** 0.5
 
 
-def add(a, b):
-    """Return a + b of two 3-vectors."""
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
-
-
 def sub(a, b):
     """Return a - b of two 3-vectors."""
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
@@ -105,13 +102,6 @@ def sub(a, b):
 def scale(s, a):
     """Return s a of a scalar and a 3-vector."""
     return (s * a[0], s * a[1], s * a[2])
-
-
-def matvec(M, v):
-    """Return M v of a 3x3 matrix (rows) and a 3-vector."""
-    r, s, t = M
-    return (r[0] * v[0] + r[1] * v[1] + r[2] * v[2], s[0] * v[0] + s[1] * v[1] + s[2] * v[2],
-            t[0] * v[0] + t[1] * v[1] + t[2] * v[2])
 
 
 def tmatvec(M, v):
