@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from vcs_ibvs.core import components as C
+from vcs_ibvs.core.validation import all_finite, as_array, as_batch, as_rotation
 
 pytestmark = pytest.mark.unit
 
@@ -59,3 +60,30 @@ def test_vector_helpers_match_numpy_on_floats_and_arrays():
         for i in range(7):
             single = fn(*(v[i].tolist() for v in args))
             assert np.allclose(C.join(single, None), want[i], rtol=1e-13, atol=1e-13)
+
+
+def test_input_checks_refuse_what_they_always_refused():
+    """The checks on Python floats (small arrays) refuse what numpy's refused, and only that."""
+    assert all_finite(np.array([1e308, 1e308]))  # the sum overflows, every term is finite
+    for bad in (np.inf, -np.inf, np.nan):
+        for n in (2, 100):  # the float path and numpy's
+            values = np.ones(n)
+            values[n // 2] = bad
+            assert not all_finite(values)
+            with pytest.raises(ValueError, match='non-finite'):
+                as_array(values, (n,), 'v')
+            with pytest.raises(ValueError, match='non-finite'):
+                as_batch(values, (n,), 'v')
+    assert not all_finite(np.array([np.inf, -np.inf]))  # the sum is nan
+    with pytest.raises(ValueError, match=r'shape \(3x3\)'):
+        as_rotation(np.eye(4), 'R')
+    with pytest.raises(ValueError, match='not orthonormal'):
+        as_rotation(np.eye(3) * 1.001, 'R')
+    skewed = np.eye(3)
+    skewed[0, 1] = 1e-3
+    with pytest.raises(ValueError, match='not orthonormal'):
+        as_rotation(skewed, 'R')
+    with pytest.raises(ValueError, match='reflection'):
+        as_rotation(np.diag([1.0, 1.0, -1.0]), 'R')
+    R = as_rotation(np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]), 'R')
+    assert R.shape == (3, 3)

@@ -35,7 +35,10 @@ def as_array(value, shape, name):
 def all_finite(arr):
     """Return whether every element of a float array is finite."""
     if arr.size <= _SMALL:
-        return all(map(math.isfinite, arr.ravel().tolist()))
+        values = arr.ravel().tolist()
+        # a finite sum has finite terms (inf and nan carry through a sum); one that overflows
+        # is looked at term by term
+        return math.isfinite(sum(values)) or all(map(math.isfinite, values))
     return bool(np.isfinite(arr).all())
 
 
