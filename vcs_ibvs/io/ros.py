@@ -131,7 +131,8 @@ def pose_msg(stamp_ns, frame_id, position, rotation, near=None):
     p = msg.pose.position
     p.x, p.y, p.z = as_array(position, (3,), 'position').tolist()
     q = quaternion_from_matrix(rotation).tolist()
-    if near is not None and sum(a * b for a, b in zip(q, near)) < 0.0:
+    if near is not None and (q[0] * near[0] + q[1] * near[1] + q[2] * near[2]
+                             + q[3] * near[3]) < 0.0:
         q = [-v for v in q]
     o = msg.pose.orientation
     o.x, o.y, o.z, o.w = q
