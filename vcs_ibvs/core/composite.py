@@ -9,7 +9,9 @@ general form: both cameras' full translations in 0_w, 0_w anywhere. Eq. (4)-(9) 
 special case origin = (0, 0, z_l) on the left axis and the right center on 0_w's x axis.
 
 Every method takes one point, marker or pose, or a batch of them in leading dimensions
-(e.g. (B, 4, 3) corners of B markers), so Monte-Carlo studies run vectorised.
+(e.g. (B, 4, 3) corners of B markers), so Monte-Carlo studies run vectorised. The math is
+written once in component form (:mod:`vcs_ibvs.core.components`): one marker runs on Python
+floats (the node's message, no numpy call on a tiny array), a batch on arrays of its shape.
 """
 
 from dataclasses import dataclass

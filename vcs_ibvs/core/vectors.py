@@ -2,7 +2,8 @@
 Small-vector arithmetic for batches of 3-vectors, without numpy's per-call overhead.
 
 ``np.cross`` and ``np.linalg.norm`` check axes and move them on every call (tens of
-microseconds for one 3-vector); the composite model calls them a dozen times a message.
+microseconds for one 3-vector). (The composite model no longer uses them: it is written in
+component form, :mod:`vcs_ibvs.core.components`.)
 """
 
 import numpy as np
