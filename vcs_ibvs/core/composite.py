@@ -206,11 +206,12 @@ class VirtualCompositeCamera:
         self._Kr0 = Kr[0].tolist()
         # X_s = [u_l, v_l, u_rv] of a point p in 0_w is (rows . p + offsets) / depths, rows the
         # left K's first two rows and K_r's first in left axes, and the depths (left, virtual)
-        # are affine in p too: one 5x4 map [rows; depth rows | offsets]
+        # are affine in p too: 3x4 and 2x4 maps [rows | offsets]
         rows = np.array([Kl[0], Kl[1], Kr[0] @ self.R_v, [0.0, 0.0, 1.0], self.R_v[2]])
         offsets = rows @ o - np.array([0.0, 0.0, rows[2] @ c, 0.0, self.R_v[2] @ c])
         self._rows = rows[:3].tolist()
-        self._projection_map = np.column_stack([rows, offsets]).tolist()
+        maps = np.column_stack([rows, offsets]).tolist()
+        self._numerator_map, self._depth_map = maps[:3], maps[3:]
 
     def _paper_origin(self):
         """Place 0_w where the left optical axis meets the virtual camera's optical axis."""
@@ -263,7 +264,7 @@ class VirtualCompositeCamera:
     def depths(self, p0):
         """Return the depths of points in 0_w in the left and the virtual camera, (..., 2)."""
         p, batch = split(as_batch(p0, (3,), 'p0'), (3,))
-        return join(affine3(self._projection_map[3:], p), batch)
+        return join(affine3(self._depth_map, p), batch)
 
     def visual_position(self, p0):
         """Return X_s = [u_l, v_l, u_rv] (eq. 6-7, general form) of (..., 3) points."""
@@ -271,8 +272,14 @@ class VirtualCompositeCamera:
         return join(self._projection(p, batch)[0], batch)
 
     def _projection(self, p, batch, item=None):
-        """Return (X_s, the depths of X_s's three coordinates) of a point's components in 0_w."""
-        n0, n1, n2, z_l, z_v = affine3(self._projection_map, p)
+        """Return X_s and the depths (left, virtual) of a point's components in 0_w."""
+        z_l, z_v = self._depths(p, batch, item)
+        n0, n1, n2 = affine3(self._numerator_map, p)
+        return (n0 / z_l, n1 / z_l, n2 / z_v), (z_l, z_v)
+
+    def _depths(self, p, batch, item=None):
+        """Return the depths (left, virtual) of a point's components; refuse one behind."""
+        z_l, z_v = affine3(self._depth_map, p)
         bad = z_l < MIN_DEPTH
         if bad is not False:
             _refuse(bad, batch, 'point {place} is behind or on the principal plane of the left '
@@ -281,7 +288,7 @@ class VirtualCompositeCamera:
         if bad is not False:
             _refuse(bad, batch, 'point {place} is behind or on the principal plane of the '
                     'virtual camera (depth {value:.3g} m)', item, z_v)
-        return (n0 / z_l, n1 / z_l, n2 / z_v), (z_l, z_l, z_v)
+        return z_l, z_v
 
     def to_virtual(self, uv_right):
         """Map undistorted right-image pixels (..., 2) into the virtual camera through H."""
@@ -341,11 +348,18 @@ class VirtualCompositeCamera:
         p, batch = split(as_batch(p0, (3,), 'p0'), (3,))
         return join(self._linear_jacobian(p, batch), batch)
 
-    def _linear_jacobian(self, p, batch, item=None):
-        """Return :meth:`linear_jacobian` of a point's components (rows)."""
+    def _linear_jacobian(self, p, batch, item=None, Xs=None):
+        """
+        Return :meth:`linear_jacobian` of a point's components (rows).
+
+        ``Xs``: the point's X_s where it is known (a :class:`VisualPose`'s), else projected.
+        """
         # d(k . p / z)/dp = (k - (k . p / z) dz/dp) / z for an image row k of a pinhole camera;
         # dz/dp is e_z in the left camera, the virtual camera's optical axis (R_v row 2) in it
-        (X0, X1, X2), (z_l, _, z_v) = self._projection(p, batch, item)
+        if Xs is None:
+            (X0, X1, X2), (z_l, z_v) = self._projection(p, batch, item)
+        else:
+            (X0, X1, X2), (z_l, z_v) = Xs, self._depths(p, batch, item)
         (k0, k1, k2), e = self._rows, self._Rv[2]
         return ((k0[0] / z_l, k0[1] / z_l, (k0[2] - X0) / z_l),
                 (k1[0] / z_l, k1[1] / z_l, (k1[2] - X1) / z_l),
@@ -438,16 +452,20 @@ class VirtualCompositeCamera:
 
         ``paper``: blockdiag(J_img_v(p4), eq. 12). ``exact``: the true derivative of
         [X_s, w_s], block lower-triangular: the visual rotation also moves when p4 translates.
+        A VisualPose's own X_s and R_s are used (its points are not projected again).
         """
         if mode not in ANGULAR_MODES:
             raise ValueError(f'angular Jacobian mode {mode!r} is not one of {ANGULAR_MODES}')
         P, batch = _paper_point_components(points)
+        Xs = split(points.points_visual, (4, 3))[0] if isinstance(points, VisualPose) else \
+            (None,) * 4
         zeros = (0.0, 0.0, 0.0)
         if mode == 'paper':
-            J = self._linear_jacobian(P[3], batch, 3)
+            J = self._linear_jacobian(P[3], batch, 3, Xs[3])
             angular = [zeros + tuple(w) for w in self.paper_angular_jacobian().tolist()]
         else:
-            J = [self._linear_jacobian(P_k, batch, k) for k, P_k in enumerate(P)]
+            J = [self._linear_jacobian(P_k, batch, k, X_k) for k, (P_k, X_k) in
+                 enumerate(zip(P, Xs))]
             angular = self._rotation_jacobian(P, points, J[:3], batch)
             J = J[3]
         return join([J_i + zeros for J_i in J] + angular, batch)
