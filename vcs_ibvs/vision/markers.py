@@ -65,10 +65,14 @@ class MarkerDetector:
         self.detector = cv2.aruco.ArucoDetector(self.dictionary, params)
         self.border_px = params.minDistanceToBorder
         # a window's own edges are not the image's: the image-border rule is applied after
-        window_params = cv2.aruco.DetectorParameters()
-        window_params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
-        window_params.minDistanceToBorder = 0
-        self.window_detector = cv2.aruco.ArucoDetector(self.dictionary, window_params)
+        # and its size rules are relative to the searched image's size: a window is given the
+        # whole image's smallest contour in pixels (windows are a tenth of the image across, so
+        # their own rate would let the background's tiny contours through as candidates)
+        self.window_params = cv2.aruco.DetectorParameters()
+        self.window_params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+        self.window_params.minDistanceToBorder = 0
+        self.window_detector = cv2.aruco.ArucoDetector(self.dictionary, self.window_params)
+        self.min_contour_rate = params.minMarkerPerimeterRate
         self.min_perimeter_px = float(min_perimeter_px)
         self.max_perimeter_px = float(max_perimeter_px)
         self.min_side_ratio = float(min_side_ratio)
@@ -137,14 +141,18 @@ class MarkerDetector:
         ``mapping``: applied to each searched box (the whole image, or each window) before the
         detector sees it, e.g. a response's 8-bit linearization: only the searched pixels.
         """
+        height, width = gray.shape
         if windows is None:
             boxes, detector = [(0, 0, gray.shape[1], gray.shape[0])], self.detector
         else:
             boxes, detector = merge_boxes(windows, gray.shape), self.window_detector
-        height, width = gray.shape
         b = self.border_px
+        min_contour = int(self.min_contour_rate * max(height, width))  # ArUco's, in points
         for x0, y0, x1, y1 in boxes:
             crop = gray[y0:y1, x0:x1]
+            if windows is not None:
+                self.window_params.minMarkerPerimeterRate = (min_contour + 0.5) / max(crop.shape)
+                detector.setDetectorParameters(self.window_params)
             corners, ids, _ = detector.detectMarkers(crop if mapping is None else mapping(crop))
             if ids is None:
                 continue
@@ -272,16 +280,7 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
         return []
     side = np.linalg.norm(quads_undistorted - quads_undistorted[:, NEXT], axis=2)
     half = np.clip(0.07 * side.min(axis=1), 1.0, 3.0)  # stay inside the black border cell
-    # quads whose sampling half-width differs get their own offsets: one pass per width
-    groups = {}
-    for q, h in enumerate(half):
-        groups.setdefault(float(h), []).append(q)
-    points = np.empty((count, 4, samples, 2))
-    good = np.zeros((count, 4, samples), bool)
-    for h, members in groups.items():
-        points[members], good[members] = _edge_points(gray, quads_raw[members],
-                                                      np.arange(-h, h + 1e-9, step), samples,
-                                                      origin)
+    points, good = _edge_points(gray, quads_raw, profile_offsets(half, step), samples, origin)
     edge_ok = good.sum(axis=2) >= samples // 2
     undistorted = undistort(camera, points.reshape(-1, 2)).reshape(points.shape)
     lines, residual = _fit_lines(undistorted, good)
@@ -293,39 +292,65 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
     return [corners[q] if ok[q] else None for q in range(count)]
 
 
+def profile_offsets(half, step):
+    """
+    Return (Q, M) sample offsets across the edges, ``-half .. half`` in ``step`` per quad.
+
+    Quads with fewer offsets (a narrower ``half``) repeat their last one: a profile sampled
+    twice at one point has a zero difference there, which adds nothing to its edge point, so
+    every quad of an image is sampled in one pass.
+    """
+    rows = [np.arange(-h, h + 1e-9, step) for h in np.asarray(half, float)]
+    out = np.empty((len(rows), max(len(r) for r in rows)))
+    for q, row in enumerate(rows):
+        out[q, :len(row)], out[q, len(row):] = row, row[-1]
+    return out
+
+
 def _edge_points(gray, quads, offsets, samples, origin=None):
     """
     Return the edge points (Q, 4, S, 2) in raw pixels and which are usable (Q, 4, S).
 
-    Each edge is crossed by ``samples`` profiles at ``offsets`` along its normal; the centroid
-    of the profile's |gradient| moves linearly with the edge's sub-pixel position under
-    linear interpolation (a squared weight would snap it to pixel centres).
+    Each edge is crossed by ``samples`` profiles at ``offsets`` (Q, M) along its normal; the
+    centroid of the profile's |gradient| moves linearly with the edge's sub-pixel position
+    under linear interpolation (a squared weight would snap it to pixel centres).
     """
     a, b = quads, quads[:, NEXT]
     direction = (b - a) / np.linalg.norm(b - a, axis=2, keepdims=True)
     normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)
     along = np.linspace(0.15, 0.85, samples)
     base = a[:, :, None, :] + along[None, None, :, None] * (b - a)[:, :, None, :]
-    pts = base[..., None, :] + offsets[:, None] * normal[:, :, None, None, :]
-    profile = _sample(gray, pts if origin is None or not origin.any() else pts - origin)
+    if origin is not None and origin.any():
+        base_in_gray = base - origin
+    else:
+        base_in_gray = base
+    pts = (base_in_gray[..., None, :]
+           + offsets[:, None, None, :, None] * normal[:, :, None, None, :])
+    profile = _sample(gray, pts)
     weight = np.abs(np.diff(profile, axis=-1))
     total = weight.sum(axis=-1)
     contrast = np.abs(profile[..., -1] - profile[..., 0])
     good = (total > 0) & (contrast > 20.0)
-    mid = 0.5 * (offsets[1:] + offsets[:-1])
+    mid = 0.5 * (offsets[:, 1:] + offsets[:, :-1])
     with np.errstate(invalid='ignore', divide='ignore'):
-        shift = np.where(good, (weight @ mid) / np.where(good, total, 1.0), 0.0)
+        shift = np.where(good, np.einsum('qesm,qm->qes', weight, mid)
+                         / np.where(good, total, 1.0), 0.0)
     return base + shift[..., None] * normal[:, :, None, :], good
 
 
 def _sample(img, pts):
     """Bilinear samples of an image at (..., 2) pixel positions (x, y), edge-clamped, float."""
-    x = np.clip(pts[..., 0], 0, img.shape[1] - 1.001)
-    y = np.clip(pts[..., 1], 0, img.shape[0] - 1.001)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    height, width = img.shape
+    x = np.clip(pts[..., 0], 0, width - 1.001)
+    y = np.clip(pts[..., 1], 0, height - 1.001)
+    x0, y0 = x.astype(np.intp), y.astype(np.intp)  # floor: both are >= 0
     fx, fy = x - x0, y - y0
-    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
-    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    gx = 1 - fx
+    flat = img.ravel()
+    at = y0 * width + x0
+    top = np.take(flat, at) * gx + np.take(flat, at + 1) * fx
+    at += width
+    bottom = np.take(flat, at) * gx + np.take(flat, at + 1) * fx
     return top * (1 - fy) + bottom * fy
 
 
