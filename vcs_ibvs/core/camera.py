@@ -160,9 +160,13 @@ class PinholeCamera:
 
         A guarded fixed-point iteration gives the start (or ``start``, e.g. OpenCV's), Newton's
         method with the analytic Jacobian the root to machine precision. Points that Newton
-        does not settle from a given ``start`` are solved again from the fixed point.
+        does not settle from a given ``start`` are solved again from the fixed point; a
+        ``start`` that already solves every point to Newton's tolerance is returned as it is.
         """
         xy = self._fixed_point(xy_d) if start is None else np.array(start, float)
+        if start is not None and np.max(np.abs(self._distort(xy) - xy_d),
+                                        initial=0.0) < _NEWTON_TOL:
+            return xy
         for _ in range(_NEWTON_ITERS):
             dist, jac = self._distort(xy, jacobian=True)
             res = dist - xy_d

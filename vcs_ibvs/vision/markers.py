@@ -14,6 +14,8 @@ pixels around the accepted quads are mapped again in float for both refinements.
 """
 
 from dataclasses import dataclass
+import functools
+import math
 
 import cv2
 import numpy as np
@@ -26,6 +28,7 @@ MAX_SHIFT = 0.75         # px, largest move of a refined corner from the detecto
 WINDOW_BORDER_PX = 8      # a window's quad this near the window's edge may be cut by it
 LINEAR_MARGIN_PX = 12     # linearized beyond a quad: corner windows, edge profiles, iterations
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 30, 0.1)
+UNDISTORT_ITERATIONS = 14  # OpenCV's fixed point, before the camera's check (undistort)
 NEXT = [1, 2, 3, 0]      # corner k's neighbours along the quad (cheaper than np.roll)
 PREVIOUS = [3, 0, 1, 2]
 
@@ -103,36 +106,37 @@ class MarkerDetector:
         source, origin = gray, np.zeros(2)
         if linear and single:
             source, origin = linear_image(gray, response, single.values())
-        accepted = []
         for marker_id, quads in seen.items():
-            role = self.roles[marker_id]
             if len(quads) > 1:
                 self._reject('duplicate id')
-                continue
-            quad = self._subpixel(source, quads[0], origin)
-            reason = self.implausible(quad)
+        if not single:
+            return {}
+        candidates = self._subpixel(source, np.array(list(single.values())), origin)
+        accepted, raw = [], []
+        for marker_id, quad, reason in zip(single, candidates, self.reasons(candidates)):
             if reason:
                 self._reject(reason)
                 continue
-            accepted.append((marker_id, role, quad))
+            accepted.append((marker_id, self.roles[marker_id], quad))
+            raw.append(quad)
         if not accepted:
             return {}
-        raw = np.array([quad for _, _, quad in accepted])
-        undistorted = undistort(camera, raw.reshape(-1, 2)).reshape(raw.shape)
-        if self.refine_edges:
-            refined = refine_corners(source, camera, raw, undistorted, origin=origin)
-            kept = [q for q, r in enumerate(refined) if r is not None]
-            if kept:
-                undistorted[kept] = np.array([refined[q] for q in kept])
-                raw[kept] = camera.distort_pixels(
-                    undistorted[kept].reshape(-1, 2)).reshape(-1, 4, 2)
+        raw = np.array(raw)
+        if self.refine_edges:  # the corners undistorted with the edge points, in one call
+            undistorted, refined, ok = _refine(source, camera, raw, None, origin=origin)
+            if ok.any():
+                undistorted[ok] = refined[ok]
+                raw[ok] = camera.distort_pixels(
+                    undistorted[ok].reshape(-1, 2)).reshape(-1, 4, 2)
+        else:
+            undistorted = undistort(camera, raw.reshape(-1, 2)).reshape(raw.shape)
         return {role: Detection(marker_id, role, raw[q], undistorted[q])
                 for q, (marker_id, role, _) in enumerate(accepted)}
 
     def _find(self, gray, windows):
         """Yield ((4, 2) sub-pixel quad in image pixels, id) of every marker the detector finds."""
         for quad, marker_id in self._candidates(gray, windows):
-            yield self._subpixel(gray, quad), marker_id
+            yield self._subpixel(gray, quad[None])[0], marker_id
 
     def _candidates(self, gray, windows, mapping=None):
         """
@@ -169,41 +173,55 @@ class MarkerDetector:
                     continue  # the detector's own rule, on the image (not the window) border
                 yield quad, int(marker_id)
 
-    def _subpixel(self, gray, quad, origin=None):
+    def _subpixel(self, gray, quads, origin=None):
         """
-        Return the candidate's corners refined as ArUco's CORNER_REFINE_SUBPIX does, (4, 2).
+        Return candidates (Q, 4, 2) refined as ArUco's CORNER_REFINE_SUBPIX does, (Q, 4, 2).
 
         cornerSubPix on the whole image, so the result does not depend on where the candidate
         was found, with the window of a 4x4 marker of the same size in pixels (ArUco's half a
-        module would give small AprilTags, 8 modules across, too small a window). ``origin``:
+        module would give small AprilTags, 8 modules across, too small a window). Each corner
+        is refined on its own, so the quads of one window size go in one call. ``origin``:
         the image pixel of ``gray``'s first pixel when it is a part of the image
         (:func:`linear_image`).
         """
-        sides = np.linalg.norm(quad - quad[NEXT], axis=1)
-        win = subpixel_window(sides.mean())
-        if origin is None or not origin.any():
-            start = np.ascontiguousarray(quad, np.float32).reshape(-1, 1, 2)
-            refined = cv2.cornerSubPix(gray, start, (win, win), (-1, -1), SUBPIX_CRITERIA)
-            return refined.reshape(4, 2).astype(float)
-        start = np.ascontiguousarray(quad - origin, np.float32).reshape(-1, 1, 2)
-        refined = cv2.cornerSubPix(gray, start, (win, win), (-1, -1), SUBPIX_CRITERIA)
-        return refined.reshape(4, 2).astype(float) + origin
+        quads = np.asarray(quads, float)
+        shifted = origin is not None and origin.any()
+        start = np.ascontiguousarray(quads - origin if shifted else quads, np.float32)
+        sizes = [subpixel_window(sum(math.sqrt((q[k][0] - q[NEXT[k]][0]) ** 2
+                                               + (q[k][1] - q[NEXT[k]][1]) ** 2)
+                                     for k in range(4)) / 4) for q in quads.tolist()]
+        refined = np.empty(quads.shape)
+        for win in set(sizes):
+            members = [q for q, size in enumerate(sizes) if size == win]
+            corners = cv2.cornerSubPix(gray, start[members].reshape(-1, 1, 2), (win, win),
+                                       (-1, -1), SUBPIX_CRITERIA)
+            refined[members] = corners.reshape(-1, 4, 2)
+        return refined + origin if shifted else refined
 
     def implausible(self, quad):
         """Return why a quad is rejected (size, shape), or '' when it is plausible."""
-        sides = np.linalg.norm(quad - quad[NEXT], axis=1)
-        perimeter = sides.sum()
-        if perimeter < self.min_perimeter_px:
-            return 'too small'
-        if perimeter > self.max_perimeter_px:
-            return 'too large'
-        if sides.min() < self.min_side_ratio * sides.max():
-            return 'degenerate shape'
-        e = quad[NEXT] - quad
-        turn = e[:, 0] * e[NEXT][:, 1] - e[:, 1] * e[NEXT][:, 0]
-        if not (np.all(turn > 0) or np.all(turn < 0)):
-            return 'not convex'
-        return ''
+        return self.reasons(np.asarray(quad, float)[None])[0]
+
+    def reasons(self, quads):
+        """
+        Return, for each of the (Q, 4, 2) quads, why it is rejected or '' (implausible).
+
+        On Python floats: for a few quads of four corners, faster than numpy's calls.
+        """
+        out = []
+        for quad in np.asarray(quads, float).tolist():
+            edges = [(quad[k][0] - quad[NEXT[k]][0], quad[k][1] - quad[NEXT[k]][1])
+                     for k in range(4)]
+            sides = [math.sqrt(x * x + y * y) for x, y in edges]
+            perimeter = sum(sides)
+            turns = [edges[k][0] * edges[NEXT[k]][1] - edges[k][1] * edges[NEXT[k]][0]
+                     for k in range(4)]
+            out.append('too small' if perimeter < self.min_perimeter_px
+                       else 'too large' if perimeter > self.max_perimeter_px
+                       else 'degenerate shape' if min(sides) < self.min_side_ratio * max(sides)
+                       else '' if all(t > 0 for t in turns) or all(t < 0 for t in turns)
+                       else 'not convex')
+        return out
 
     def _reject(self, reason):
         self.rejected[reason] = self.rejected.get(reason, 0) + 1
@@ -249,11 +267,13 @@ def undistort(camera, uv):
     Return ``camera.undistort_pixels(uv)`` for (N, 2) pixels, started from OpenCV's fixed point.
 
     OpenCV's iteration runs in C; the camera's Newton steps then give the same pixels as its
-    own fixed point would (the core stays free of OpenCV), in a fraction of the time.
+    own fixed point would (the core stays free of OpenCV), in a fraction of the time. 14 of
+    OpenCV's iterations leave nothing for Newton on every pixel of the shipped rigs (12 do;
+    10 left a fifth of them a step from its tolerance), so one check in Python is all.
     """
     start = cv2.undistortPoints(np.ascontiguousarray(uv, float).reshape(-1, 1, 2), camera.K,
                                 camera.dist, None, camera.K, None,
-                                (cv2.TERM_CRITERIA_COUNT, 10, 0.0))
+                                (cv2.TERM_CRITERIA_COUNT, UNDISTORT_ITERATIONS, 0.0))
     return camera.undistort_pixels(uv, start.reshape(-1, 2))
 
 
@@ -274,22 +294,45 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
     line, or the result strays from the detector's corners.
     """
     quads_raw = np.asarray(quads_raw, float).reshape(-1, 4, 2)
-    quads_undistorted = np.asarray(quads_undistorted, float).reshape(-1, 4, 2)
-    count = len(quads_raw)
-    if not count:
+    if not len(quads_raw):
         return []
-    side = np.linalg.norm(quads_undistorted - quads_undistorted[:, NEXT], axis=2)
+    _, corners, ok = _refine(gray, camera, quads_raw,
+                             np.asarray(quads_undistorted, float).reshape(-1, 4, 2), samples,
+                             step, origin)
+    return [corners[q] if ok[q] else None for q in range(len(quads_raw))]
+
+
+def _refine(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25, origin=None):
+    """
+    Return (undistorted quads, refined corners, which are refined) for (Q, 4, 2) ``quads_raw``.
+
+    As :func:`refine_corners`; ``quads_undistorted`` None: the quads are undistorted here in
+    the edge points' call, and the sampling width taken from OpenCV's undistortion of them
+    (within 1e-12 px of the camera's on the shipped rigs; the width is 7 % of a side).
+    """
+    count = len(quads_raw)
+    given = quads_undistorted is not None
+    if not given:
+        quads_undistorted = cv2.undistortPoints(
+            quads_raw.reshape(-1, 1, 2), camera.K, camera.dist, None, camera.K, None,
+            (cv2.TERM_CRITERIA_COUNT, UNDISTORT_ITERATIONS, 0.0)).reshape(-1, 4, 2)
+    side = _lengths(quads_undistorted[:, NEXT] - quads_undistorted)
     half = np.clip(0.07 * side.min(axis=1), 1.0, 3.0)  # stay inside the black border cell
     points, good = _edge_points(gray, quads_raw, profile_offsets(half, step), samples, origin)
     edge_ok = good.sum(axis=2) >= samples // 2
-    undistorted = undistort(camera, points.reshape(-1, 2)).reshape(points.shape)
+    if given:
+        undistorted = undistort(camera, points.reshape(-1, 2)).reshape(points.shape)
+    else:
+        both = undistort(camera, np.concatenate([quads_raw.reshape(-1, 2),
+                                                 points.reshape(-1, 2)]))
+        quads_undistorted = both[:4 * count].reshape(-1, 4, 2)
+        undistorted = both[4 * count:].reshape(points.shape)
     lines, residual = _fit_lines(undistorted, good)
     corners = _intersect(lines[:, PREVIOUS], lines)
-    with np.errstate(invalid='ignore'):
-        shift = np.abs(corners - quads_undistorted).reshape(count, -1).max(axis=1)
-        ok = (edge_ok.all(axis=1) & (residual <= MAX_EDGE_RESIDUAL).all(axis=1)
-              & np.isfinite(corners).reshape(count, -1).all(axis=1) & (shift <= MAX_SHIFT))
-    return [corners[q] if ok[q] else None for q in range(count)]
+    shift = np.abs(corners - quads_undistorted).reshape(count, -1).max(axis=1)  # NaN: not <=
+    ok = (edge_ok.all(axis=1) & (residual <= MAX_EDGE_RESIDUAL).all(axis=1)
+          & (shift <= MAX_SHIFT))
+    return quads_undistorted, corners, ok
 
 
 def profile_offsets(half, step):
@@ -307,50 +350,64 @@ def profile_offsets(half, step):
     return out
 
 
+def _lengths(vectors):
+    """Return the lengths of (..., 2) vectors (as np.linalg.norm on the last axis)."""
+    return np.sqrt((vectors * vectors).sum(axis=-1))
+
+
+@functools.lru_cache(maxsize=8)
+def _along(samples):
+    """Return where the ``samples`` profiles cross an edge: 15 % to 85 % of its length."""
+    return np.linspace(0.15, 0.85, samples)
+
+
 def _edge_points(gray, quads, offsets, samples, origin=None):
     """
     Return the edge points (Q, 4, S, 2) in raw pixels and which are usable (Q, 4, S).
 
     Each edge is crossed by ``samples`` profiles at ``offsets`` (Q, M) along its normal; the
     centroid of the profile's |gradient| moves linearly with the edge's sub-pixel position
-    under linear interpolation (a squared weight would snap it to pixel centres).
+    under linear interpolation (a squared weight would snap it to pixel centres). x and y
+    are kept apart: (Q, 4, S, M) arrays with contiguous rows, not a trailing axis of 2.
     """
-    a, b = quads, quads[:, NEXT]
-    direction = (b - a) / np.linalg.norm(b - a, axis=2, keepdims=True)
-    normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)
-    along = np.linspace(0.15, 0.85, samples)
-    base = a[:, :, None, :] + along[None, None, :, None] * (b - a)[:, :, None, :]
-    if origin is not None and origin.any():
-        base_in_gray = base - origin
-    else:
-        base_in_gray = base
-    pts = (base_in_gray[..., None, :]
-           + offsets[:, None, None, :, None] * normal[:, :, None, None, :])
-    profile = _sample(gray, pts)
-    weight = np.abs(np.diff(profile, axis=-1))
+    edge = quads[:, NEXT] - quads
+    length = _lengths(edge)
+    nx, ny = -edge[..., 1] / length, edge[..., 0] / length  # the normal, to the left
+    along = _along(samples)
+    bx = quads[..., 0, None] + along * edge[..., 0, None]   # (Q, 4, S)
+    by = quads[..., 1, None] + along * edge[..., 1, None]
+    sx, sy = (bx - origin[0], by - origin[1]) if origin is not None and origin.any() \
+        else (bx, by)
+    across = offsets[:, None, None, :]
+    profile = _bilinear(gray, sx[..., None] + across * nx[:, :, None, None],
+                        sy[..., None] + across * ny[:, :, None, None])
+    weight = np.abs(profile[..., 1:] - profile[..., :-1])
     total = weight.sum(axis=-1)
-    contrast = np.abs(profile[..., -1] - profile[..., 0])
-    good = (total > 0) & (contrast > 20.0)
+    good = (total > 0) & (np.abs(profile[..., -1] - profile[..., 0]) > 20.0)
     mid = 0.5 * (offsets[:, 1:] + offsets[:, :-1])
-    with np.errstate(invalid='ignore', divide='ignore'):
-        shift = np.where(good, np.einsum('qesm,qm->qes', weight, mid)
-                         / np.where(good, total, 1.0), 0.0)
-    return base + shift[..., None] * normal[:, :, None, :], good
+    shift = np.where(good, (weight @ mid[:, None, :, None])[..., 0]
+                     / np.where(good, total, 1.0), 0.0)
+    return np.stack([bx + shift * nx[..., None], by + shift * ny[..., None]], axis=-1), good
 
 
 def _sample(img, pts):
     """Bilinear samples of an image at (..., 2) pixel positions (x, y), edge-clamped, float."""
+    return _bilinear(img, pts[..., 0], pts[..., 1])
+
+
+def _bilinear(img, x, y):
+    """Bilinear samples of an image at pixel positions ``x``, ``y`` (same shape), edge-clamped."""
     height, width = img.shape
-    x = np.clip(pts[..., 0], 0, width - 1.001)
-    y = np.clip(pts[..., 1], 0, height - 1.001)
+    x = np.minimum(np.maximum(x, 0.0), width - 1.001)
+    y = np.minimum(np.maximum(y, 0.0), height - 1.001)
     x0, y0 = x.astype(np.intp), y.astype(np.intp)  # floor: both are >= 0
     fx, fy = x - x0, y - y0
     gx = 1 - fx
     flat = img.ravel()
     at = y0 * width + x0
-    top = np.take(flat, at) * gx + np.take(flat, at + 1) * fx
+    top = flat.take(at) * gx + flat.take(at + 1) * fx
     at += width
-    bottom = np.take(flat, at) * gx + np.take(flat, at + 1) * fx
+    bottom = flat.take(at) * gx + flat.take(at + 1) * fx
     return top * (1 - fy) + bottom * fy
 
 
@@ -360,22 +417,28 @@ def _fit_lines(points, mask):
 
     ``points`` (..., N, 2) with ``mask`` (..., N) choosing the points of each line: the normal
     is the scatter matrix's eigenvector of the smallest eigenvalue, whose square root over
-    sqrt(N) is the RMS distance of the points from the line.
+    sqrt(N) is the RMS distance of the points from the line; both in closed form for the 2x2
+    matrix (the line's direction at half the angle of (sxx - syy, 2 sxy)).
     """
-    w = mask[..., None].astype(float)
-    n = np.maximum(w.sum(axis=-2), 1.0)
-    center = (points * w).sum(axis=-2) / n
-    dev = (points - center[..., None, :]) * w
-    scatter = np.einsum('...ni,...nj->...ij', dev, dev)
-    eigenvalues, eigenvectors = np.linalg.eigh(scatter)
-    normal = eigenvectors[..., :, 0]
-    c = -(normal * center).sum(axis=-1)
-    residual = np.sqrt(np.maximum(eigenvalues[..., 0], 0.0)) / np.sqrt(n[..., 0])
-    return np.concatenate([normal, c[..., None]], axis=-1), residual
+    w = mask.astype(float)
+    n = np.maximum(w.sum(axis=-1), 1.0)
+    x, y = points[..., 0], points[..., 1]
+    cx, cy = (x * w).sum(axis=-1) / n, (y * w).sum(axis=-1) / n
+    dx, dy = (x - cx[..., None]) * w, (y - cy[..., None]) * w
+    sxx, syy, sxy = (dx * dx).sum(axis=-1), (dy * dy).sum(axis=-1), (dx * dy).sum(axis=-1)
+    half_gap = np.hypot(0.5 * (sxx - syy), sxy)
+    smallest = 0.5 * (sxx + syy) - half_gap
+    angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    a, b = -np.sin(angle), np.cos(angle)
+    residual = np.sqrt(np.maximum(smallest, 0.0) / n)
+    return np.stack([a, b, -(a * cx + b * cy)], axis=-1), residual
 
 
 def _intersect(l1, l2):
     """Return the intersection points (..., 2) of lines (..., 3); NaN for parallel lines."""
-    p = np.cross(l1, l2)
-    with np.errstate(invalid='ignore', divide='ignore'):
-        return np.where(np.abs(p[..., 2:]) > 1e-12, p[..., :2] / p[..., 2:], np.nan)
+    a1, b1, c1 = l1[..., 0], l1[..., 1], l1[..., 2]
+    a2, b2, c2 = l2[..., 0], l2[..., 1], l2[..., 2]
+    w = a1 * b2 - b1 * a2
+    meet = np.abs(w) > 1e-12
+    w = np.where(meet, w, np.nan)
+    return np.stack([(b1 * c2 - c1 * b2) / w, (c1 * a2 - a1 * c2) / w], axis=-1)
