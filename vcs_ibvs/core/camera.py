@@ -92,6 +92,7 @@ class PinholeCamera:
         coeffs[:dist.size] = dist
         self._coeffs = coeffs
         self._distorted = bool(np.any(coeffs != 0.0))
+        self._rational = bool(np.any(coeffs[5:] != 0.0))
 
     @property
     def fx(self):
@@ -135,18 +136,30 @@ class PinholeCamera:
         x, y = xy[:, 0], xy[:, 1]
         r2 = x * x + y * y
         r4 = r2 * r2
-        r6 = r4 * r2
-        num = 1.0 + k1 * r2 + k2 * r4 + k3 * r6
-        den = 1.0 + k4 * r2 + k5 * r4 + k6 * r6
-        radial = num / den
-        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        out = np.stack([xd, yd], axis=1)
+        # the terms of zero coefficients add exact zeros: skipped, the same values (plumb_bob
+        # has no rational part, den = 1)
+        num = 1.0 + k1 * r2 + k2 * r4
+        if self._rational:
+            r6 = r4 * r2
+            num = num + k3 * r6
+            den = 1.0 + k4 * r2 + k5 * r4 + k6 * r6
+            radial = num / den
+        elif k3:
+            num = num + k3 * (r4 * r2)
+            radial = num
+        else:
+            radial = num
+        out = np.empty_like(xy)
+        out[:, 0] = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        out[:, 1] = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
         if not jacobian:
             return out
         dnum = k1 + 2.0 * k2 * r2 + 3.0 * k3 * r4
-        dden = k4 + 2.0 * k5 * r2 + 3.0 * k6 * r4
-        dradial = (dnum * den - num * dden) / (den * den)
+        if self._rational:
+            dden = k4 + 2.0 * k5 * r2 + 3.0 * k6 * r4
+            dradial = (dnum * den - num * dden) / (den * den)
+        else:
+            dradial = dnum
         jac = np.empty((xy.shape[0], 2, 2))
         jac[:, 0, 0] = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
         jac[:, 0, 1] = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y

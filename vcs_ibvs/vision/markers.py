@@ -160,18 +160,20 @@ class MarkerDetector:
             corners, ids, _ = detector.detectMarkers(crop if mapping is None else mapping(crop))
             if ids is None:
                 continue
-            for quad, marker_id in zip(corners, ids.ravel()):
-                quad = quad.reshape(4, 2)
+            offset = np.float32((x0, y0))
+            for quad, marker_id in zip(corners, ids.ravel().tolist()):
+                quad = quad.reshape(4, 2) + offset
+                (low_x, low_y), (high_x, high_y) = (quad.min(axis=0).tolist(),
+                                                    quad.max(axis=0).tolist())
                 if windows is not None and (
-                        quad.min() < WINDOW_BORDER_PX
-                        or quad[:, 0].max() > x1 - x0 - 1 - WINDOW_BORDER_PX
-                        or quad[:, 1].max() > y1 - y0 - 1 - WINDOW_BORDER_PX):
+                        min(low_x - x0, low_y - y0) < WINDOW_BORDER_PX
+                        or high_x > x1 - 1 - WINDOW_BORDER_PX
+                        or high_y > y1 - 1 - WINDOW_BORDER_PX):
                     continue  # cut by the window's edge: a false quad; the whole image decides
-                quad = quad + np.float32((x0, y0))
-                if (quad.min() < b or quad[:, 0].max() > width - 1 - b
-                        or quad[:, 1].max() > height - 1 - b):
+                if (min(low_x, low_y) < b or high_x > width - 1 - b
+                        or high_y > height - 1 - b):
                     continue  # the detector's own rule, on the image (not the window) border
-                yield quad, int(marker_id)
+                yield quad, marker_id
 
     def _subpixel(self, gray, quads, origin=None):
         """
@@ -187,9 +189,7 @@ class MarkerDetector:
         quads = np.asarray(quads, float)
         shifted = origin is not None and origin.any()
         start = np.ascontiguousarray(quads - origin if shifted else quads, np.float32)
-        sizes = [subpixel_window(sum(math.sqrt((q[k][0] - q[NEXT[k]][0]) ** 2
-                                               + (q[k][1] - q[NEXT[k]][1]) ** 2)
-                                     for k in range(4)) / 4) for q in quads.tolist()]
+        sizes = [subpixel_window(sum(_sides(quad)) / 4) for quad in quads.tolist()]
         refined = np.empty(quads.shape)
         for win in set(sizes):
             members = [q for q, size in enumerate(sizes) if size == win]
@@ -212,7 +212,7 @@ class MarkerDetector:
         for quad in np.asarray(quads, float).tolist():
             edges = [(quad[k][0] - quad[NEXT[k]][0], quad[k][1] - quad[NEXT[k]][1])
                      for k in range(4)]
-            sides = [math.sqrt(x * x + y * y) for x, y in edges]
+            sides = _sides(quad)
             perimeter = sum(sides)
             turns = [edges[k][0] * edges[NEXT[k]][1] - edges[k][1] * edges[NEXT[k]][0]
                      for k in range(4)]
@@ -316,8 +316,8 @@ def _refine(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25, o
         quads_undistorted = cv2.undistortPoints(
             quads_raw.reshape(-1, 1, 2), camera.K, camera.dist, None, camera.K, None,
             (cv2.TERM_CRITERIA_COUNT, UNDISTORT_ITERATIONS, 0.0)).reshape(-1, 4, 2)
-    side = _lengths(quads_undistorted[:, NEXT] - quads_undistorted)
-    half = np.clip(0.07 * side.min(axis=1), 1.0, 3.0)  # stay inside the black border cell
+    half = [min(max(0.07 * min(_sides(quad)), 1.0), 3.0)  # stay inside the black border cell
+            for quad in quads_undistorted.tolist()]
     points, good = _edge_points(gray, quads_raw, profile_offsets(half, step), samples, origin)
     edge_ok = good.sum(axis=2) >= samples // 2
     if given:
@@ -343,11 +343,27 @@ def profile_offsets(half, step):
     twice at one point has a zero difference there, which adds nothing to its edge point, so
     every quad of an image is sampled in one pass.
     """
-    rows = [np.arange(-h, h + 1e-9, step) for h in np.asarray(half, float)]
+    rows = [_offsets(h, step) for h in np.asarray(half, float).tolist()]
+    if len(rows) == 1 or all(row is rows[0] for row in rows):
+        return np.broadcast_to(rows[0], (len(rows), len(rows[0])))
     out = np.empty((len(rows), max(len(r) for r in rows)))
     for q, row in enumerate(rows):
         out[q, :len(row)], out[q, len(row):] = row, row[-1]
     return out
+
+
+@functools.lru_cache(maxsize=64)
+def _offsets(half, step):
+    """Return ``-half .. half`` in ``step`` (read only: shared by every call of one width)."""
+    out = np.arange(-half, half + 1e-9, step)
+    out.flags.writeable = False
+    return out
+
+
+def _sides(quad):
+    """Return the four side lengths of a quad given as a list of (x, y), on Python floats."""
+    return [math.sqrt((quad[k][0] - quad[NEXT[k]][0]) ** 2 + (quad[k][1] - quad[NEXT[k]][1]) ** 2)
+            for k in range(4)]
 
 
 def _lengths(vectors):

@@ -62,12 +62,14 @@ class Track:
         if any(role not in self.quads for role in roles):
             return None
         boxes = []
-        for role in roles:
-            quad = self.quads[role] + self.motion.get(role, 0.0)
-            low, high = quad.min(axis=0), quad.max(axis=0)
-            grow = (WINDOW_MARGIN_PX + WINDOW_GROWTH * (high - low).max()
-                    + MOTION_GAIN * float(np.abs(self.motion.get(role, 0.0)).max()))
-            boxes.append((*(low - grow), *(high + grow)))
+        for role in roles:  # on Python floats: four corners, cheaper than numpy's calls
+            mx, my = self.motion.get(role, (0.0, 0.0))
+            xs, ys = self.quads[role].T.tolist()
+            x0, x1 = min(xs) + mx, max(xs) + mx
+            y0, y1 = min(ys) + my, max(ys) + my
+            grow = (WINDOW_MARGIN_PX + WINDOW_GROWTH * max(x1 - x0, y1 - y0)
+                    + MOTION_GAIN * max(abs(mx), abs(my)))
+            boxes.append((x0 - grow, y0 - grow, x1 + grow, y1 + grow))
         return boxes
 
     def update(self, found):
@@ -79,7 +81,7 @@ class Track:
         for role, detection in found.items():
             quad = detection.corners_raw
             if role in self.quads:
-                self.motion[role] = (quad - self.quads[role]).mean(axis=0)
+                self.motion[role] = tuple((quad - self.quads[role]).mean(axis=0).tolist())
             self.quads[role] = quad
 
 
