@@ -2,6 +2,7 @@
 
 import os
 
+import cv2
 import numpy as np
 import pytest
 from vcs_ibvs.core.marker import Marker
@@ -184,3 +185,18 @@ def test_a_marker_cut_by_its_old_window_is_not_taken_from_the_window():
             for role, detection in found.items():  # old: 5.7-11.6 px off in 3 of 40 jumps
                 assert np.abs(detection.corners - expected[role].corners).max() < 1e-9
     assert windowed > 10  # most second images were searched in their window
+
+
+def test_a_window_keeps_the_whole_images_smallest_contour(rig):
+    """ArUco's size rule is relative to the searched image: a window gets the image's pixels."""
+    center = np.asarray(rig.workspace_center, float)
+    left, _ = render(rig, [center, None])
+    detector = MarkerDetector(ROLES)
+    quad = detector.detect(left, rig.left)['end_effector'].corners_raw
+    (x0, y0), (x1, y1) = quad.min(axis=0) - 20, quad.max(axis=0) + 20
+    found = detector.detect(left, rig.left, [(x0, y0, x1, y1)])
+    assert np.abs(found['end_effector'].corners_raw - quad).max() < 1e-9
+    rate = detector.window_detector.getDetectorParameters().minMarkerPerimeterRate
+    whole = cv2.aruco.DetectorParameters().minMarkerPerimeterRate * max(left.shape)
+    window = max(int(np.ceil(y1)) - int(np.floor(y0)), int(np.ceil(x1)) - int(np.floor(x0)))
+    assert int(rate * window) == int(whole)  # contours of fewer points are not candidates
