@@ -188,7 +188,7 @@ def test_a_marker_cut_by_its_old_window_is_not_taken_from_the_window():
 
 
 def test_a_window_keeps_the_whole_images_smallest_contour(rig):
-    """ArUco's size rule is relative to the searched image: a window gets the image's pixels."""
+    """The size rule of ArUco is relative to the searched image: a window gets the image's."""
     center = np.asarray(rig.workspace_center, float)
     left, _ = render(rig, [center, None])
     detector = MarkerDetector(ROLES)
