@@ -362,8 +362,11 @@ def _offsets(half, step):
 
 def _sides(quad):
     """Return the four side lengths of a quad given as a list of (x, y), on Python floats."""
-    return [math.sqrt((quad[k][0] - quad[NEXT[k]][0]) ** 2 + (quad[k][1] - quad[NEXT[k]][1]) ** 2)
-            for k in range(4)]
+    (ax, ay), (bx, by), (cx, cy), (dx, dy) = quad
+    return [math.sqrt((ax - bx) * (ax - bx) + (ay - by) * (ay - by)),
+            math.sqrt((bx - cx) * (bx - cx) + (by - cy) * (by - cy)),
+            math.sqrt((cx - dx) * (cx - dx) + (cy - dy) * (cy - dy)),
+            math.sqrt((dx - ax) * (dx - ax) + (dy - ay) * (dy - ay))]
 
 
 def _lengths(vectors):

@@ -80,8 +80,10 @@ class Track:
                 self.motion.pop(role, None)
         for role, detection in found.items():
             quad = detection.corners_raw
-            if role in self.quads:
-                self.motion[role] = tuple((quad - self.quads[role]).mean(axis=0).tolist())
+            if role in self.quads:  # the mean move of the corners, on Python floats
+                moves = (quad - self.quads[role]).tolist()
+                self.motion[role] = (sum(m[0] for m in moves) / len(moves),
+                                     sum(m[1] for m in moves) / len(moves))
             self.quads[role] = quad
 
 
