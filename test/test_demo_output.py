@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-from vcs_ibvs.demos import demo, run_report
+from vcs_ibvs.demos import demo, package_latency, run_report
 
 pytestmark = pytest.mark.unit
 
@@ -166,6 +166,6 @@ def test_the_package_latency_runs_from_the_images_sent_to_the_first_reference_fr
                     list('abcdef'), int(stamp * 1e-9 * 1e9), [0] * 6, [0] * 6, hold=hold),
                     stamp + 20 * ms, stamp + (10 + k + n) * ms)
     with BagReader(path) as reader:
-        got = run_report.package_latencies_ms(reader)
+        got = package_latency.package_latencies_ms(reader)
     # published 2 ms after the stamp; the first servoing reference 11, 12, 13 ms after it
     assert np.allclose(got, [9.0, 10.0, 11.0])

@@ -27,6 +27,7 @@ from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.arm.ur5 import JOINT_NAMES
 from vcs_ibvs.core.composite import VirtualCompositeCamera
+from vcs_ibvs.demos.package_latency import package_latencies_ms
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.sim.closed_loop import (LoopLog, ORIENTATION_TOLERANCE_DEG, POSITION_TOLERANCE_PX,
@@ -41,41 +42,10 @@ STAGES = ((topics.CAMERA_SIM_STATUS, 'publish_latency_ms', 'images_published'),
           (topics.COMPOSITE_STATUS, 'pose_latency_ms', 'pose_published'))
 
 
-STAMP_MATCH_NS = 1000  # a reference's stamp is its image's through float seconds (~0.25 us)
-
-
 def _read(reader, topic):
     """Return [(log time s, message)] of one topic."""
     return [(t * 1e-9, reader.deserialize(msg_type, data))
             for _, msg_type, t, data in reader.messages(topic)]
-
-
-def package_latencies_ms(reader):
-    """
-    Return ms from each image published to the first joint reference computed from it.
-
-    The package's own share of the latency, the camera's excluded: the images' send time is
-    the camera simulator's ground truth of the same stamp (published right after both
-    images), the reference's its send time (the bag's publish times, DDS source
-    timestamps); a servoing reference carries its image's stamp, to the controller's float
-    seconds (within ``STAMP_MATCH_NS``).
-    """
-    published = {}
-    for _, msg_type, _, data, sent in reader.messages(
-            [topics.ground_truth(r) for r in topics.ROLES], publish_time=True):
-        stamp = ros.to_ns(reader.deserialize(msg_type, data).header.stamp)
-        published[stamp] = max(sent, published.get(stamp, 0))
-    stamps = np.array(sorted(published), dtype=np.int64)
-    first = {}
-    for _, msg_type, _, data, sent in reader.messages(topics.JOINT_REFERENCE, publish_time=True):
-        msg = reader.deserialize(msg_type, data)
-        if ros.reference_is_hold(msg) or not stamps.size:
-            continue
-        stamp = ros.to_ns(msg.header.stamp)
-        k = int(np.argmin(np.abs(stamps - stamp)))
-        if abs(int(stamps[k]) - stamp) <= STAMP_MATCH_NS:
-            first.setdefault(int(stamps[k]), sent)
-    return np.array([(first[s] - published[s]) * 1e-6 for s in sorted(first)])
 
 
 def log_from_bag(path, scene=None):
