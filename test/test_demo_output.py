@@ -169,3 +169,11 @@ def test_the_package_latency_runs_from_the_images_sent_to_the_first_reference_fr
         got = package_latency.package_latencies_ms(reader)
     # published 2 ms after the stamp; the first servoing reference 11, 12, 13 ms after it
     assert np.allclose(got, [9.0, 10.0, 11.0])
+    unsent = str(tmp_path / 'unsent')  # a recorder without send times: no figure, not a guess
+    with BagWriter(unsent) as writer:
+        writer.write(topics.ground_truth('target'), ros.pose_msg(t0, 'x', [0, 0, 0], np.eye(3)),
+                     t0 + 9 * ms)
+        writer.write(topics.JOINT_REFERENCE, ros.joint_reference_msg(
+            list('abcdef'), t0, [0] * 6, [0] * 6), t0 + 5 * ms)
+    with BagReader(unsent) as reader:
+        assert package_latency.package_latencies_ms(reader).size == 0

@@ -19,13 +19,18 @@ def package_latencies_ms(reader):
     the camera simulator's ground truth of the same stamp (published right after both
     images), the reference's its send time (the bag's publish times, DDS source
     timestamps); a servoing reference carries its image's stamp, to the controller's float
-    seconds (within ``STAMP_MATCH_NS``).
+    seconds (within ``STAMP_MATCH_NS``). Empty when the recorder had no send times (every
+    publish time its log time: a recorder spun by the EventsExecutor): receive times would
+    put the recorder's own queue at both ends.
     """
-    published = {}
-    for _, msg_type, _, data, sent in reader.messages(
+    published, recorded = {}, False
+    for _, msg_type, log, data, sent in reader.messages(
             [topics.ground_truth(r) for r in topics.ROLES], publish_time=True):
         stamp = ros.to_ns(reader.deserialize(msg_type, data).header.stamp)
         published[stamp] = max(sent, published.get(stamp, 0))
+        recorded = recorded or sent != log
+    if not recorded:
+        return np.array([])
     stamps = np.array(sorted(published), dtype=np.int64)
     first = {}
     for _, msg_type, _, data, sent in reader.messages(topics.JOINT_REFERENCE, publish_time=True):

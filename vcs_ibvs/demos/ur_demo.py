@@ -298,7 +298,10 @@ def run(args, out, executor='events'):
                                        *args.camera]}
     context = rclpy.Context()
     rclpy.init(context=context)
-    recorder = BagRecorder(bag, RECORDED, context=context)
+    # its spinner may be the EventsExecutor, which calls no callback with message info: then
+    # no send times and no 'image published to command' (docs/perception.md, "Latency")
+    recorder = BagRecorder(bag, RECORDED, context=context,
+                           publish_times=executor != 'events')
     progress = Progress(context=context)
     driver = {}
     progress.create_subscription(DiagnosticArray, '/ur_driver/status',
@@ -363,8 +366,11 @@ def run(args, out, executor='events'):
         if 'visual_servo_controller' in procs:  # its zero reference reaches the robot first
             stop(procs.pop('visual_servo_controller'))
         end = time.monotonic() + 0.3
-        while time.monotonic() < end:
-            spinner.spin_once(timeout_sec=0.02)
+        try:
+            while time.monotonic() < end:
+                spinner.spin_once(timeout_sec=0.02)
+        except Exception as exc:  # the cell's processes are stopped all the same
+            print(f'ur_demo: spinning after the run failed: {exc!r}', flush=True)
         for proc in procs.values():
             stop(proc)
         if standin is not None:

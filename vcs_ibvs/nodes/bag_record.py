@@ -27,11 +27,18 @@ MAX_CHUNK_INTERVAL = 0.5
 
 
 class BagRecorder(Node):
-    """Subscribe the given topics raw and write every message to a bag."""
+    """
+    Subscribe the given topics raw and write every message to a bag.
+
+    ``publish_times``: record each message's send time (its callbacks take the message
+    info); rclpy 7.1's EventsExecutor calls no such callback (SystemError), so a recorder
+    spun by it records the receive time as the publish time too.
+    """
 
     def __init__(self, path, topics, chunk_interval=MAX_CHUNK_INTERVAL,
-                 chunk_size=DEFAULT_CHUNK_SIZE, rig=None, **kwargs):
+                 chunk_size=DEFAULT_CHUNK_SIZE, rig=None, publish_times=True, **kwargs):
         super().__init__('bag_record', **kwargs)
+        self.publish_times = publish_times
         # the rig the images are taken with, so that a replay can be checked against it
         custom = recorded_rig.custom_data(rig) if rig else None
         self.writer = BagWriter(path, chunk_size=chunk_size, chunk_interval=chunk_interval,
@@ -52,16 +59,17 @@ class BagRecorder(Node):
                 # as rosbag2: the publishers' offers recorded, the subscription adapted to
                 # them (reliable from reliable publishers: best effort lost raw images)
                 self.writer.add_topic(topic, msg_type, qos.offers(self, topic))
-                self.subs[topic] = qos.adaptive(
-                    self, message_class(msg_type), topic,
-                    lambda data, info, t=topic: self._write(t, data, info), 100, raw=True)
+                write = (lambda data, info, t=topic: self._write(t, data, info)) \
+                    if self.publish_times else (lambda data, t=topic: self._write(t, data))
+                self.subs[topic] = qos.adaptive(self, message_class(msg_type), topic, write, 100,
+                                                raw=True)
 
-    def _write(self, topic, data, info):
+    def _write(self, topic, data, info=None):
         # log time: the receive time on the node's clock (what a replay plays by); publish
         # time: the publisher's send time (DDS source timestamp), as rosbag2 records it
         if not self.writer.closed:
             self.writer.write(topic, data, self.get_clock().now().nanoseconds,
-                              info.get('source_timestamp') or None)
+                              info and info.get('source_timestamp') or None)
             self.recorded += 1
 
     def close(self):
