@@ -35,10 +35,10 @@ def package_latencies_ms(reader):
     first = {}
     for _, msg_type, _, data, sent in reader.messages(topics.JOINT_REFERENCE, publish_time=True):
         msg = reader.deserialize(msg_type, data)
-        if ros.reference_is_hold(msg) or not stamps.size:
+        if ros.reference_is_hold(msg):
             continue
         stamp = ros.to_ns(msg.header.stamp)
-        k = int(np.argmin(np.abs(stamps - stamp)))
-        if abs(int(stamps[k]) - stamp) <= STAMP_MATCH_NS:
+        k = int(np.searchsorted(stamps, stamp - STAMP_MATCH_NS))  # the first image stamp in
+        if k < stamps.size and stamps[k] <= stamp + STAMP_MATCH_NS:  # the match window
             first.setdefault(int(stamps[k]), sent)
     return np.array([(first[s] - published[s]) * 1e-6 for s in sorted(first)])

@@ -27,6 +27,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
+from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, niceness, number
@@ -298,15 +299,15 @@ def run(args, out, executor='events'):
                                        *args.camera]}
     context = rclpy.Context()
     rclpy.init(context=context)
-    # its spinner may be the EventsExecutor, which calls no callback with message info: then
-    # no send times and no 'image published to command' (docs/perception.md, "Latency")
+    spinner = make_executor(executor, context=context)
+    # the EventsExecutor calls no callback with message info: then no send times and no
+    # 'image published to command' (docs/perception.md, "Latency")
     recorder = BagRecorder(bag, RECORDED, context=context,
-                           publish_times=executor != 'events')
+                           publish_times=isinstance(spinner, SingleThreadedExecutor))
     progress = Progress(context=context)
     driver = {}
     progress.create_subscription(DiagnosticArray, '/ur_driver/status',
                                  lambda m: driver.update(ros.diagnostic_values(m)), 10)
-    spinner = make_executor(executor, context=context)
     spinner.add_node(recorder)
     spinner.add_node(progress)
     procs, standin = {}, None
