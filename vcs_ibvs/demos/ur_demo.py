@@ -117,10 +117,14 @@ def build_parser():
     parser.add_argument('--camera', nargs='*', type=item, default=['supersample:=2'],
                         help='stereo_camera_sim overrides (name:=value); the camera runs at '
                         'the rate of the parameter file (30 Hz), rendered at 2x supersampling')
-    parser.add_argument('--controller', nargs='*', type=item, default=['stale_timeout:=0.25'],
+    parser.add_argument('--controller', nargs='*', type=item,
+                        default=['stale_timeout:=0.25', 'control_rate:=20.0'],
                         help='visual_servo_controller overrides (name:=value): images up to '
                         '0.25 s old, as seven processes on two shared cores delay some beyond '
-                        'the default 0.1 s (holds then kept a loaded run from converging)')
+                        'the default 0.1 s (holds then kept a loaded run from converging); '
+                        "the visual loop at the camera's rate (it ticks on each pose; the "
+                        'timer only when a pose is 50 ms late): the default 100 Hz ticks '
+                        'cost 11 %% of a core more, for the same convergence')
     parser.add_argument('--driver', nargs='*', type=item, default=['watchdog_frequency:=2.0'],
                         help='ur_driver overrides (name:=value): a 0.5 s watchdog, as a '
                         'two-core machine running six real-time processes starves a thread '

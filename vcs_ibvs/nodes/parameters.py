@@ -75,6 +75,21 @@ def declare(node, name, default, description, read_only=False, *, low=None, high
     return value
 
 
+def declare_opencv_threads(node):
+    """
+    Declare ``opencv_threads`` (default 1) and set ``cv2.setNumThreads`` from it.
+
+    One thread leaves the cores to the other nodes: OpenCV's pool (a thread per core) cost
+    the camera simulator's render 55 % more CPU on two busy cores, for no time saved.
+    """
+    import cv2  # here: the parameter module serves nodes without OpenCV too
+    threads = declare(node, 'opencv_threads', 1, "OpenCV's worker threads (cv2.setNumThreads; "
+                      "1 leaves the cores to the other nodes, 0: OpenCV's default)", True,
+                      low=0, high=64)
+    cv2.setNumThreads(threads)
+    return threads
+
+
 def existing_file(value):
     """``declare`` check: '' (the node's shipped file) or the path of an existing file."""
     if value and not os.path.isfile(value):

@@ -33,7 +33,8 @@ from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.io import qos, ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes.common import run
-from vcs_ibvs.nodes.parameters import declare, existing_file, topic_prefix
+from vcs_ibvs.nodes.parameters import declare, declare_opencv_threads, existing_file, \
+    topic_prefix
 from vcs_ibvs.nodes.status import diagnostics, Latencies
 from vcs_ibvs.vision.families import check_ids
 from vcs_ibvs.vision.render import DICTIONARIES, Effects, StereoRenderer
@@ -103,6 +104,7 @@ class StereoCameraSimNode(Node):
         self.scene = self.scene.with_target_path(self._target_path(motion))
         self.camera = VirtualCompositeCamera.from_yaml(self.scene.rig_file)
         self.robot = self.scene.robot()
+        declare_opencv_threads(self)
         self.renderer = StereoRenderer(self.camera.rig, dictionary, supersample=supersample,
                                        background_seed=seed, background_noise=0.0)
         self.effects = Effects(blur_sigma=blur, noise_sigma=noise)

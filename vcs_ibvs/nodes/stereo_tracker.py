@@ -18,7 +18,8 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from vcs_ibvs import topics
 from vcs_ibvs.io import qos, ros
 from vcs_ibvs.nodes.common import run
-from vcs_ibvs.nodes.parameters import declare, distinct, topic_names, topic_prefix
+from vcs_ibvs.nodes.parameters import declare, declare_opencv_threads, distinct, topic_names, \
+    topic_prefix
 from vcs_ibvs.nodes.stamp_latency import StampLatencies
 from vcs_ibvs.nodes.status import diagnostics, RecentCounts
 from vcs_ibvs.vision.render import DICTIONARIES
@@ -70,10 +71,7 @@ class StereoTrackerNode(Node):
         every = declare(self, 'full_frame_every', 10, 'search the whole image at least every N '
                         'images (between them, windows around the last quads; 1: always the '
                         'whole image)', True, low=1, high=10000)
-        threads = declare(self, 'opencv_threads', 1, "OpenCV's worker threads "
-                          '(cv2.setNumThreads; 1 leaves the cores to the other nodes, 0: '
-                          "OpenCV's default)", True, low=0, high=64)
-        cv2.setNumThreads(threads)
+        declare_opencv_threads(self)
         period = declare(self, 'diagnostics_period', 1.0, 'status publishing period in s', True,
                          low=0.05, high=60.0)
         self.silence_s = declare(self, 'no_image_warning', 3.0, 'warn when no image has come '

@@ -24,6 +24,8 @@ from vcs_ibvs.ur_driver.health import AT_REST, HOLDS
 # slows streamed speedJ by the slider, UR's documents do not agree; scaling here can at worst
 # slow the arm twice, never speed it up.
 
+ASLEEP_SHARE = 0.7  # of a period after a cycle's start, before polling for the next sample
+
 
 class RtdeLoop:
     """
@@ -69,16 +71,24 @@ class RtdeLoop:
                         self.shared.counts['overruns'] += 1
                 previous = start
                 if self.link.connected:
-                    self._wait_for_sample(start + 1.5 * period, stop)
+                    self._wait_for_sample(start, period, stop)
         finally:
             self.link.shutdown()
             if self.host is not None:
                 self.host.close()
 
-    def _wait_for_sample(self, until, stop):
-        """Sleep until the next RTDE sample arrives (the loop runs in step with the stream)."""
+    def _wait_for_sample(self, start, period, stop):
+        """
+        Sleep until the next RTDE sample arrives (the loop runs in step with the stream).
+
+        The cycle started on a sample, so the next comes about ``period`` after ``start``:
+        sleep through ``ASLEEP_SHARE`` of it at once, then poll every 0.2 ms, for up to 1.5
+        periods. (Polling all the period woke the thread 40 times per sample at 125 Hz.)
+        """
         last = self.shared.sample.timestamp if self.shared.sample else None
         rx = self.link.rx
+        time.sleep(max(0.0, start + ASLEEP_SHARE * period - time.monotonic()))
+        until = start + 1.5 * period
         while time.monotonic() < until and not stop.is_set():
             if rx.getTimestamp() != last:
                 return

@@ -78,8 +78,6 @@ class Controller:
         self.faults = sorted(faults)
         self.ticks = 0
         self.started = time.monotonic()
-        self.snapshot = None
-        self._prev = (self.sim.dq.copy(), self.driver.ref.copy())
         self._exec_time = 0.0
         self.motion = Motion()
         # how long one torque command stays applied, in controller time (ticks), and the
@@ -98,6 +96,7 @@ class Controller:
         """Advance one 2 ms step and offer the new state to the streams."""
         start = time.perf_counter()
         with self.lock:
+            previous = (self.sim.dq.copy(), self.driver.ref.copy())  # for the derivatives
             elapsed = time.monotonic() - self.started
             while self.faults and self.faults[0][0] <= elapsed:
                 self.apply_fault(self.faults.pop(0)[1])
@@ -111,9 +110,10 @@ class Controller:
             self.ticks += 1
             twist = self.nominal.jacobian(self.sim.q) @ self.sim.dq
             self._check_limits(twist)
-            self.snapshot = self._values(dt, twist)
-            snapshot, connections = self.snapshot, list(self.connections)
-        for connection in connections:
+            # the state is built only on ticks a stream takes (a CB3 stream: one in four)
+            due = [connection for connection in self.connections if connection.due()]
+            snapshot = self._values(dt, twist, previous) if due else None
+        for connection in due:
             connection.offer(snapshot)
         self._exec_time = time.perf_counter() - start
 
@@ -185,15 +185,15 @@ class Controller:
             return self.script.motion
         return Motion('idle')
 
-    def _values(self, dt, twist):
+    def _values(self, dt, twist, previous):
+        """Return the RTDE outputs of this tick; ``previous``: (dq, ref) one tick before."""
         sim, status, driver = self.sim, self.status, self.driver
         q, dq, ref = sim.q, sim.dq, driver.ref
         R, p = self.calibrated.marker_pose(q)
         B = BASE_IN_BASE_LINK.T  # base_link -> the controller's Base frame
         pose = list(B @ p) + list(log_so3(B @ R))
         twist = np.concatenate([B @ twist[:3], B @ twist[3:]]).tolist()
-        prev_dq, prev_ref = self._prev
-        self._prev = (dq.copy(), ref.copy())
+        prev_dq, prev_ref = previous
         tau = sim.tau.tolist()
         running = status.robot_mode == 'RUNNING'
         values = {

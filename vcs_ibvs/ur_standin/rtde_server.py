@@ -100,15 +100,20 @@ class RtdeConnection:
                     c.claims[name] = self.id
         return recipe.setup_reply()
 
-    def offer(self, snapshot):
-        """Queue the tick's state for the streamer at the recipe's rate."""
+    def due(self):
+        """Advance one tick; return True if the stream takes this tick's state (its rate)."""
         if not self.started:
-            return
+            return False
         self.phase += self.frequency / TICK_HZ
         if self.phase >= 1.0 - 1e-9:
             self.phase -= 1.0
-            self.pending.append(snapshot)
-            self.wake.set()
+            return True
+        return False
+
+    def offer(self, snapshot):
+        """Queue a state that :meth:`due` asked for, for the streamer."""
+        self.pending.append(snapshot)
+        self.wake.set()
 
     def stream(self):
         """Send every offered state while connected (none while muted), oldest first."""
