@@ -206,6 +206,47 @@ def test_record_until_ctrl_c_keeps_every_message(tmp_path, stop):
     assert '25 messages' in err
 
 
+def test_timed_topics_get_their_send_times_under_the_events_executor(tmp_path):
+    # rclpy 7.1's EventsExecutor calls no callback with message info: the recorder's
+    # companion records the timed topics' send times on an executor of its own
+    from vcs_ibvs.nodes.executors import make_executor
+    h = Harness()
+    poses, others = h.publisher(PoseStamped, '/poses'), h.publisher(PoseStamped, '/others')
+    spinner = make_executor('events', context=h.context)
+    recorder = bag_record.BagRecorder(str(tmp_path / 'r'), ['/poses', '/others'],
+                                      context=h.context, publish_times=False,
+                                      timed_topics=['poses'])
+    spinner.add_node(recorder)
+    try:
+        def spin(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                spinner.spin_once(timeout_sec=0.01)
+                h.executor.spin_once(timeout_sec=0.01)
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and not (poses.get_subscription_count() and
+                                                   others.get_subscription_count()):
+            spin(0.1)
+        assert poses.get_subscription_count() and others.get_subscription_count()
+        for k in range(10):
+            poses.publish(ros.pose_msg(START + k, 'x', [k, 0, 0], IDENTITY))
+            others.publish(ros.pose_msg(START + k, 'x', [k, 0, 0], IDENTITY))
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline and recorder.recorded < 20:
+            spin(0.05)
+    finally:
+        recorder.close()
+        spinner.shutdown()
+        recorder.destroy_node()
+        h.close()
+    sent = {}
+    for topic, _, log, _, publish in BagReader(str(tmp_path / 'r')).messages(publish_time=True):
+        sent.setdefault(topic, []).append((log, publish))
+    assert len(sent['/poses']) == len(sent['/others']) == 10
+    assert all(0 < log - publish < 5e9 for log, publish in sent['/poses']), sent['/poses'][:3]
+    assert all(log == publish for log, publish in sent['/others'])  # no send time there
+
+
 @pytest.fixture
 def camera_bag(tmp_path):
     """Return a bag of 5 frames: camera_info and a compressed image per camera, and /poses."""

@@ -29,6 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import SetBool, Trigger
+from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, niceness, number
 from vcs_ibvs.core.visual_laws import LAWS
@@ -46,6 +47,8 @@ from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser
 NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/target',
           '/vcs/ground_truth/end_effector', '/vcs/ground_truth/target',
           '/vcs/controller/status')
+# the topics 'image published to its first joint reference' reads the send times of
+SEND_TIMED = [topics.ground_truth(role) for role in topics.ROLES] + [topics.JOINT_REFERENCE]
 RUNS = os.path.join('runs', 'demo_ur')
 RECORDER_NICENESS = 10
 STANDIN_NICENESS = 5
@@ -304,10 +307,12 @@ def run(args, out, executor='events'):
     context = rclpy.Context()
     rclpy.init(context=context)
     spinner = make_executor(executor, context=context)
-    # the EventsExecutor calls no callback with message info: then no send times and no
-    # 'image published to command' (docs/perception.md, "Latency")
-    recorder = BagRecorder(bag, RECORDED, context=context,
-                           publish_times=isinstance(spinner, SingleThreadedExecutor))
+    # the EventsExecutor calls no callback with message info: the send times of the ground
+    # truth and the joint reference ('image published to command') are then recorded by the
+    # recorder's companion on a SingleThreadedExecutor of its own (docs/perception.md)
+    single = isinstance(spinner, SingleThreadedExecutor)
+    recorder = BagRecorder(bag, RECORDED, context=context, publish_times=single,
+                           timed_topics=() if single else SEND_TIMED)
     progress = Progress(context=context)
     driver = {}
     progress.create_subscription(DiagnosticArray, '/ur_driver/status',

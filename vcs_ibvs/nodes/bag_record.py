@@ -11,9 +11,11 @@ to the file every S seconds (default 0.5) or BYTES bytes, whichever comes first,
 
 import math
 import sys
+import threading
 
 import rclpy
 from rclpy.clock import Clock, ClockType
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from vcs_ibvs import stopping
@@ -32,49 +34,81 @@ class BagRecorder(Node):
 
     ``publish_times``: record each message's send time (its callbacks take the message
     info); rclpy 7.1's EventsExecutor calls no such callback (SystemError), so a recorder
-    spun by it records the receive time as the publish time too.
+    spun by it records the receive time as the publish time too. ``timed_topics`` are
+    recorded with their send times whatever spins this node: by a companion node that a
+    SingleThreadedExecutor spins in its own thread (the Python executor's cost only for those
+    topics), until :meth:`close`.
     """
 
     def __init__(self, path, topics, chunk_interval=MAX_CHUNK_INTERVAL,
-                 chunk_size=DEFAULT_CHUNK_SIZE, rig=None, publish_times=True, **kwargs):
+                 chunk_size=DEFAULT_CHUNK_SIZE, rig=None, publish_times=True, timed_topics=(),
+                 **kwargs):
         super().__init__('bag_record', **kwargs)
         self.publish_times = publish_times
+        self.lock = threading.Lock()  # the writer, for the companion's thread
         # the rig the images are taken with, so that a replay can be checked against it
         custom = recorded_rig.custom_data(rig) if rig else None
         self.writer = BagWriter(path, chunk_size=chunk_size, chunk_interval=chunk_interval,
                                 custom_data=custom)
-        self.wanted = [t if t.startswith('/') else '/' + t for t in topics]
+        timed = {_absolute(t) for t in timed_topics}
+        self.wanted = [t for t in map(_absolute, topics) if t not in timed]
         self.subs = {}
         self.recorded = 0
-        self.create_timer(0.1, self._discover)
+        self.create_timer(0.1, lambda: self._discover(self, self.wanted, self.publish_times))
         # wall time, also on simulated time: the bound is on what a crash loses
-        self.create_timer(min(0.1, chunk_interval / 2), self.writer.flush_if_due,
+        self.create_timer(min(0.1, chunk_interval / 2), self._flush_if_due,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._discover()
+        self._discover(self, self.wanted, self.publish_times)
+        self.companion = self.companion_spin = None
+        if timed:
+            self.companion = Node('bag_record_send_times', **kwargs)
+            self._timed_discovery = self.companion.create_timer(
+                0.1, lambda: self._discover(self.companion, timed, True))
+            self.companion_spin = SingleThreadedExecutor(context=self.context)
+            self.companion_spin.add_node(self.companion)
+            threading.Thread(target=self.companion_spin.spin, name='bag_record_send_times',
+                             daemon=True).start()
 
-    def _discover(self):
-        for topic, types in self.get_topic_names_and_types():
-            if topic in self.wanted and topic not in self.subs and types:
+    def _discover(self, node, wanted, publish_times):
+        for topic, types in node.get_topic_names_and_types():
+            if topic in wanted and topic not in self.subs and types:
                 msg_type = types[0]
                 # as rosbag2: the publishers' offers recorded, the subscription adapted to
                 # them (reliable from reliable publishers: best effort lost raw images)
-                self.writer.add_topic(topic, msg_type, qos.offers(self, topic))
+                with self.lock:
+                    self.writer.add_topic(topic, msg_type, qos.offers(node, topic))
                 write = (lambda data, info, t=topic: self._write(t, data, info)) \
-                    if self.publish_times else (lambda data, t=topic: self._write(t, data))
-                self.subs[topic] = qos.adaptive(self, message_class(msg_type), topic, write, 100,
+                    if publish_times else (lambda data, t=topic: self._write(t, data))
+                self.subs[topic] = qos.adaptive(node, message_class(msg_type), topic, write, 100,
                                                 raw=True)
+        if node is not self and all(topic in self.subs for topic in wanted):
+            self._timed_discovery.cancel()  # the Python executor's wake-ups only for messages
 
     def _write(self, topic, data, info=None):
         # log time: the receive time on the node's clock (what a replay plays by); publish
         # time: the publisher's send time (DDS source timestamp), as rosbag2 records it
-        if not self.writer.closed:
-            self.writer.write(topic, data, self.get_clock().now().nanoseconds,
-                              info and info.get('source_timestamp') or None)
-            self.recorded += 1
+        with self.lock:
+            if not self.writer.closed:
+                self.writer.write(topic, data, self.get_clock().now().nanoseconds,
+                                  info and info.get('source_timestamp') or None)
+                self.recorded += 1
+
+    def _flush_if_due(self):
+        with self.lock:
+            self.writer.flush_if_due()
 
     def close(self):
-        """Flush and close the bag (idempotent)."""
-        self.writer.close()
+        """Stop the companion (if any), flush and close the bag (idempotent)."""
+        if self.companion_spin is not None:
+            self.companion_spin.shutdown()
+            self.companion.destroy_node()
+            self.companion_spin = None
+        with self.lock:
+            self.writer.close()
+
+
+def _absolute(topic):
+    return topic if topic.startswith('/') else '/' + topic
 
 
 @stopping.claimed()
