@@ -213,8 +213,7 @@ class StereoRenderer:
         """
         setup = self._cameras[side]
         cam, pad, s = setup['camera'], setup['pad'], self.supersample
-        image = setup['sensor_background'].copy()
-        placed, boxes = [], []
+        placed, boxes, patches = [], [], []
         for key, tex, outer, pts in sorted((self._placement(m, side) for m in markers),
                                            key=lambda v: -v[2][:, 2].mean()):  # far ones first
             if np.any(outer[:, 2] <= 0.05):
@@ -238,13 +237,16 @@ class StereoRenderer:
                 _paste(canvas, tex, dst - np.float32([cx0, cy0]))
             roi = cv2.remap(canvas, map_x - np.float32(cx0), map_y - np.float32(cy0),
                             cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            image[by0:by1, bx0:bx1] = cv2.resize(roi, (int(bx1 - bx0), int(by1 - by0)),
-                                                 interpolation=cv2.INTER_AREA)
+            patches.append((slice(by0, by1), slice(bx0, bx1), cv2.resize(
+                roi, (int(bx1 - bx0), int(by1 - by0)), interpolation=cv2.INTER_AREA)))
         if effects == Effects():  # nothing to apply: only the changed rectangles to 8 bits
             out = setup['sensor_background_8'].copy()
-            for bx0, by0, bx1, by1 in boxes:
-                out[by0:by1, bx0:bx1] = _to_8_bits(image[by0:by1, bx0:bx1])
+            for rows, cols, patch in patches:
+                out[rows, cols] = _to_8_bits(patch)
             return out
+        image = setup['sensor_background'].copy()
+        for rows, cols, patch in patches:
+            image[rows, cols] = patch
         return self._effects(image, side, effects, rng, cam)
 
     def _placement(self, item, side):
