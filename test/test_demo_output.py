@@ -103,11 +103,15 @@ def test_the_ur_demo_counts_the_cpu_of_its_processes_and_their_children():
                                f'[sys.executable, "-c", {burn!r}])'], stdout=subprocess.PIPE,
                               text=True, start_new_session=True)
     try:
-        before = cpu_seconds([parent.pid])
+        # the parent is this process's child: named, it counts to itself, not to this one
+        named = {'parent': parent.pid, 'this': os.getpid()}
+        before = cpu_seconds(named)
         assert parent.stdout.readline().strip() == 'burnt'
-        spent = cpu_seconds([parent.pid]) - before
+        after = cpu_seconds(named)
+        spent = after['parent'] - before['parent']
         assert 0.4 <= spent < 5.0, spent  # the child's 0.5 s (start-up before `before` aside)
-        assert cpu_seconds([]) == 0.0
+        assert after['this'] - before['this'] < 0.3, (before, after)
+        assert cpu_seconds({}) == {}
     finally:
         os.killpg(parent.pid, signal.SIGKILL)  # the child too
         parent.wait()

@@ -61,7 +61,7 @@ class ArmSim:
         self.t = 0.0
         self.mode = 'velocity'
         self.command = np.zeros(6)
-        self.tau = np.zeros(6)
+        self._tau, self._tau_of = np.zeros(6), None
         self.viscous = np.broadcast_to(np.asarray(self.config.viscous, float), (6,))
         self.coulomb = np.broadcast_to(np.asarray(self.config.coulomb, float), (6,))
         scales = np.asarray(self.config.friction_compensation, float)
@@ -69,6 +69,21 @@ class ArmSim:
             raise ValueError('friction_compensation must be (viscous, Coulomb) in [0, 1]')
         # what is left of the friction in torque mode, after the robot's own compensation
         self.residual = (self.viscous * (1 - scales[0]), self.coulomb * (1 - scales[1]))
+
+    @property
+    def tau(self):
+        """
+        Return the joint torques of the last step (N m).
+
+        In velocity mode the torque the inner loop needed, M ddq + C dq + g less friction, is
+        computed when asked for, from that step's (q, dq, ddq): the stand-in's 500 Hz ticks
+        report it only in the states a stream takes.
+        """
+        if self._tau_of is not None:
+            q, dq, ddq = self._tau_of
+            self._tau, self._tau_of = self.arm.inverse_dynamics(q, dq, ddq) - self.friction(dq), \
+                None
+        return self._tau
 
     def set_torque(self, tau):
         """Switch to torque mode with joint torques ``tau`` (N m)."""
@@ -104,8 +119,8 @@ class ArmSim:
             command = self.command
             if self.own_model is not None:
                 command = command + self.own_model.gravity(self.q)
-            self.tau = np.clip(command, -arm.effort_limit, arm.effort_limit)
-            ddq = arm.forward_dynamics(self.q, self.dq, self.tau - self.residual[0] * self.dq)
+            self._tau, self._tau_of = np.clip(command, -arm.effort_limit, arm.effort_limit), None
+            ddq = arm.forward_dynamics(self.q, self.dq, self._tau - self.residual[0] * self.dq)
             dq = self._coulomb(self.dq + ddq * self.dt)
         else:
             if self.mode == 'stop':
@@ -113,7 +128,7 @@ class ArmSim:
                 self.command = np.sign(self.command) * slower
             ddq = np.clip(c.velocity_gain * (self.command - self.dq), -c.acceleration_limit,
                           c.acceleration_limit)
-            self.tau = arm.inverse_dynamics(self.q, self.dq, ddq) - self.friction(self.dq)
+            self._tau_of = (self.q.copy(), self.dq.copy(), ddq)
             dq = self.dq + ddq * self.dt
         self.dq = dq
         self.q = self.q + self.dq * self.dt

@@ -155,6 +155,8 @@ UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - d
          'executor': "none (the nodes' rclpy executor)",
          'perception': 'none (composed: tracker and composite in one process; separate: two)',
          'cpu_percent': "% of one core (the cell's processes while servoing)",
+         'cpu_by_process': "% of one core per process of the cell (a child counts to its "
+                           'parent), largest first',
          'load_average': "none (the machine's 1-minute load average before servoing)",
          'load_cpu_percent': '% of one core (the --load processes while servoing)',
          'joint_loop_fallback': "none (why the driver left torque mode, '' if it did not)",
@@ -232,6 +234,8 @@ def table(figures):
         rows.append(("CPU of the cell's processes; load average before",
                      f"{figures['cpu_percent']:.0f} % of one core ({figures['executor']} "
                      f"executor); {figures['load_average']:.2f}"))
+    if 'cpu_by_process' in figures:
+        rows.append(('CPU by process (% of one core)', figures['cpu_by_process']))
     width = max(len(k) for k, _ in rows)
     return '\n'.join(f'{k:<{width}}  {v}' for k, v in rows) + '\n\n' + LEGEND
 

@@ -50,6 +50,7 @@ NEEDED = ('/joint_states', '/vcs/visual_pose/end_effector', '/vcs/visual_pose/ta
 # the topics 'image published to its first joint reference' reads the send times of
 SEND_TIMED = [topics.ground_truth(role) for role in topics.ROLES] + [topics.JOINT_REFERENCE]
 RUNS = os.path.join('runs', 'demo_ur')
+LOAD = '--load'  # the name of --load's processes in the CPU figures
 RECORDER_NICENESS = 10
 STANDIN_NICENESS = 5
 NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
@@ -57,14 +58,16 @@ NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite'
 PERCEPTION = ('stereo_tracker', 'virtual_composite')  # vcs_ibvs_perception's two nodes
 
 
-def cpu_seconds(pids):
+def cpu_seconds(named):
     """
-    Return the CPU time (s, user + system) of processes ``pids`` and all their descendants.
+    Return {name: CPU time (s, user + system)} of the processes ``named`` ({name: pid}).
 
-    Read from Linux's /proc (nan elsewhere); a process that ended meanwhile counts 0.
+    Every process counts to its nearest ancestor in ``named``, itself included (ur_driver's
+    ur_rtde client to ur_driver, an unnamed child of this process to this one). Read from
+    Linux's /proc (nan elsewhere); a process that ended meanwhile counts 0.
     """
     if not os.path.isdir('/proc/self'):
-        return math.nan
+        return dict.fromkeys(named, math.nan)
     stats = {}
     for entry in os.listdir('/proc'):
         if not entry.isdigit():
@@ -76,12 +79,15 @@ def cpu_seconds(pids):
             continue  # gone meanwhile
         # after the name: state, ppid (field 4), ..., utime (14), stime (15)
         stats[int(entry)] = (int(fields[1]), int(fields[11]) + int(fields[12]))
-    tree, grown = set(pids), True
-    while grown:
-        more = {pid for pid, (ppid, _) in stats.items() if ppid in tree} - tree
-        grown = bool(more)
-        tree |= more
-    return sum(stats[p][1] for p in tree if p in stats) / os.sysconf('SC_CLK_TCK')
+    names = {pid: name for name, pid in named.items()}
+    ticks = dict.fromkeys(named, 0)
+    for pid, (_, own) in stats.items():
+        owner = pid
+        while owner in stats and owner not in names:
+            owner = stats[owner][0]
+        if owner in names:
+            ticks[names[owner]] += own
+    return {name: n / os.sysconf('SC_CLK_TCK') for name, n in ticks.items()}
 
 
 def call(executor, client, request, procs):
@@ -357,8 +363,10 @@ def run(args, out, executor='events'):
         # nodes, started before, keep their priority)
         os.nice(RECORDER_NICENESS)
         load_average = os.getloadavg()[0]
-        pids = [os.getpid(), standin.pid, *(p.pid for p in procs.values())]
-        cpu0, load0 = cpu_seconds(pids), cpu_seconds([p.pid for p in load])
+        named = {'ur_demo': os.getpid(), 'ur_controller_sim': standin.pid,
+                 **{name: p.pid for name, p in procs.items()},
+                 **{f'{LOAD} {k}': p.pid for k, p in enumerate(load)}}
+        cpu0 = cpu_seconds(named)
         start = time.monotonic()
         next_print = start + 1.0
         while time.monotonic() - start < args.seconds:
@@ -366,10 +374,12 @@ def run(args, out, executor='events'):
             print(progress.line(time.monotonic() - start), flush=True)
             next_print += 1.0
         elapsed = time.monotonic() - start
-        load_cpu = (cpu_seconds([p.pid for p in load]) - load0) / elapsed * 100.0 if load \
-            else math.nan
+        used = {name: (seconds - cpu0[name]) / elapsed * 100.0
+                for name, seconds in cpu_seconds(named).items()}
         # the load's processes are this one's children: not the cell's
-        cpu = (cpu_seconds(pids) - cpu0) / elapsed * 100.0 - (load_cpu if load else 0.0)
+        load_cpu = sum(v for n, v in used.items() if n.startswith(LOAD)) if load else math.nan
+        by_process = {n: v for n, v in used.items() if not n.startswith(LOAD)}
+        cpu = sum(by_process.values())
         standin_state = control(args.host, 'state')
     finally:
         stop_load(load)
@@ -393,6 +403,8 @@ def run(args, out, executor='events'):
         rclpy.try_shutdown(context=context)
     hold = standin_state['torque_hold']
     return {'executor': executor, 'perception': args.perception, 'cpu_percent': cpu,
+            'cpu_by_process': ', '.join(f'{n} {v:.0f}' for n, v in
+                                        sorted(by_process.items(), key=lambda i: -i[1])),
             'load_cpu_percent': load_cpu,
             'load_average': load_average,
             'standin_torque_hold_ms_max': hold['max_ticks'] * hold['tick_ms'],
