@@ -155,7 +155,7 @@ UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - d
          'executor': "none (the nodes' rclpy executor)",
          'perception': 'none (composed: tracker and composite in one process; separate: two)',
          'cpu_percent': "% of one core (the cell's processes while servoing)",
-         'cpu_by_process': "% of one core per process of the cell (a child counts to its "
+         'cpu_by_process': '% of one core per process of the cell (a child counts to its '
                            'parent), largest first',
          'load_average': "none (the machine's 1-minute load average before servoing)",
          'load_cpu_percent': '% of one core (the --load processes while servoing)',
