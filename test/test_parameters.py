@@ -268,6 +268,24 @@ def test_declare_bounds_choices_lengths_and_checks(bare):
         declare(bare(i=True), 'i', 1.0, 'i')  # a bool is no number
 
 
+def test_opencv_threads_minus_one_is_opencvs_own_pool_and_zero_is_sequential(bare):
+    # cv2.setNumThreads(0) runs sequentially (one thread), not OpenCV's default; -1 resets it
+    import cv2
+    from vcs_ibvs.nodes.parameters import declare_opencv_threads
+    before = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(-1)
+        pool = cv2.getNumThreads()
+        assert declare_opencv_threads(bare(opencv_threads=-1)) == -1
+        assert cv2.getNumThreads() == pool
+        declare_opencv_threads(bare(opencv_threads=0))
+        assert cv2.getNumThreads() == 1
+        with pytest.raises(ParameterError, match=r'opencv_threads:=-2 refused'):
+            declare_opencv_threads(bare(opencv_threads=-2))
+    finally:
+        cv2.setNumThreads(before)
+
+
 def test_rclpy_alone_skips_arrays_and_raises_no_value_error(bare):
     """Why declare checks itself: rclpy checks no array, and refuses with its own exception."""
     node = bare(x=[-1.0], y=0.0)

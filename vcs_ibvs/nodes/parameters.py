@@ -84,8 +84,8 @@ def declare_opencv_threads(node):
     """
     import cv2  # here: the parameter module serves nodes without OpenCV too
     threads = declare(node, 'opencv_threads', 1, "OpenCV's worker threads (cv2.setNumThreads; "
-                      "1 leaves the cores to the other nodes, 0: OpenCV's default)", True,
-                      low=0, high=64)
+                      '1 leaves the cores to the other nodes; 0 runs sequentially too; -1: '
+                      "OpenCV's default, a thread per core)", True, low=-1, high=64)
     cv2.setNumThreads(threads)
     return threads
 
