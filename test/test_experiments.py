@@ -143,7 +143,8 @@ def test_the_demo_load_uses_its_share_of_a_core_and_ends_with_stop_load():
     procs = start_load(1.5)  # above one core: two processes of 0.75
     try:
         assert len(procs) == 2
-        wait_until(lambda: cpu_seconds([p.pid for p in procs]) >= 0.05, 10.0,
+        named = {f'load {k}': p.pid for k, p in enumerate(procs)}
+        wait_until(lambda: sum(cpu_seconds(named).values()) >= 0.05, 10.0,
                    'the load processes to spin (0.05 s of CPU)', interval=0.01)
     finally:
         stop_load(procs)
