@@ -90,7 +90,8 @@ def stop_once(name, sig, moment, ignored, tmp):
     started, began = os.pipe()
     # not ignored: SIGINT as from a terminal, even when this run's own launcher ignores it
     # (a test run started by a shell with '&' hands SIG_IGN down to every child)
-    default = '' if ignored else 'import signal; signal.signal(signal.SIGINT, signal.default_int_handler); '
+    default = '' if ignored else \
+        'import signal; signal.signal(signal.SIGINT, signal.default_int_handler); '
     code = (f'{default}import os, sys; os.write({began}, b"."); sys.argv[0] = {name!r}; '
             f'from {SCRIPTS[name]} import main; sys.exit(main())')
     cmd = [sys.executable, '-c', code] + [a.format(tmp=tmp) for a in PROGRAMS[name][0]]
