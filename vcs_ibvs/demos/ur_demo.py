@@ -133,7 +133,7 @@ def build_parser():
                         'the default 0.1 s (holds then kept a loaded run from converging); '
                         "the visual loop at the camera's rate (it ticks on each pose; the "
                         'timer only when a pose is 50 ms late): the default 100 Hz ticks '
-                        'cost 11 %% of a core more, for the same convergence')
+                        'cost 8-11 %% of a core more, for the same convergence')
     parser.add_argument('--driver', nargs='*', type=item, default=['watchdog_frequency:=2.0'],
                         help='ur_driver overrides (name:=value): a 0.5 s watchdog, as a '
                         'two-core machine running six real-time processes starves a thread '
