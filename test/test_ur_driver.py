@@ -455,7 +455,9 @@ def test_recovery_never_replays_the_command_the_fault_interrupted(standin, drive
 def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(standin, driver):
     """SIGSEGV inside ur_rtde (its reconnect races speedJ) ends only the client process."""
     s = standin('127.0.0.41')
-    d = driver(s.host)
+    # 'disconnected' lasts until the new client starts, reconnect_min_delay after the death:
+    # 0.2 s was shorter than a spin starved on a loaded machine (the state was missed)
+    d = driver(s.host, reconnect_min_delay=1.0)
     assert d.wait_state('running')
     d.send([0, 0, 0, 0, 0, 0.3], 0.3)
     first = d.node.bridge.pid
@@ -463,7 +465,7 @@ def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(stan
     assert d.wait_state('disconnected', 2.0)
     assert 'SIGSEGV' in d.status()['last_error']
     # the publisher goes on; the robot's watchdog stops the arm, the new client holds
-    end = time.monotonic() + 5.0
+    end = time.monotonic() + 6.0
     while d.node.bridge.state != 'reconnected' and time.monotonic() < end:
         d.send([0, 0, 0, 0, 0, 0.3], 0.05)
     assert d.node.bridge.state == 'reconnected' and d.node.bridge.pid != first
