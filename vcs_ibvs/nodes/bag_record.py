@@ -63,7 +63,7 @@ class BagRecorder(Node):
         if timed:
             self.companion = Node('bag_record_send_times', **kwargs)
             self._timed_discovery = self.companion.create_timer(
-                0.1, lambda: self._discover(self.companion, timed, True))
+                0.1, lambda: self._discover_timed(timed))
             self.companion_spin = SingleThreadedExecutor(context=self.context)
             self.companion_spin.add_node(self.companion)
             threading.Thread(target=self.companion_spin.spin, name='bag_record_send_times',
@@ -81,7 +81,11 @@ class BagRecorder(Node):
                     if publish_times else (lambda data, t=topic: self._write(t, data))
                 self.subs[topic] = qos.adaptive(node, message_class(msg_type), topic, write, 100,
                                                 raw=True)
-        if node is not self and all(topic in self.subs for topic in wanted):
+
+    def _discover_timed(self, timed):
+        """Subscribe the timed topics on the companion; its discovery stops once all are."""
+        self._discover(self.companion, timed, True)
+        if all(topic in self.subs for topic in timed):
             self._timed_discovery.cancel()  # the Python executor's wake-ups only for messages
 
     def _write(self, topic, data, info=None):
