@@ -460,6 +460,8 @@ def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(stan
     d = driver(s.host, reconnect_min_delay=1.0)
     assert d.wait_state('running')
     d.send([0, 0, 0, 0, 0, 0.3], 0.3)
+    before = d.counts()
+    assert before['connects'] == 1 and before['commands_sent'] > 0
     first = d.node.bridge.pid
     os.kill(first, signal.SIGSEGV)  # as ur_rtde crashes mid-speedJ
     assert d.wait_state('disconnected', 2.0)
@@ -475,6 +477,10 @@ def test_a_crash_of_the_rtde_client_is_contained_and_the_driver_holds_after(stan
     assert fastest < 1e-3 and moved < 1e-3
     c = d.counts()
     assert c['client_restarts'] == 1 and c['client_last_exit'] == 'signal SIGSEGV'
+    # the counts are the driver's, over every client process: the dead one's are kept
+    assert c['connects'] == 2 and c['disconnects'] >= 1
+    for key in ('commands_sent', 'cycles', 'connect_attempts', 'refused_reconnected'):
+        assert c[key] >= before[key], key
     assert d.recover().success and d.wait_state('running', 1.0)
     d.send_until([0, 0, 0, 0, 0.2, 0], lambda: s.ctl('state')['dq'][4] == pytest.approx(
         0.2, abs=1e-3), 'joint 4 at the commanded 0.2 rad/s')
@@ -497,8 +503,8 @@ def test_killing_the_controller_mid_speedj_20_times_never_ends_the_driver(standi
         s.proc.kill()  # while speedJ streams
         s.proc.wait(5)
         assert d.h.spin_until(lambda: d.node.bridge.state == 'disconnected', 5.0), i
-    c = d.counts()  # 'connects' counts in the current client process only: a restart resets it
-    assert back == 20 and d.node.bridge.state == 'disconnected'
+    c = d.counts()  # over every client process: a crashed one's connections count too
+    assert back == 20 and d.node.bridge.state == 'disconnected' and c['connects'] == 20
     print(f'20 controller kills mid-speedJ: {c["client_restarts"]} client crashes contained')
 
 

@@ -17,7 +17,8 @@ it keeps dying). The robot stops the arm meanwhile: the RTDE watchdog ends the c
 once no input arrives, and a new client stops an arm it finds moving. The new child counts
 its first connection as a reconnect, so the driver holds until ``~/recover`` unless
 ``resume_after_reconnect``. The child ends with its parent (PR_SET_PDEATHSIG, or the socket's
-end of file), stopping the arm and the script first when the connection is healthy.
+end of file), stopping the arm and the script first when the connection is healthy. The
+status counts add up over the children: a dead child's are kept as it last reported them.
 
 A side benefit: ur_rtde's constructors hold the GIL while they block in C++, which now stalls
 only the child, never the node's executor.
@@ -36,10 +37,18 @@ import time
 from vcs_ibvs.lifetime import die_with_parent
 from vcs_ibvs.ur_driver.commands import check_command, CommandRefused, Limits, refusal_age, \
     Refusals, require_joint_loop
-from vcs_ibvs.ur_driver.state import Outlets
+from vcs_ibvs.ur_driver.state import COUNTS, Outlets
 
 KINDS = ('velocity', 'torque')
 REPLY_TIMEOUT = 1.0  # s a status request may take before the last known status is used
+JOINT_COUNTS = ('reference_timeouts', 'fallbacks')  # the joint loop host's, in the child
+CONNECTED = ('running', 'reconnected', 'recovering', 'commander', 'runaway', 'program_stopped',
+             'protective_stop', 'emergency_stop')  # states with a connection to lose
+
+
+def count_keys(status):
+    """Return the keys of ``status`` that count events (they add up across children)."""
+    return [k for k in status if k in COUNTS or k in JOINT_COUNTS or k.startswith('refused_')]
 
 
 class BridgeProcess:
@@ -60,6 +69,7 @@ class BridgeProcess:
         self._last_refusal_log = {}
         self.restarts = 0
         self.last_exit = ''
+        self._carried = {}  # the counts of the children that died, as they last reported them
         self.state = 'connecting'
         self.sample = None
         self._status = {'state': 'connecting', 'robot_ip': config.robot_ip, 'last_error': ''}
@@ -142,10 +152,21 @@ class BridgeProcess:
         return self._ask('reconnect', timeout)
 
     def status(self):
-        """Return the child's status figures, with what was refused here and the restarts."""
+        """
+        Return the child's status figures, with what was refused here and the restarts.
+
+        The counts are the driver's: those of the children that died (as of their last
+        report: a status request or a change) are added to the running child's.
+        """
+        with self._lock:
+            carried = dict(self._carried)  # an answering child was alive, not in these
         answer = self._ask('status', REPLY_TIMEOUT)
         with self._lock:
+            if not isinstance(answer, dict):
+                carried = dict(self._carried)  # _died folds and zeroes _status under the lock
             status = dict(answer if isinstance(answer, dict) else self._status)
+            for key, count in carried.items():
+                status[key] = int(status.get(key, 0)) + count
             if not isinstance(answer, dict) and self.state == 'disconnected':
                 status['state'] = 'disconnected'
             # a new child knows no error yet: the last one is still the old child's death
@@ -247,6 +268,8 @@ class BridgeProcess:
                 self.log('error', f'{message[2]} (refused: {message[1]}; nothing sent)')
         elif kind == 'reply':
             with self._lock:
+                if isinstance(message[2], dict):  # a status: the child's counts, now
+                    self._status.update({k: message[2][k] for k in count_keys(message[2])})
                 slot = self._replies.get(message[1])
             if slot is not None:
                 slot[1] = message[2]
@@ -256,6 +279,8 @@ class BridgeProcess:
         """Return the last status the child reported (no request), with the local counts."""
         with self._lock:
             status = dict(self._status)
+            for key, count in self._carried.items():
+                status[key] = int(status.get(key, 0)) + count
             status['client_restarts'] = self.restarts
             status['client_last_exit'] = self.last_exit
         return status
@@ -266,6 +291,12 @@ class BridgeProcess:
         with self._lock:
             self.restarts += 1
             self.last_exit = cause
+            counts = {k: int(self._status[k]) for k in count_keys(self._status)}
+            if self.state in CONNECTED:  # it died with the connection
+                counts['disconnects'] = counts.get('disconnects', 0) + 1
+            for key, count in counts.items():
+                self._carried[key] = self._carried.get(key, 0) + count
+            self._status.update(dict.fromkeys(counts, 0))  # now in _carried
             delay = min(self.config.reconnect_min_delay * 2 ** min(self.restarts - 1, 10),
                         self.config.reconnect_max_delay)
             message = (f'the RTDE client process died ({cause}): the robot stops the arm '
