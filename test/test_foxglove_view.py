@@ -116,6 +116,48 @@ def test_visual_error_and_joint_series_by_name():
     assert series['reference']['elbow_joint'] == pytest.approx(0.2)
 
 
+@pytest.mark.unit
+def test_the_inbox_keeps_bytes_and_deserializes_only_what_is_read_once():
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CameraInfo
+    info, states = topics.camera_info('left'), topics.JOINT_STATES
+    inbox = fv.Inbox({info: CameraInfo, states: JointState})
+    calibrated = CameraInfo(width=640, height=480, k=[600.0, 0, 320, 0, 600, 240, 0, 0, 1])
+    for _ in range(3):  # a camera publishes the same info with every image
+        inbox.put(info, serialize_message(calibrated))
+    seen = {}
+    first = inbox.changed(info, seen)
+    assert first.width == 640 and list(first.k) == list(calibrated.k)
+    inbox.put(info, serialize_message(calibrated))
+    assert inbox.changed(info, seen) is None  # the same bytes: not read again
+    calibrated.width = 1280
+    inbox.put(info, serialize_message(calibrated))
+    assert inbox.changed(info, seen).width == 1280
+    for v in range(500):  # 500 Hz joint states, drawn at 30 Hz: only the newest is read
+        inbox.put(states, serialize_message(JointState(velocity=[float(v)] * 6)))
+    newest = inbox.newest(states)
+    assert newest.velocity[0] == 499.0 and inbox.newest(states) is newest  # decoded once
+    assert inbox.new(states, seen) is newest and inbox.new(states, seen) is None
+    assert inbox.feature() is None
+
+
+@pytest.mark.unit
+def test_overlays_without_measuring_keep_the_last_goal_and_follow_the_corners():
+    scene = load_scene()
+    view = CellView(scene, scene.desired_offset_px)
+    truth = _scene_markers(scene)
+    corners = {r: view.rig.project(m.corners(), distort=False) for r, m in truth.items()}
+    goal = view.features(corners)['left'].goal
+    measured = dict(view.measured)
+    moved = {r: (left + 5.0, right + 5.0) for r, (left, right) in corners.items()}
+    overlay = view.features(moved, measure=False)['left']
+    np.testing.assert_array_equal(overlay.goal, goal)  # the goal of the last measurement
+    assert all(view.measured[r] is measured[r] for r in measured)
+    raw = view.rig.left.distort_pixels(moved['target'][0])
+    np.testing.assert_allclose(overlay.corners['target'], raw)  # the corners of this pair
+    assert not np.allclose(view.features(moved)['left'].goal, goal)  # measured again: moved
+
+
 @pytest.mark.ros
 def test_no_client_no_subscription():
     """Without a viewer the pipeline has no extra subscriber: nothing of it is slowed."""
@@ -248,7 +290,7 @@ def test_the_robot_meshes_are_served_and_nothing_outside_their_package():
 
 @pytest.mark.process
 def test_the_viewer_runs_niced_or_at_idle_priority_and_refuses_a_bad_nice():
-    assert fv.build_parser().parse_args([]).nice == 10
+    assert fv.build_parser().parse_args([]).nice == 'idle'
     assert fv.build_parser().parse_args(['--nice', 'idle']).nice == 'idle'
     assert fv.build_parser().parse_args(['--nice', '7']).nice == 7
     code = ('import os; from vcs_ibvs.nodes import foxglove_view as fv; fv.lower_priority("idle");'

@@ -56,7 +56,8 @@ def main(argv=None):
         parser.error(str(exc))
     run_report.announce(out)
     bag = run_report.prepare(out)
-    viewer = None if args.foxglove is None else processes.viewer_process(args.foxglove)
+    viewer = None if args.foxglove is None else processes.viewer_process(
+        args.foxglove, '--nice', '10')  # the lockstep fills both cores: idle would show nothing
     try:
         code = sim_bringup.main(['--mode', args.mode, '--law', args.law, '--seconds',
                                  str(args.seconds), '--record', bag, '--target-motion',

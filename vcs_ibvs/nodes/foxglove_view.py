@@ -22,8 +22,10 @@ layout ``config/foxglove_layout.json`` opens every channel):
 
 It never slows the pipeline: it is its own process; a ROS subscription exists only while a
 client subscribes to a channel that needs it (no viewer: no subscription at all); callbacks
-only keep the newest message; a sending thread converts and encodes at ``--rate`` at most
-and drops what it cannot keep up with; the server keeps at most ``BACKLOG`` messages per
+only keep the newest message's bytes (raw subscriptions: a message is deserialized when it
+is drawn, a camera_info only when its bytes change); a sending thread converts and encodes
+at ``--rate`` at most, measures the markers' poses and the goal at the scene's 10 Hz, and
+drops what it cannot keep up with; the server keeps at most ``BACKLOG`` messages per
 client and drops a slow client's oldest, for that client only. Works on a ``bag_play``
 replay as on a live run.
 
@@ -46,6 +48,7 @@ import numpy as np
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from trajectory_msgs.msg import JointTrajectory
 from vcs_ibvs import stopping, topics
@@ -130,10 +133,14 @@ class Drawing(CellView):
             raise ValueError('JPEG encoding failed')
         return fm.jpeg_image(stamp, msg.header.frame_id, jpeg.tobytes())
 
-    def annotations(self, stamp_ns, by_role):
-        """Return {side: ImageAnnotations} of one stereo pair's features {role: message}."""
+    def annotations(self, stamp_ns, by_role, measure=True):
+        """
+        Return {side: ImageAnnotations} of one stereo pair's features {role: message}.
+
+        ``measure``: the markers' poses and the goal from this pair too (else the last ones).
+        """
         return {side: fm.image_annotations(stamp_ns, o.corners, o.windows, o.goal, o.labels)
-                for side, o in self.feature_messages(by_role).items()}
+                for side, o in self.feature_messages(by_role, measure).items()}
 
     def transforms(self, stamp_ns, q):
         """Return the FrameTransforms: cameras in base_link, and links at joint positions q."""
@@ -165,17 +172,26 @@ class Drawing(CellView):
 
 
 class Inbox:
-    """The newest message per topic, and every feature message (callbacks only store)."""
+    """
+    The newest message per topic, and every feature message (callbacks only store).
 
-    def __init__(self):
-        self.latest = {}                     # topic: (sequence, msg)
-        self.features = deque(maxlen=64)     # (role, msg)
+    Callbacks store the serialized bytes (raw subscriptions); a message is deserialized in
+    the sending thread when it is read, once: the 500 Hz joint states of an e-Series arm
+    and both cameras' infos cost nothing until drawn, at most ``--rate`` times a second.
+    ``types``: {topic: message type}.
+    """
+
+    def __init__(self, types):
+        self.types = dict(types)
+        self.latest = {}                     # topic: (sequence, bytes)
+        self.features = deque(maxlen=64)     # (role, bytes)
+        self._decoded = {}                   # topic: (sequence, msg), the reader's own
         self._sequence = 0
 
-    def put(self, topic, msg):
-        """Keep ``msg`` as the newest of ``topic``."""
+    def put(self, topic, data):
+        """Keep ``data`` (a serialized message) as the newest of ``topic``."""
         self._sequence += 1
-        self.latest[topic] = (self._sequence, msg)
+        self.latest[topic] = (self._sequence, data)
 
     def new(self, topic, seen):
         """Return the newest message of ``topic`` if newer than ``seen[topic]``, else None."""
@@ -183,12 +199,34 @@ class Inbox:
         if item is None or seen.get(topic) == item[0]:
             return None
         seen[topic] = item[0]
-        return item[1]
+        return self._decode(topic, item)
 
     def newest(self, topic):
         """Return the newest message of ``topic`` (None before one)."""
         item = self.latest.get(topic)
-        return None if item is None else item[1]
+        return None if item is None else self._decode(topic, item)
+
+    def changed(self, topic, seen):
+        """Return the newest message of ``topic`` if its bytes changed since the last one read."""
+        item = self.latest.get(topic)
+        if item is None or seen.get(topic) == item[1]:
+            return None
+        seen[topic] = item[1]
+        return self._decode(topic, item)
+
+    def feature(self):
+        """Return the oldest feature message (role, msg) not read yet, or None."""
+        if not self.features:
+            return None
+        role, data = self.features.popleft()
+        return role, deserialize_message(data, PolygonStamped)
+
+    def _decode(self, topic, item):
+        decoded = self._decoded.get(topic)
+        if decoded is None or decoded[0] != item[0]:
+            decoded = (item[0], deserialize_message(item[1], self.types[topic]))
+            self._decoded[topic] = decoded
+        return decoded[1]
 
 
 class FoxgloveView(Node):
@@ -198,8 +236,8 @@ class FoxgloveView(Node):
         super().__init__(f'vcs_ibvs_foxglove_{os.getpid()}', start_parameter_services=False,
                          **kwargs)
         self.drawing, self.channels = drawing, channels
-        self.inbox = Inbox()
         self.inputs = inputs(transport)
+        self.inbox = Inbox((topic, msg_type) for topic, msg_type, _ in self.inputs)
         self.subscriptions_made = {}
         self.period_s = 1.0 / rate_hz
         self.sent = dict.fromkeys(CHANNELS, 0)
@@ -221,7 +259,7 @@ class FoxgloveView(Node):
                 # best effort: a slow viewer never holds a reliable publisher back
                 qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT)
                 self.subscriptions_made[topic] = self.create_subscription(
-                    msg_type, topic, self._callback(topic), qos)
+                    msg_type, topic, self._callback(topic), qos, raw=True)
             elif not wanted and made is not None:
                 self.destroy_subscription(made)
                 del self.subscriptions_made[topic]
@@ -230,7 +268,7 @@ class FoxgloveView(Node):
         for role in topics.ROLES:
             if topic == topics.features(role):
                 return lambda msg, r=role: self.inbox.features.append((r, msg))
-        return lambda msg: self.inbox.put(topic, msg)
+        return lambda data: self.inbox.put(topic, data)
 
     def stop(self):
         """Stop the sending thread."""
@@ -238,7 +276,8 @@ class FoxgloveView(Node):
         self._thread.join(timeout=5.0)
 
     def _send_loop(self):
-        seen, pairs, clock = {}, FeaturePairs(), {'scene': 0.0, 'meshes': -1e9}
+        seen, pairs = {}, FeaturePairs()
+        clock = {'scene': 0.0, 'meshes': -1e9, 'measured': -1e9}
         while not self._stop.wait(self.period_s):
             try:
                 self.send_once(seen, pairs, clock, time.monotonic())
@@ -259,20 +298,26 @@ class FoxgloveView(Node):
             if msg is not None and self.channels.wanted(image_channel(side)):
                 self._log(image_channel(side), d.image(msg), ros.to_ns(msg.header.stamp))
         for side in topics.SIDES:
-            info = inbox.new(topics.camera_info(side), seen)
+            info = inbox.changed(topics.camera_info(side), seen)  # the same bytes each frame
             if info is not None:
                 d.camera_info(side, info)
-        while inbox.features:
-            for stamp, pair in pairs.add(*inbox.features.popleft()):
-                for side, annotations in d.annotations(stamp, pair).items():
-                    self._log(annotations_channel(side), annotations, stamp)
-        for role in topics.ROLES:
-            msg = inbox.new(topics.ground_truth(role), seen)
-            if msg is not None:
-                d.ground_truth(role, msg)
+        done = []
+        while (feature := inbox.feature()) is not None:
+            done += pairs.add(*feature)
+        for k, (stamp, pair) in enumerate(done):
+            # the markers' poses and the goal at the scene's rate (the newest pair), the
+            # corners of every pair
+            measure = k == len(done) - 1 and now_s - clock['measured'] >= SCENE_EVERY_S
+            clock['measured'] = now_s if measure else clock['measured']
+            for side, annotations in d.annotations(stamp, pair, measure).items():
+                self._log(annotations_channel(side), annotations, stamp)
         state = inbox.newest(topics.JOINT_STATES)
         if now_s - clock['scene'] >= SCENE_EVERY_S:
             clock['scene'] = now_s
+            for role in topics.ROLES:
+                msg = inbox.new(topics.ground_truth(role), seen)
+                if msg is not None:
+                    d.ground_truth(role, msg)
             q = None if state is None else ros.joint_state_arrays(state, JOINT_NAMES,
                                                                   velocities=False)[0]
             stamp = time.time_ns() if state is None else ros.to_ns(state.header.stamp)
@@ -358,12 +403,13 @@ def build_parser():
                         help='image topics to show: image_raw or image_raw/compressed')
     parser.add_argument('--rate', type=number(above=0.0, high=100.0), default=30.0,
                         help='most sends per second of each channel (Hz)')
-    parser.add_argument('--nice', type=niceness, default=10, metavar='N|idle',
-                        help="the viewer's CPU priority: a niceness 0-19 added to the process, "
-                        'or idle (Linux SCHED_IDLE: it runs only on a core nothing else '
-                        'wants, and shows nothing while the lockstep demo fills both); on two '
-                        "cores at 0 it added 37 %% to the UR demo's latency "
-                        '(docs/troubleshooting.md)')
+    parser.add_argument('--nice', type=niceness, default='idle', metavar='N|idle',
+                        help="the viewer's CPU priority: idle (Linux SCHED_IDLE: it runs "
+                        'only on a core nothing else wants, so it never takes one '
+                        'from the loop, and shows nothing while the machine is full, as under '
+                        'the lockstep vcs_ibvs_demo, which passes 10), or a niceness 0-19 added '
+                        "to the process; on two cores at 0 it added 37 %% to the UR demo's "
+                        'median latency, at 10 15 %%, at idle 2-8 %% (docs/troubleshooting.md)')
     parser.add_argument('--write-layout', metavar='FILE', help='write the Foxglove layout '
                         'and exit')
     return parser

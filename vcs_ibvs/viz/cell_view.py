@@ -103,13 +103,30 @@ class CellView:
         self.measured = {}   # role: geometry.Pose (left frame) of its last features
         self.truth = {}      # role: geometry.Pose (left frame) from the ground truth
         self.goal = None     # (4, 3) left frame
+        self.goal_px = None  # the goal in both images: (2, 4, 2) raw pixels
 
-    def features(self, by_role):
+    def features(self, by_role, measure=True):
         """
         Return {side: Overlay} of one stereo pair's undistorted corners {role: (left, right)}.
 
-        Also keeps each marker's measured pose and the goal (from the measured target).
+        Also keeps each marker's measured pose and the goal (from the measured target);
+        ``measure`` False keeps the last ones (a viewer measures at its scene's rate).
         """
+        if measure:
+            self._measure(by_role)
+        goal_px = self.goal_px
+        out = {}
+        for k, side in enumerate(topics.SIDES):
+            cam = self.cameras.get(side) or (self.rig.left if side == 'left' else self.rig.right)
+            raw = {r: cam.distort_pixels(pair[k]) for r, pair in by_role.items()}
+            windows = geometry.tracking_windows(self.previous_raw[side], raw)
+            self.previous_raw[side] = raw
+            out[side] = Overlay(raw, windows, None if goal_px is None else goal_px[k],
+                                {r: f'{r} (id {self.ids[r]})' for r in raw})
+        return out
+
+    def _measure(self, by_role):
+        """Keep each marker's pose triangulated from its corners, and the goal."""
         for role, (left, right) in by_role.items():
             try:
                 self.measured[role] = geometry.measured_marker(self.rig, left, right,
@@ -124,20 +141,12 @@ class CellView:
                                                   self.sides['end_effector'])
             except (ValueError, np.linalg.LinAlgError):
                 self.goal = None
-        goal_px = None if self.goal is None else geometry.image_points(self.rig, self.goal)
-        out = {}
-        for k, side in enumerate(topics.SIDES):
-            cam = self.cameras.get(side) or (self.rig.left if side == 'left' else self.rig.right)
-            raw = {r: cam.distort_pixels(pair[k]) for r, pair in by_role.items()}
-            windows = geometry.tracking_windows(self.previous_raw[side], raw)
-            self.previous_raw[side] = raw
-            out[side] = Overlay(raw, windows, None if goal_px is None else goal_px[k],
-                                {r: f'{r} (id {self.ids[r]})' for r in raw})
-        return out
+        self.goal_px = None if self.goal is None else geometry.image_points(self.rig, self.goal)
 
-    def feature_messages(self, by_role):
+    def feature_messages(self, by_role, measure=True):
         """Return :meth:`features` of feature messages {role: PolygonStamped}."""
-        return self.features({r: ros.features_from_msg(m) for r, m in by_role.items()})
+        return self.features({r: ros.features_from_msg(m) for r, m in by_role.items()},
+                             measure)
 
     def camera_info(self, side, msg):
         """
