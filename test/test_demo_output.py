@@ -137,6 +137,28 @@ def test_the_ur_demo_spawns_every_runs_nodes_at_the_niceness_of_the_first():
         assert 'cannot return to niceness' in done.stderr and int(child) == int(base) + 10
 
 
+@pytest.mark.process
+def test_renice_sets_every_thread_of_a_process_not_only_its_main_one():
+    """The camera simulator and the stand-in are reniced after their threads have started."""
+    from vcs_ibvs.nodes.processes import renice
+    code = ('import threading, time\n'
+            'for _ in range(3):\n'
+            '    threading.Thread(target=time.sleep, args=(60,), daemon=True).start()\n'
+            'print("up", flush=True)\ntime.sleep(60)')
+    proc = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == 'up'
+        base = os.getpriority(os.PRIO_PROCESS, proc.pid)
+        renice(proc.pid, base + 3)
+        tids = [int(t) for t in os.listdir(f'/proc/{proc.pid}/task')]
+        assert len(tids) >= 4
+        assert [os.getpriority(os.PRIO_PROCESS, t) for t in tids] == [base + 3] * len(tids)
+    finally:
+        proc.kill()
+        proc.wait()
+    renice(proc.pid, 5)  # a process gone: nothing to do, no error
+
+
 def test_the_ur_demo_runs_the_perception_composed_or_separate():
     from vcs_ibvs.demos.ur_demo import cell_processes
     overrides = {'stereo_tracker': ['image_transport:=compressed'],

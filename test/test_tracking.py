@@ -111,9 +111,15 @@ def test_windows_never_change_a_result_on_any_frame_of_the_shipped_bags(bag_pair
 def test_a_whole_image_search_every_n_images(bag_pairs):
     left, right, camera_left, camera_right = bag_pairs['static'][0]
     tracker = StereoTracker(ROLES, full_frame_every=4)
+    whole = []  # the whole-image searches of each pair
     for _ in range(12):
+        before = tracker.stats.searches.get('full', 0)
         tracker.process(left, right, camera_left, camera_right)
-    assert tracker.stats.searches == {'full': 6, 'window': 18}  # 3 in 12 per camera
+        whole.append(tracker.stats.searches['full'] - before)
+    # the left camera at 0, 4, 8; the right at 0, then half a period apart from the left's:
+    # 2, 6, 10; after the first pair no pair pays for two
+    assert whole == [2, 0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 0]
+    assert tracker.stats.searches == {'full': 7, 'window': 17}
     with pytest.raises(ValueError, match='full_frame_every'):
         StereoTracker(ROLES, full_frame_every=0)
 

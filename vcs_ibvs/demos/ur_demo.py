@@ -38,7 +38,8 @@ from vcs_ibvs.demos.cpu_load import start_load, stop_load
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.executors import make_executor
-from vcs_ibvs.nodes.processes import node_process, stop, viewer_process, wait_for
+from vcs_ibvs.nodes.processes import node_process, renice, stop, viewer_process, \
+    wait_for
 from vcs_ibvs.nodes.sim_bringup import Progress, RECORDED
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.ur_standin.ur_controller_sim import build_parser as standin_parser, control, \
@@ -53,6 +54,7 @@ RUNS = os.path.join('runs', 'demo_ur')
 LOAD = '--load'  # the name of --load's processes in the CPU figures
 RECORDER_NICENESS = 10
 STANDIN_NICENESS = 5
+CAMERA_NICENESS = 5     # the camera simulator: a camera is its own hardware too
 NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
          'visual_servo_controller')
 PERCEPTION = ('stereo_tracker', 'virtual_composite')  # vcs_ibvs_perception's two nodes
@@ -158,6 +160,11 @@ def build_parser():
                         'niceness: the robot controller is its own hardware on a real cell; '
                         'here it shares the two cores, behind the nodes (5) or, to show what '
                         'a robot of its own would do, ahead of them (< 0, as root)')
+    parser.add_argument('--camera-nice', type=number(low=-20, high=19, integer=True),
+                        default=CAMERA_NICENESS, metavar='N', help="the camera simulator's "
+                        'niceness: the cameras are their own hardware on a real cell; here '
+                        'they share the two cores, behind the nodes, as the stand-in does; 0: '
+                        "with them (docs/perception.md: the package's share p99 2 ms longer)")
     parser.add_argument('--law', nargs='+', choices=tuple(LAWS), default=['composite_sosm'],
                         help="the visual loop's law (visual_servo_controller law); several: "
                         '--runs of each, in one table')
@@ -246,7 +253,8 @@ RUN_COLUMNS = (('law', 'law', ''), ('executor', 'executor', ''),
 def runs_table(results, args):
     """Return a Markdown table of the runs' figures."""
     lines = [f'\n{len(results)} runs: --mode {args.mode} --version {args.version} --load '
-             f'{args.load:g} --standin-nice {args.standin_nice}',
+             f'{args.load:g} --standin-nice {args.standin_nice} --camera-nice '
+             f'{args.camera_nice}',
              '| run | ' + ' | '.join(h for _, h, _ in RUN_COLUMNS) + ' |',
              '|---' * (len(RUN_COLUMNS) + 1) + '|']
     for i, r in enumerate(results):
@@ -333,6 +341,7 @@ def run(args, out, executor='events'):
         # a starved driver lets expire, as it should) does not fire while they import
         for name, options in cell_processes(args.perception, overrides):
             procs[name] = node_process(name, args.config, executor, *options)
+        renice(procs['stereo_camera_sim'].pid, args.camera_nice)
         if args.foxglove is not None:  # the live view, for as long as the nodes run
             nice = [] if args.foxglove_nice is None else ['--nice', str(args.foxglove_nice)]
             procs['vcs_ibvs_foxglove'] = viewer_process(args.foxglove, '--transport',
@@ -343,7 +352,7 @@ def run(args, out, executor='events'):
         standin = spawn(args.host, '--version', args.version, '--q0', q0)
         # the stand-in is the robot's own controller (its own hardware on a real cell): here
         # it shares two cores with the nodes, behind them
-        os.setpriority(os.PRIO_PROCESS, standin.pid, args.standin_nice)
+        renice(standin.pid, args.standin_nice)
         print(f'ur_controller_sim on {args.host} (PolyScope {args.version}) ready', flush=True)
         # the file has no ur_driver block (a node refuses a file without its block): the
         # driver's settings are its overrides

@@ -1,5 +1,6 @@
 """Node processes for the demos and studies: start one, wait on a condition, stop it."""
 
+import os
 import signal
 import subprocess
 import sys
@@ -19,6 +20,25 @@ def viewer_process(port, *args):
     """Start ``vcs_ibvs_foxglove --port PORT ARGS`` (the live Foxglove view) as a process."""
     return subprocess.Popen([sys.executable, '-m', 'vcs_ibvs.nodes.foxglove_view', '--port',
                              str(port), *args])
+
+
+def renice(pid, niceness):
+    """
+    Set the niceness of every thread of process ``pid`` (Linux: niceness is per thread).
+
+    ``setpriority(PRIO_PROCESS, pid)`` alone sets only the main thread's; the threads started
+    before it (DDS's, a render thread) would keep theirs. Threads started later inherit it
+    from their creator. A thread that ended meanwhile is skipped.
+    """
+    try:
+        tids = [int(t) for t in os.listdir(f'/proc/{pid}/task')]
+    except OSError:
+        tids = [pid]
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, niceness)
+        except ProcessLookupError:
+            pass
 
 
 def stop(proc, timeout=5.0):

@@ -9,8 +9,9 @@ Tracking, not only detection: once every role has been found in a camera, the ne
 that camera is searched only in a window around each role's last quad, moved by its last
 image motion and grown by it. The whole image is searched when a role is not tracked, when a
 window misses its marker, and every ``full_frame_every`` images, so a new or jumping marker
-is found. A marker found in a window has the same corners as from the whole image (see
-:meth:`MarkerDetector.detect`), so windows change the cost, never the result.
+is found; the two cameras' periodic whole searches fall half a period apart, so no pair of
+tracked markers costs two of them. A marker found in a window has the same corners as from the
+whole image (see :meth:`MarkerDetector.detect`), so windows change the cost, never the result.
 """
 
 from dataclasses import dataclass, field
@@ -138,8 +139,14 @@ class StereoTracker:
                 raise ValueError(f'{name} image is {img.shape[1]}x{img.shape[0]} but its '
                                  f'camera_info says {cam.width}x{cam.height}')
         t0 = time.perf_counter()
+        full = self.stats.searches.get('full', 0)
         left = self._detect('left', image_left, camera_left)
         right = self._detect('right', image_right, camera_right)
+        if self.stats.searches.get('full', 0) - full == 2 and self.full_frame_every > 2:
+            # both images searched whole: the right camera's next whole search comes half a
+            # period early, and from then on half a period from the left's, so that no pair
+            # costs two whole-image searches (the pairs' latency tail) while both are tracked
+            self.tracks['right'].since_full = self.full_frame_every // 2
         out = {}
         for role in self.roles:
             if role in left and role in right:
