@@ -46,6 +46,15 @@ def _scene_markers(scene):
             'target': scene.target_marker(0.0)}
 
 
+def _view_of_the_scene():
+    """Return (a CellView of the shipped scene, its markers, their undistorted corners)."""
+    scene = load_scene()
+    view = CellView(scene, scene.desired_offset_px)
+    truth = _scene_markers(scene)
+    return view, truth, {r: view.rig.project(m.corners(), distort=False)
+                         for r, m in truth.items()}
+
+
 @pytest.mark.unit
 def test_the_shipped_layout_is_the_generated_one_and_names_only_served_channels():
     with open(config_path(fc.LAYOUT), encoding='utf-8') as f:
@@ -143,10 +152,7 @@ def test_the_inbox_keeps_bytes_and_deserializes_only_what_is_read_once():
 
 @pytest.mark.unit
 def test_overlays_without_measuring_keep_the_last_goal_and_follow_the_corners():
-    scene = load_scene()
-    view = CellView(scene, scene.desired_offset_px)
-    truth = _scene_markers(scene)
-    corners = {r: view.rig.project(m.corners(), distort=False) for r, m in truth.items()}
+    view, _, corners = _view_of_the_scene()
     goal = view.features(corners)['left'].goal
     measured = dict(view.measured)
     moved = {r: (left + 5.0, right + 5.0) for r, (left, right) in corners.items()}
@@ -224,17 +230,14 @@ def test_a_viewer_receives_every_channel_during_the_demo_and_its_bag_has_the_ima
 @pytest.mark.slow
 def test_overlay_corners_are_drawn_where_the_raw_image_has_them():
     # the features are undistorted pixels: drawn on the raw image they must be distorted back
-    scene = load_scene()
-    view = CellView(scene, scene.desired_offset_px)
-    truth = _scene_markers(scene)
-    undistorted = {r: view.rig.project(m.corners(), distort=False) for r, m in truth.items()}
+    view, truth, undistorted = _view_of_the_scene()
     overlays = view.features(undistorted)
     for k, side in enumerate(topics.SIDES):
         for role, marker in truth.items():
             raw = view.rig.project(marker.corners(), distort=True)[k]
             np.testing.assert_allclose(overlays[side].corners[role], raw, atol=1e-3)
         assert overlays[side].goal is not None and overlays[side].goal.shape == (4, 2)
-    picture = snapshot(scene)
+    picture = snapshot(view.scene)
     assert picture.shape == (480, 1280, 3)
     green = np.array(bgr('goal'))
     assert np.any(np.all(picture == green, axis=-1)), 'the goal is drawn'

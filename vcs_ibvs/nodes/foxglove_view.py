@@ -195,23 +195,23 @@ class Inbox:
 
     def new(self, topic, seen):
         """Return the newest message of ``topic`` if newer than ``seen[topic]``, else None."""
-        item = self.latest.get(topic)
-        if item is None or seen.get(topic) == item[0]:
-            return None
-        seen[topic] = item[0]
-        return self._decode(topic, item)
+        return self._unread(topic, seen, 0)
+
+    def changed(self, topic, seen):
+        """Return the newest message of ``topic`` if its bytes changed since the last one read."""
+        return self._unread(topic, seen, 1)
 
     def newest(self, topic):
         """Return the newest message of ``topic`` (None before one)."""
         item = self.latest.get(topic)
         return None if item is None else self._decode(topic, item)
 
-    def changed(self, topic, seen):
-        """Return the newest message of ``topic`` if its bytes changed since the last one read."""
+    def _unread(self, topic, seen, part):
+        """Return the newest message unless ``seen[topic]`` is its ``part`` (0 seq, 1 bytes)."""
         item = self.latest.get(topic)
-        if item is None or seen.get(topic) == item[1]:
+        if item is None or seen.get(topic) == item[part]:
             return None
-        seen[topic] = item[1]
+        seen[topic] = item[part]
         return self._decode(topic, item)
 
     def feature(self):
