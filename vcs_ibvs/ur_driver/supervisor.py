@@ -42,13 +42,18 @@ from vcs_ibvs.ur_driver.state import COUNTS, Outlets
 KINDS = ('velocity', 'torque')
 REPLY_TIMEOUT = 1.0  # s a status request may take before the last known status is used
 JOINT_COUNTS = ('reference_timeouts', 'fallbacks')  # the joint loop host's, in the child
-CONNECTED = ('running', 'reconnected', 'recovering', 'commander', 'runaway', 'program_stopped',
-             'protective_stop', 'emergency_stop')  # states with a connection to lose
+UNCONNECTED = ('connecting', 'disconnected', 'stopped')  # every other state has a connection
 
 
 def count_keys(status):
     """Return the keys of ``status`` that count events (they add up across children)."""
     return [k for k in status if k in COUNTS or k in JOINT_COUNTS or k.startswith('refused_')]
+
+
+def add_counts(status, counts):
+    """Add ``counts`` {key: n} to the figures of ``status`` (in place; a missing one is 0)."""
+    for key, count in counts.items():
+        status[key] = int(status.get(key, 0)) + count
 
 
 class BridgeProcess:
@@ -165,14 +170,12 @@ class BridgeProcess:
             if not isinstance(answer, dict):
                 carried = dict(self._carried)  # _died folds and zeroes _status under the lock
             status = dict(answer if isinstance(answer, dict) else self._status)
-            for key, count in carried.items():
-                status[key] = int(status.get(key, 0)) + count
+            add_counts(status, carried)
             if not isinstance(answer, dict) and self.state == 'disconnected':
                 status['state'] = 'disconnected'
             # a new child knows no error yet: the last one is still the old child's death
             status['last_error'] = status.get('last_error') or self._status.get('last_error', '')
-            for key, count in self.refusals.figures().items():  # with the child's
-                status[key] = int(status.get(key, 0)) + count
+            add_counts(status, self.refusals.figures())  # with the child's
             status['client_restarts'] = self.restarts
             status['client_last_exit'] = self.last_exit
             # the newer of the child's last refusal and of those made here
@@ -279,8 +282,7 @@ class BridgeProcess:
         """Return the last status the child reported (no request), with the local counts."""
         with self._lock:
             status = dict(self._status)
-            for key, count in self._carried.items():
-                status[key] = int(status.get(key, 0)) + count
+            add_counts(status, self._carried)
             status['client_restarts'] = self.restarts
             status['client_last_exit'] = self.last_exit
         return status
@@ -292,10 +294,9 @@ class BridgeProcess:
             self.restarts += 1
             self.last_exit = cause
             counts = {k: int(self._status[k]) for k in count_keys(self._status)}
-            if self.state in CONNECTED:  # it died with the connection
+            if self.state not in UNCONNECTED:  # it died with the connection
                 counts['disconnects'] = counts.get('disconnects', 0) + 1
-            for key, count in counts.items():
-                self._carried[key] = self._carried.get(key, 0) + count
+            add_counts(self._carried, counts)
             self._status.update(dict.fromkeys(counts, 0))  # now in _carried
             delay = min(self.config.reconnect_min_delay * 2 ** min(self.restarts - 1, 10),
                         self.config.reconnect_max_delay)
