@@ -139,14 +139,15 @@ class StereoTracker:
                 raise ValueError(f'{name} image is {img.shape[1]}x{img.shape[0]} but its '
                                  f'camera_info says {cam.width}x{cam.height}')
         t0 = time.perf_counter()
-        full = self.stats.searches.get('full', 0)
         left = self._detect('left', image_left, camera_left)
         right = self._detect('right', image_right, camera_right)
-        if self.stats.searches.get('full', 0) - full == 2 and self.full_frame_every > 2:
+        tracks = self.tracks
+        if tracks['left'].since_full == tracks['right'].since_full == 0 and \
+                self.full_frame_every > 2:
             # both images searched whole: the right camera's next whole search comes half a
             # period early, and from then on half a period from the left's, so that no pair
             # costs two whole-image searches (the pairs' latency tail) while both are tracked
-            self.tracks['right'].since_full = self.full_frame_every // 2
+            tracks['right'].since_full = self.full_frame_every // 2
         out = {}
         for role in self.roles:
             if role in left and role in right:
