@@ -26,7 +26,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         (share, ['package.xml']),
-        (os.path.join(share, 'config'), glob('config/*.yaml') + glob('config/*.json')),
+        (os.path.join(share, 'config'), glob('config/*.yaml') + glob('config/*.json') +
+         glob('config/*.xml')),
         (os.path.join(share, 'config', 'sros2'), glob('config/sros2/*.xml')),
         (os.path.join(share, 'launch'), glob('launch/*.launch.py')),
     ] + bag_data_files(),

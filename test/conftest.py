@@ -12,6 +12,11 @@ from standin import StandIn
 from vcs_ibvs.core.composite import VirtualCompositeCamera
 from vcs_ibvs.core.pbvs import square_marker_model
 from vcs_ibvs.core.rotations import exp_so3
+from vcs_ibvs.io import dds_profile
+
+# Fast DDS reads its profile once per process, at the first participant: the tests' own
+# participants use the package's, as the node processes they start do
+dds_profile.use_shipped_profile()
 
 CONFIG = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'config')
 RIG_NAMES = ('paper', 'parallel', 'verged')

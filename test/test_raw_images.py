@@ -12,7 +12,7 @@ from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.processes import node_process, stop, wait_for
-from vcs_ibvs.studies.raw_replay import camera_sim, Counter, replay
+from vcs_ibvs.studies.raw_replay import camera_sim, Counter, replay, tracker_status
 
 pytestmark = [pytest.mark.process, pytest.mark.slow]
 
@@ -55,6 +55,7 @@ def test_a_best_effort_camera_reaches_the_tracker_process(raw_bag):
         first.setdefault(topic, msg)
     h = Harness()
     features = Counter(h, PolygonStamped, [topics.features('target')])
+    status = tracker_status(h)
     best_effort = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
     pubs = {t: h.publisher(type(m), t, best_effort) for t, m in first.items()}
     procs = {'stereo_tracker': node_process('stereo_tracker', None, 'events')}
@@ -72,12 +73,17 @@ def test_a_best_effort_camera_reaches_the_tracker_process(raw_bag):
             sent.append(stamp)
         wait_for(h.executor, lambda: time.monotonic() - features.last > 1.0, 10.0,
                  'the features did not stop coming', procs)
+        h.spin_until(lambda: int(status.get('sync_pairs', 0)) >= len(sent), 5.0)  # 1 Hz
     finally:
         for proc in procs.values():
             stop(proc)
         h.close()
-    # heard at all (a subscription that kept reliable would hear none of a best-effort
-    # publisher): best effort itself loses raw images, more on a loaded machine (42 of 60 here,
-    # 29 in a CI run; the plain subscriber: 68 and 82 of 90), which a reliable camera
-    # does not (the tests above)
-    assert len(features.stamps & set(sent)) >= 10, len(features.stamps)
+    # both images of every pair but one arrive (a subscription that kept reliable would hear
+    # none of a best-effort publisher). With Fast DDS's 512 KiB shared-memory segment best
+    # effort lost raw images: 42 of 60 pairs here, 29 in a CI run (the plain
+    # subscriber: 68 and 82 of 90); the package's profile (config/fastdds_images.xml) has
+    # room for them. A pair the tracker skipped (slower than 30 Hz) has no features.
+    assert int(status.get('sync_pairs', 0)) >= len(sent) - 1, status
+    skipped = int(status['pairs_skipped'])
+    assert len(features.stamps & set(sent)) >= len(sent) - 1 - skipped, (len(features.stamps),
+                                                                         status)

@@ -154,6 +154,8 @@ UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - d
          'outside_linear_zone': '1 per row (share of ticks with |S_sdelta| > epsilon)',
          'executor': "none (the nodes' rclpy executor)",
          'perception': 'none (composed: tracker and composite in one process; separate: two)',
+         'fastdds_profile': "none (the cell's Fast DDS profile: shipped, config/"
+                            "fastdds_images.xml; defaults, Fast DDS's; or a file's path)",
          'cpu_percent': "% of one core (the cell's processes while servoing)",
          'cpu_by_process': '% of one core per process of the cell (a child counts to its '
                            'parent), largest first',
@@ -431,6 +433,7 @@ def versions():
             out['git'] = git.stdout.strip()
     except (OSError, subprocess.TimeoutExpired):
         pass
+    out['rmw'] = os.environ.get('RMW_IMPLEMENTATION') or 'rmw_fastrtps_cpp (unset: the default)'
     return out
 
 

@@ -35,7 +35,7 @@ from vcs_ibvs.cli import ArgumentParser, checked, niceness, number
 from vcs_ibvs.core.visual_laws import LAWS
 from vcs_ibvs.demos import run_report
 from vcs_ibvs.demos.cpu_load import start_load, stop_load
-from vcs_ibvs.io import ros
+from vcs_ibvs.io import dds_profile, ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
 from vcs_ibvs.nodes.executors import make_executor
 from vcs_ibvs.nodes.processes import node_process, renice, stop, viewer_process, \
@@ -151,6 +151,11 @@ def build_parser():
                         'virtual_composite in one process (vcs_ibvs_perception), the features '
                         'handed on by a call; separate: a process each, the features over DDS; '
                         'alternate: composed in odd runs, separate in even ones')
+    parser.add_argument('--fastdds-profile', choices=('shipped', 'defaults', 'alternate'),
+                        default='shipped', help="the cell's Fast DDS profile: shipped "
+                        '(config/fastdds_images.xml: room for raw images), Fast DDS '
+                        'defaults, or alternate: shipped in odd runs, defaults in even ones '
+                        '(a profiles file of your own in the environment wins)')
     parser.add_argument('--load', type=number(low=0.0), default=0.0,
                         metavar='FRACTION', help='a calibrated CPU load beside the cell for '
                         'the whole run: busy FRACTION of every 10 ms (of one core; above 1, '
@@ -194,6 +199,10 @@ def main(argv=None):
         folder = run_report.output_folder(args.out, args.force, RUNS)
     except ValueError as exc:
         parser.error(str(exc))
+    try:  # this process's (its recorder sends no image); the cell's are set per run
+        dds_profile.use_shipped_profile()
+    except ValueError as exc:
+        parser.error(str(exc))
     run_report.announce(folder)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     laws = [law for law in args.law for _ in range(args.runs)]
@@ -205,6 +214,9 @@ def main(argv=None):
                     ('events', 'single')[i % 2])
         perception = (args.perception if args.perception != 'alternate' else
                       ('composed', 'separate')[i % 2])
+        # the cell's processes inherit it (the summary's fastdds_profile)
+        dds_profile.select(args.fastdds_profile if args.fastdds_profile != 'alternate' else
+                           ('shipped', 'defaults')[i % 2])
         measured = run(argparse.Namespace(**{**vars(args), 'law': law,
                                              'perception': perception}), out, executor)
         arguments = run_report.run_arguments(parser.prog, argv, args, out=out)
@@ -219,7 +231,7 @@ def main(argv=None):
 
 
 RUN_COLUMNS = (('law', 'law', ''), ('executor', 'executor', ''),
-               ('perception', 'perception', ''),
+               ('perception', 'perception', ''), ('fastdds_profile', 'Fast DDS profile', ''),
                ('converged_s', 'converged (s)', '.2f'),
                ('final_position_px', 'end (px)', '.3f'),
                ('final_orientation_deg', 'end (deg)', '.3f'),
@@ -411,7 +423,8 @@ def run(args, out, executor='events'):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
     hold = standin_state['torque_hold']
-    return {'executor': executor, 'perception': args.perception, 'cpu_percent': cpu,
+    return {'executor': executor, 'perception': args.perception,
+            'fastdds_profile': dds_profile.in_use(), 'cpu_percent': cpu,
             'cpu_by_process': ', '.join(f'{n} {v:.0f}' for n, v in
                                         sorted(by_process.items(), key=lambda i: -i[1])),
             'load_cpu_percent': load_cpu,

@@ -27,14 +27,13 @@ import time
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser, refuse, usage_error, UsageError
 from vcs_ibvs.io import qos, recorded_rig
 from vcs_ibvs.io.bag import BagReader, message_class
 from vcs_ibvs.io.qos_match import offered
-from vcs_ibvs.nodes.common import split_ros_args
+from vcs_ibvs.nodes.common import init, split_ros_args
 
 
 #: message types whose topics are waited for by default: what perception nodes consume
@@ -263,7 +262,7 @@ def parse(argv):
 def main(argv=None):
     """Play a bag until its end or Ctrl-C (one while it starts too); return the exit code."""
     opts, ros_args = parse(argv)
-    rclpy.init(args=['bag_play'] + ros_args, signal_handler_options=SignalHandlerOptions.NO)
+    init('bag_play', ros_args)
     stop = stopping.requested
     node = None
     try:

@@ -17,12 +17,11 @@ import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser, refuse
 from vcs_ibvs.io import qos, recorded_rig
 from vcs_ibvs.io.bag import BagWriter, DEFAULT_CHUNK_SIZE, message_class
-from vcs_ibvs.nodes.common import split_ros_args
+from vcs_ibvs.nodes.common import init, split_ros_args
 
 #: seconds of data a chunk holds at most before it goes to the file (what a crash can lose)
 MAX_CHUNK_INTERVAL = 0.5
@@ -136,8 +135,7 @@ def main(argv=None):
                         ('--max-chunk-size', opts.max_chunk_size)):
         if not (value > 0 and math.isfinite(value)):
             parser.error(f'{name} must be positive, got {value}')
-    rclpy.init(args=['bag_record'] + ros_args,
-               signal_handler_options=SignalHandlerOptions.NO)
+    init('bag_record', ros_args)
     node = failed = None
     closed = True
     try:

@@ -14,6 +14,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 from vcs_ibvs import stopping
 from vcs_ibvs.cli import ArgumentParser, EXIT_USAGE
+from vcs_ibvs.io import dds_profile
 from vcs_ibvs.nodes import params_files
 from vcs_ibvs.nodes.executors import EXECUTORS, make_executor
 from vcs_ibvs.nodes.introspection import parameter_help
@@ -58,10 +59,18 @@ def init(prog, ros_args, context=None):
     """
     Init rclpy (its signal handlers off) with ``--ros-args ...``; exit 2 if rcl refuses them.
 
+    Fast DDS reads the package's profile (:func:`vcs_ibvs.io.dds_profile.use_shipped_profile`:
+    room for raw images) unless the environment names another.
+
     A malformed ``-p``, a parameter file rcl cannot read or a bad ``--log-level`` is one
     line on stderr, ``<prog>: <rcl's message>``, without rcl's source locations.
     """
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    try:
+        dds_profile.use_shipped_profile()  # before the process's first participant
+    except ValueError as exc:
+        print(f'{prog}: {exc}', file=sys.stderr)
+        sys.exit(EXIT_REFUSED)
     with tempfile.TemporaryFile() as rcl_log:
         try:  # rcl logs its own line ('Failed to parse global arguments') before raising
             with _stderr_to(rcl_log):

@@ -9,12 +9,14 @@ import time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from vcs_ibvs.io import dds_profile
 
 
 class Harness:
     """Own an rclpy context, an executor, the nodes under test and a probe node."""
 
     def __init__(self, *node_factories, parameters=None):
+        dds_profile.use_shipped_profile()  # as the node processes (read at the first init)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)

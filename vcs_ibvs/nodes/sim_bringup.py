@@ -27,7 +27,6 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ShutdownException, SingleThreadedExecutor, TimeoutException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.signals import SignalHandlerOptions
 from rclpy.time import Time
 from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
@@ -38,7 +37,7 @@ from vcs_ibvs.core.rig import load_yaml
 from vcs_ibvs.core.visual_laws import LAWS
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
-from vcs_ibvs.nodes.common import EXIT_REFUSED, refusal_line
+from vcs_ibvs.nodes.common import EXIT_REFUSED, init, refusal_line
 from vcs_ibvs.nodes.parameters import warn_undeclared
 from vcs_ibvs.nodes.sim_arm import SimArmNode
 from vcs_ibvs.nodes.stereo_camera_sim import StereoCameraSimNode, target_motion
@@ -281,7 +280,7 @@ def main(argv=None):
         params['stereo_camera_sim'] = _override(params['stereo_camera_sim'], 'target_motion',
                                                 args.target_motion)
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    init(parser.prog, [], context)
     try:
         nodes, recorder, progress = build(params, context, args.record, args.record_images)
     except (ValueError, ParameterException) as exc:  # a setting of the file refused
