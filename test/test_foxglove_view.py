@@ -6,10 +6,13 @@ The viewer is ``vcs_ibvs.viz.foxglove_client`` (Foxglove's WebSocket protocol on
 to every advertised channel and counts the message data frames.
 """
 
+import json
 import os
 import socket
 import subprocess
 import sys
+import threading
+import time
 
 import foxglove
 import numpy as np
@@ -18,6 +21,7 @@ import rclpy
 from sensor_msgs.msg import JointState
 from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
+from vcs_ibvs.demos import viewer_client
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader
 from vcs_ibvs.nodes import foxglove_view as fv
@@ -296,8 +300,8 @@ def test_the_viewer_runs_niced_or_at_idle_priority_and_refuses_a_bad_nice():
     assert fv.build_parser().parse_args([]).nice == 'idle'
     assert fv.build_parser().parse_args(['--nice', 'idle']).nice == 'idle'
     assert fv.build_parser().parse_args(['--nice', '7']).nice == 7
-    code = ('import os; from vcs_ibvs.nodes import foxglove_view as fv; fv.lower_priority("idle");'
-            'import threading; out = [];'
+    code = ('import os; from vcs_ibvs.nodes.processes import lower_priority;'
+            'lower_priority("idle"); import threading; out = [];'
             't = threading.Thread(target=lambda: out.append(os.sched_getscheduler(0))); t.start();'
             't.join(); print(os.sched_getscheduler(0) == os.SCHED_IDLE, out[0] == os.SCHED_IDLE)')
     done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
@@ -307,3 +311,32 @@ def test_the_viewer_runs_niced_or_at_idle_priority_and_refuses_a_bad_nice():
                          capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert bad.returncode == 2
     assert "argument --nice: must be 'idle' or an integer 0-19, got '20'" in bad.stderr
+
+
+@pytest.mark.process
+def test_the_client_process_counts_what_it_received_and_writes_it_when_stopped(tmp_path):
+    # viewer_cost's stand-in for Foxglove's app, in a process of its own
+    subscribed = threading.Event()
+
+    class Listener(foxglove.websocket.ServerListener):
+        def on_subscribe(self, client, channel):
+            subscribed.set()
+
+    context = foxglove.Context()
+    server = foxglove.start_server(port=_free_port(), server_listener=Listener(),
+                                   context=context)
+    channel = foxglove.Channel('/probe', message_encoding='json', context=context)
+    counts = tmp_path / 'counts.json'
+    proc = viewer_client.start(f'ws://127.0.0.1:{server.port}', str(counts), 10)
+    try:
+        assert subscribed.wait(60.0), 'the client did not subscribe'
+        for k in range(20):
+            channel.log({'k': k})
+            time.sleep(0.05)
+    finally:
+        stop(proc, timeout=15.0)
+        server.stop()
+    assert proc.returncode == 0
+    with open(counts, encoding='utf-8') as f:
+        received = json.load(f)
+    assert set(received) == {'/probe'} and 1 <= received['/probe'] <= 20, received

@@ -6,7 +6,9 @@ Usage: ``python -m vcs_ibvs.demos.viewer_cost [--demo ur|sim] [--runs 3] [--seco
 seven processes in real time, the stand-in, ur_driver, camera, tracker, composite,
 controller, and this recorder) ``2 x runs`` times, alternating: without a viewer, then with
 ``vcs_ibvs_foxglove`` serving and a client of Foxglove's WebSocket protocol
-(``viz/foxglove_client.py``) connected and subscribed to every channel for the whole run.
+(``viz/foxglove_client.py``) connected and subscribed to every channel for the whole run: a
+process of its own at idle priority (``--client-nice``), as Foxglove's app is a process of
+its own (on a robot's two-core PC, best on another machine).
 Prints, per run and as the median of each condition, the latency figures of the run report
 (image stamp to features, to the visual pose, to the first joint reference; the age of the
 image each reference acts on), the cell's CPU, the machine's load before the run and the
@@ -23,7 +25,8 @@ import time
 
 import numpy as np
 from vcs_ibvs.cli import niceness
-from vcs_ibvs.demos import demo, run_report, ur_demo
+from vcs_ibvs.demos import demo, run_report, ur_demo, viewer_client
+from vcs_ibvs.nodes.processes import stop
 from vcs_ibvs.viz.foxglove_client import FoxgloveClient
 
 FIGURES = (('latency_features_published_ms_median', 'features median (ms)'),
@@ -38,23 +41,45 @@ FIGURES = (('latency_features_published_ms_median', 'features median (ms)'),
            ('viewer_messages', 'viewer messages'))
 
 
-def run_once(seconds, out, port=None, host='127.0.0.124', nice=None):
-    """Run the UR demo once into ``out``, with a viewer connected if ``port``; return figures."""
+def run_once(seconds, out, port=None, host='127.0.0.124', nice=None, client_nice='idle'):
+    """
+    Run the UR demo once into ``out``, with a viewer connected if ``port``; return figures.
+
+    The client stands for Foxglove's app: a process of its own at ``client_nice``, or, with
+    ``client_nice`` None, a thread of this one (the recorder's process).
+    """
     args = ur_demo.build_parser().parse_args(['--seconds', str(seconds), '--out', out,
                                               '--host', host] +
                                              ([] if nice is None else ['--foxglove-nice',
                                                                        str(nice)]))
     args.law = args.law[0]
     args.foxglove = port
-    client = None if port is None else FoxgloveClient(f'ws://127.0.0.1:{port}').start()
+    url, counts = f'ws://127.0.0.1:{port}', os.path.join(out, 'viewer_counts.json')
+    client = proc = None
+    if port is not None and client_nice is None:
+        client = FoxgloveClient(url).start()
+    elif port is not None:
+        os.makedirs(out, exist_ok=True)
+        proc = viewer_client.start(url, counts, client_nice)
     try:
         measured = ur_demo.run(args, out)
     finally:
         if client is not None:
             client.close()
+        if proc is not None:
+            stop(proc, timeout=15.0)
     figures, _ = run_report.report(os.path.join(out, 'bag'), out, run_figures=measured)
-    figures['viewer_messages'] = sum(client.counts().values()) if client else 0
+    received = client.counts() if client else _read_counts(counts) if proc else {}
+    figures['viewer_messages'] = sum(received.values())
     return figures
+
+
+def _read_counts(path):
+    try:
+        with open(path, encoding='utf-8') as f:
+            return json.load(f)
+    except (OSError, ValueError):  # the client was killed before it wrote them
+        return {}
 
 
 def run_sim_once(seconds, out, port=None):
@@ -109,6 +134,10 @@ def main(argv=None):
                         "(not the UR demo's 127.0.0.2: another run may use it)")
     parser.add_argument('--viewer-nice', type=niceness, metavar='N|idle',
                         help="the viewer's --nice in the UR demo (default: its own)")
+    parser.add_argument('--client-nice', default='idle', metavar='N|idle|here',
+                        type=lambda text: None if text == 'here' else niceness(text),
+                        help="the client's priority, in a process of its own as Foxglove's "
+                        "app is (idle: SCHED_IDLE); here: a thread of the recorder's process")
     parser.add_argument('--out', default=os.path.join(
         'runs', 'viewer_cost', time.strftime('%Y%m%d-%H%M%S')), help='output folder')
     args = parser.parse_args(argv)
@@ -119,7 +148,8 @@ def main(argv=None):
         out = os.path.join(args.out, f"run_{i + 1}_{'viewer' if viewer else 'alone'}")
         port = args.port if viewer else None
         load = os.getloadavg()[0]
-        figures = run_once(args.seconds, out, port, args.host, args.viewer_nice) \
+        figures = run_once(args.seconds, out, port, args.host, args.viewer_nice,
+                           args.client_nice) \
             if args.demo == 'ur' else \
             run_sim_once(args.seconds, out, port)
         figures.setdefault('load_average', load)
@@ -127,8 +157,10 @@ def main(argv=None):
         print(f'run {i + 1} done (viewer: {viewer})', flush=True)
     text = table(results)
     nice = 'its default' if args.viewer_nice is None else args.viewer_nice
+    client = 'a thread here' if args.client_nice is None else \
+        f'a process at --nice {args.client_nice}'
     print(f'\n{args.demo} demo, {args.runs} runs each, {args.seconds:g} s of servoing, '
-          f'alternating, viewer --nice {nice}\n{text}')
+          f'alternating, viewer --nice {nice}, client {client}\n{text}')
     with open(os.path.join(args.out, 'viewer_cost.json'), 'w', encoding='utf-8') as f:
         json.dump([{'viewer': v, **r} for v, r in results], f, indent=2,
                   default=lambda v: None)

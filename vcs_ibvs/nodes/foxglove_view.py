@@ -58,6 +58,7 @@ from vcs_ibvs.cli import ArgumentParser, niceness, number
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.common import init, split_ros_args
 from vcs_ibvs.nodes.executors import make_executor
+from vcs_ibvs.nodes.processes import lower_priority
 from vcs_ibvs.resources import config_path
 from vcs_ibvs.viz import foxglove_messages as fm
 from vcs_ibvs.viz import geometry
@@ -368,23 +369,6 @@ def serve(args, context):
                                    message_backlog_size=BACKLOG)
     node = FoxgloveView(drawing, channels, args.transport, args.rate, context=context)
     return server, node
-
-
-def lower_priority(nice):
-    """
-    Give this process (and the threads it starts later) the viewer's low CPU priority.
-
-    ``idle``: Linux's SCHED_IDLE, below every niceness: the viewer runs only on a core that
-    nothing else wants (a lockstep ``vcs_ibvs_demo`` fills both cores here, and a viewer at
-    idle then sends nothing); where the system has no SCHED_IDLE, niceness 19.
-    """
-    if nice == 'idle':
-        try:
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-            return
-        except (AttributeError, OSError):
-            nice = 19
-    os.nice(nice)
 
 
 def build_parser():

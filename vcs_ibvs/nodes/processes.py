@@ -41,6 +41,23 @@ def renice(pid, niceness):
             pass
 
 
+def lower_priority(nice):
+    """
+    Give this process (and the threads it starts later) a low CPU priority: a viewer's.
+
+    ``idle``: Linux's SCHED_IDLE, below every niceness: the viewer runs only on a core that
+    nothing else wants (a lockstep ``vcs_ibvs_demo`` fills both cores here, and a viewer at
+    idle then sends nothing); where the system has no SCHED_IDLE, niceness 19.
+    """
+    if nice == 'idle':
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            return
+        except (AttributeError, OSError):
+            nice = 19
+    os.nice(nice)
+
+
 def stop(proc, timeout=5.0):
     """SIGINT a process, then SIGKILL it if it has not exited within ``timeout``."""
     if proc.poll() is None:
