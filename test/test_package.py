@@ -81,7 +81,8 @@ def test_setup_installs_the_ament_resources(setup_kwargs):
     assert os.path.isfile(os.path.join(ROOT, 'resource', 'vcs_ibvs'))
     assert 'package.xml' in files['share/vcs_ibvs']
     shipped = {os.path.basename(p) for p in files['share/vcs_ibvs/config']}
-    assert {'stereo_paper.yaml', 'stereo_parallel.yaml', 'stereo_verged.yaml'} <= shipped
+    assert {'stereo_paper.yaml', 'stereo_parallel.yaml', 'stereo_verged.yaml',
+            'fastdds_images.xml'} <= shipped  # the nodes' Fast DDS profile (dds_profile)
     assert sorted(os.path.basename(p) for p in files['share/vcs_ibvs/config/sros2']) == [
         'governance.xml', 'permissions.xml', 'policy.xml']  # docs/running_on_your_cell.md
     assert 'vcs_ibvs.core' in setup_kwargs['packages']
