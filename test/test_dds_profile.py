@@ -65,3 +65,13 @@ def test_select_switches_the_childrens_profile_and_keeps_a_users_own():
     assert dds_profile.select('shipped', mine) == '/cell/mine.xml'
     with pytest.raises(ValueError, match="'fast'"):
         dds_profile.select('fast', env)
+
+
+def test_in_use_names_what_a_program_started_from_the_environment_reads():
+    # viewer_cost's own process never sets the variable, but the cell's programs do: its
+    # runs were recorded as 'defaults' while every node read the shipped profile
+    assert dds_profile.in_use({}) == 'shipped'
+    assert dds_profile.in_use({'VCS_IBVS_FASTDDS_PROFILE': '0'}) == 'defaults'
+    assert dds_profile.in_use({'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}) == 'defaults'
+    assert dds_profile.in_use({'FASTDDS_DEFAULT_PROFILES_FILE': '/cell/mine.xml'}) == \
+        '/cell/mine.xml'

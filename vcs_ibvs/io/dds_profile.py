@@ -43,9 +43,16 @@ def use_shipped_profile(environ=None):
 
 
 def in_use(environ=None):
-    """Return what Fast DDS reads here: 'shipped', 'defaults' or the path of a user's file."""
-    environ = os.environ if environ is None else environ
-    path = next((environ[v] for v in PROFILE_VARIABLES if v in environ), '')
+    """
+    Return what a program started from ``environ`` reads: 'shipped', 'defaults' or a file.
+
+    The file is a user's own profiles file. A program decides with
+    :func:`use_shipped_profile` when it starts, so a caller that has not made that call
+    yet still learns what its children read.
+    """
+    chosen = dict(os.environ if environ is None else environ)
+    use_shipped_profile(chosen)
+    path = next((chosen[v] for v in PROFILE_VARIABLES if v in chosen), '')
     if not path:
         return 'defaults'
     return 'shipped' if path == config_path(PROFILE) else path
