@@ -152,10 +152,12 @@ def build_parser():
                         'handed on by a call; separate: a process each, the features over DDS; '
                         'alternate: composed in odd runs, separate in even ones')
     parser.add_argument('--fastdds-profile', choices=('shipped', 'defaults', 'alternate'),
-                        default='shipped', help="the cell's Fast DDS profile: shipped "
+                        help="the cell's Fast DDS profile: shipped "
                         '(config/fastdds_images.xml: room for raw images), Fast DDS '
-                        'defaults, or alternate: shipped in odd runs, defaults in even ones '
-                        '(a profiles file of your own in the environment wins)')
+                        'defaults, or alternate: shipped in odd runs, defaults in even ones; '
+                        'a profiles file of your own in the environment wins (default: as '
+                        'the environment says, the shipped one unless '
+                        'VCS_IBVS_FASTDDS_PROFILE=0)')
     parser.add_argument('--load', type=number(low=0.0), default=0.0,
                         metavar='FRACTION', help='a calibrated CPU load beside the cell for '
                         'the whole run: busy FRACTION of every 10 ms (of one core; above 1, '
@@ -199,7 +201,9 @@ def main(argv=None):
         folder = run_report.output_folder(args.out, args.force, RUNS)
     except ValueError as exc:
         parser.error(str(exc))
-    try:  # this process's (its recorder sends no image); the cell's are set per run
+    # this process's profile (its recorder sends no image) and, without --fastdds-profile,
+    # the cell's: the processes inherit the environment
+    try:
         dds_profile.use_shipped_profile()
     except ValueError as exc:
         parser.error(str(exc))
@@ -214,9 +218,9 @@ def main(argv=None):
                     ('events', 'single')[i % 2])
         perception = (args.perception if args.perception != 'alternate' else
                       ('composed', 'separate')[i % 2])
-        # the cell's processes inherit it (the summary's fastdds_profile)
-        dds_profile.select(args.fastdds_profile if args.fastdds_profile != 'alternate' else
-                           ('shipped', 'defaults')[i % 2])
+        if args.fastdds_profile is not None:  # the summary's fastdds_profile says which
+            dds_profile.select(args.fastdds_profile if args.fastdds_profile != 'alternate'
+                               else ('shipped', 'defaults')[i % 2])
         measured = run(argparse.Namespace(**{**vars(args), 'law': law,
                                              'perception': perception}), out, executor)
         arguments = run_report.run_arguments(parser.prog, argv, args, out=out)
