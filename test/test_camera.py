@@ -6,7 +6,9 @@ import cv2
 import numpy as np
 import pytest
 from vcs_ibvs.core.camera import PinholeCamera
+from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.core.validation import SingularConfigurationError
+from vcs_ibvs.resources import config_path
 import yaml
 
 pytestmark = pytest.mark.unit
@@ -333,3 +335,15 @@ def test_undistortion_from_a_start_gives_the_same_pixels(K_mat, dist, model):
     assert np.abs(undistort(cam, uv) - plain).max() < 1e-9  # OpenCV's fixed point, then Newton
     bad_start = np.full_like(uv, 1e9)  # a start Newton cannot settle: solved from scratch
     assert np.abs(cam.undistort_pixels(uv, bad_start) - plain).max() < 1e-9
+
+
+def test_opencv_fixed_point_is_taken_as_it_is_only_for_cameras_where_it_settles():
+    from vcs_ibvs.vision.markers import opencv_settles
+    rig = StereoRig.from_yaml(config_path('stereo_verged.yaml'))
+
+    def settles(cam):
+        return opencv_settles(cam.K.tobytes(), cam.dist.tobytes(), cam.distortion_model,
+                              cam.width, cam.height)
+    assert settles(rig.left) == settles(rig.right) == (-8, -8, 647, 487)
+    K_mat, dist, model = CASES[0]
+    assert settles(PinholeCamera(K_mat, 640, 480, dist, model)) is None  # each pixel checked

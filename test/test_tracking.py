@@ -108,6 +108,25 @@ def test_windows_never_change_a_result_on_any_frame_of_the_shipped_bags(bag_pair
     assert images == 2 * sum(len(p) for p in bag_pairs.values())
 
 
+def test_one_pass_over_both_images_gives_each_images_own_corners(bag_pairs):
+    """finish() refines the quads of both images at once: as each image's detect() alone."""
+    detector = MarkerDetector(ROLES)
+    blank = np.full_like(bag_pairs['static'][0][0], 128)
+    compared = 0
+    for left, right, camera_left, camera_right in bag_pairs['blur_noise_occlusion'][::3] + [
+            (blank, bag_pairs['static'][0][1], *bag_pairs['static'][0][2:])]:
+        together = detector.finish([detector.locate(left), detector.locate(right)],
+                                   [camera_left, camera_right])
+        for found, image, camera in zip(together, (left, right), (camera_left, camera_right)):
+            alone = detector.detect(image, camera)
+            assert sorted(found) == sorted(alone)
+            for role, detection in found.items():
+                assert np.abs(detection.corners - alone[role].corners).max() < 1e-12
+                assert np.abs(detection.corners_raw - alone[role].corners_raw).max() < 1e-12
+                compared += 1
+    assert compared >= 30 and detector.finish([detector.locate(blank)] * 2, [None] * 2) == [{}, {}]
+
+
 def test_a_whole_image_search_every_n_images(bag_pairs):
     left, right, camera_left, camera_right = bag_pairs['static'][0]
     tracker = StereoTracker(ROLES, full_frame_every=4)

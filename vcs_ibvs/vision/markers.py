@@ -19,6 +19,7 @@ import math
 
 import cv2
 import numpy as np
+from vcs_ibvs.core.camera import PinholeCamera
 from vcs_ibvs.vision.boxes import merge_overlapping
 from vcs_ibvs.vision.families import subpixel_window
 from vcs_ibvs.vision.render import DICTIONARIES
@@ -29,6 +30,10 @@ WINDOW_BORDER_PX = 8      # a window's quad this near the window's edge may be c
 LINEAR_MARGIN_PX = 12     # linearized beyond a quad: corner windows, edge profiles, iterations
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_MAX_ITER | cv2.TERM_CRITERIA_EPS, 30, 0.1)
 UNDISTORT_ITERATIONS = 14  # OpenCV's fixed point, before the camera's check (undistort)
+SETTLE_SPARE = 2           # iterations fewer that must already settle a camera's image grid
+SETTLE_GRID_PX = 4         # the grid's spacing, and how far it reaches beyond the image
+SETTLE_MARGIN_PX = 8
+SETTLE_TOLERANCE_PX = 1e-10
 NEXT = [1, 2, 3, 0]      # corner k's neighbours along the quad (cheaper than np.roll)
 PREVIOUS = [3, 0, 1, 2]
 
@@ -41,6 +46,24 @@ class Detection:
     role: str
     corners_raw: np.ndarray
     corners: np.ndarray
+
+
+@dataclass(frozen=True)
+class Located:
+    """
+    One image's accepted markers before the edge refinement (:meth:`MarkerDetector.locate`).
+
+    ``source``: the pixels the refinements read (the image, or the light around the quads
+    of a camera with a response), whose first pixel is the image pixel ``origin``; ``ids``
+    the markers' ids, ``roles`` their roles and ``quads`` (Q, 4, 2) their sub-pixel corners
+    in raw image pixels.
+    """
+
+    source: np.ndarray
+    origin: np.ndarray
+    ids: list
+    roles: list
+    quads: np.ndarray
 
 
 class MarkerDetector:
@@ -95,6 +118,16 @@ class MarkerDetector:
         :class:`~vcs_ibvs.vision.response.CameraResponse` (None: linear); the corners are
         refined in linear intensity, the pixels near the role quads mapped by it.
         """
+        return self.finish([self.locate(image, windows, response)], [camera])[0]
+
+    def locate(self, image, windows=None, response=None):
+        """
+        Return the image's accepted markers before their edges are refined (:class:`Located`).
+
+        As :meth:`detect` up to the sub-pixel corners and the plausibility checks: which
+        roles an image has is known here, so a caller can search again (the tracker's whole
+        image after a window missed) before :meth:`finish` refines every image in one pass.
+        """
         gray = to_gray8(image)
         linear = response is not None and not response.is_linear
         seen = {}
@@ -110,28 +143,50 @@ class MarkerDetector:
             if len(quads) > 1:
                 self._reject('duplicate id')
         if not single:
-            return {}
+            return Located(source, origin, [], [], np.empty((0, 4, 2)))
         candidates = self._subpixel(source, np.array(list(single.values())), origin)
-        accepted, raw = [], []
+        ids, quads = [], []
         for marker_id, quad, reason in zip(single, candidates, self.reasons(candidates)):
             if reason:
                 self._reject(reason)
                 continue
-            accepted.append((marker_id, self.roles[marker_id], quad))
-            raw.append(quad)
-        if not accepted:
-            return {}
-        raw = np.array(raw)
+            ids.append(marker_id)
+            quads.append(quad)
+        return Located(source, origin, ids, [self.roles[i] for i in ids],
+                       np.array(quads).reshape(-1, 4, 2))
+
+    def finish(self, located, cameras):
+        """
+        Return [{role: Detection}] of :meth:`locate`'s images, each seen by its camera.
+
+        The corners of every image are undistorted and their edges refined in one pass
+        (:func:`_refine`): the same corners as image by image, at the numpy calls of one.
+        """
+        seen = [(where, camera) for where, camera in zip(located, cameras) if where.ids]
+        if not seen:
+            return [{} for _ in located]
+        views = [(where.source, where.origin, camera, len(where.ids)) for where, camera in seen]
+        raw = np.concatenate([where.quads for where, _ in seen])
         if self.refine_edges:  # the corners undistorted with the edge points, in one call
-            undistorted, refined, ok = _refine(source, camera, raw, None, origin=origin)
-            if ok.any():
-                undistorted[ok] = refined[ok]
-                raw[ok] = camera.distort_pixels(
-                    undistorted[ok].reshape(-1, 2)).reshape(-1, 4, 2)
+            undistorted, refined, ok = _refine(views, raw)
+            for (start, stop), (_, _, camera, _) in zip(_spans(views), views):
+                mine = np.flatnonzero(ok[start:stop]) + start
+                if len(mine):
+                    undistorted[mine] = refined[mine]
+                    raw[mine] = camera.distort_pixels(
+                        undistorted[mine].reshape(-1, 2)).reshape(-1, 4, 2)
         else:
-            undistorted = undistort(camera, raw.reshape(-1, 2)).reshape(raw.shape)
-        return {role: Detection(marker_id, role, raw[q], undistorted[q])
-                for q, (marker_id, role, _) in enumerate(accepted)}
+            undistorted = _stack(
+                [undistort(camera, raw[start:stop].reshape(-1, 2)).reshape(-1, 4, 2)
+                 for (start, stop), (_, _, camera, _) in zip(_spans(views), views)])
+        out, q = [], 0
+        for where in located:
+            found = {}
+            for marker_id, role in zip(where.ids, where.roles):
+                found[role] = Detection(marker_id, role, raw[q], undistorted[q])
+                q += 1
+            out.append(found)
+        return out
 
     def _find(self, gray, windows):
         """Yield ((4, 2) sub-pixel quad in image pixels, id) of every marker the detector finds."""
@@ -267,14 +322,56 @@ def undistort(camera, uv):
     Return ``camera.undistort_pixels(uv)`` for (N, 2) pixels, started from OpenCV's fixed point.
 
     OpenCV's iteration runs in C; the camera's Newton steps then give the same pixels as its
-    own fixed point would (the core stays free of OpenCV), in a fraction of the time. 14 of
-    OpenCV's iterations leave nothing for Newton on every pixel of the shipped rigs (12 do;
-    10 left a fifth of them a step from its tolerance), so one check in Python is all.
+    own fixed point would (the core stays free of OpenCV), in a fraction of the time. Where
+    :func:`opencv_settles` has shown, once per camera, that OpenCV's iterations leave nothing
+    for Newton (every pixel of the shipped rigs), OpenCV's pixels are the result; any other
+    pixel goes through the camera's check and Newton's steps.
     """
-    start = cv2.undistortPoints(np.ascontiguousarray(uv, float).reshape(-1, 1, 2), camera.K,
-                                camera.dist, None, camera.K, None,
-                                (cv2.TERM_CRITERIA_COUNT, UNDISTORT_ITERATIONS, 0.0))
-    return camera.undistort_pixels(uv, start.reshape(-1, 2))
+    uv = np.ascontiguousarray(uv, float).reshape(-1, 2)
+    start = _opencv_undistort(camera, uv, UNDISTORT_ITERATIONS)
+    box = opencv_settles(camera.K.tobytes(), camera.dist.tobytes(), camera.distortion_model,
+                         camera.width, camera.height)
+    if box is None:
+        return camera.undistort_pixels(uv, start)
+    x, y = uv[:, 0], uv[:, 1]
+    outside = (x < box[0]) | (x > box[2]) | (y < box[1]) | (y > box[3])
+    if outside.any():
+        start[outside] = camera.undistort_pixels(uv[outside], start[outside])
+    return start
+
+
+def _opencv_undistort(camera, uv, iterations):
+    """Return OpenCV's fixed point after ``iterations``, as pixels of K, (N, 2)."""
+    return cv2.undistortPoints(uv.reshape(-1, 1, 2), camera.K, camera.dist, None, camera.K,
+                               None, (cv2.TERM_CRITERIA_COUNT, iterations, 0.0)).reshape(-1, 2)
+
+
+@functools.lru_cache(maxsize=16)
+def opencv_settles(K, dist, model, width, height):
+    """
+    Return the pixel box (x0, y0, x1, y1) where OpenCV's fixed point is the camera's, or None.
+
+    The camera is given by its parameters (the bytes of K and of the distortion, as float64,
+    model and size), so cameras built again from the same CameraInfo share the answer.
+
+    Checked once per camera on a grid of every ``SETTLE_GRID_PX``-th pixel of the image and
+    ``SETTLE_MARGIN_PX`` beyond it (edge samples of a quad at the image's border): with
+    ``SETTLE_SPARE`` iterations fewer than :func:`undistort` runs, OpenCV's pixels must be
+    within ``SETTLE_TOLERANCE_PX`` of the camera's own undistortion (its check and Newton).
+    Each spare iteration shrinks the error by the distortion's contraction (well below 1 where
+    the grid settles), so between the grid's points the error is far below the tolerance.
+    None: the camera's distortion is too strong for that; every pixel is then checked.
+    """
+    camera = PinholeCamera(np.frombuffer(K).reshape(3, 3), width, height, np.frombuffer(dist),
+                           model)
+    m, step = SETTLE_MARGIN_PX, SETTLE_GRID_PX
+    xs = np.arange(-m, camera.width - 1 + m + step, step, dtype=float)
+    ys = np.arange(-m, camera.height - 1 + m + step, step, dtype=float)
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+    start = _opencv_undistort(camera, grid, UNDISTORT_ITERATIONS - SETTLE_SPARE)
+    if not np.abs(camera.undistort_pixels(grid, start) - start).max() <= SETTLE_TOLERANCE_PX:
+        return None
+    return (-m, -m, camera.width - 1 + m, camera.height - 1 + m)
 
 
 def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25,
@@ -296,43 +393,67 @@ def refine_corners(gray, camera, quads_raw, quads_undistorted, samples=24, step=
     quads_raw = np.asarray(quads_raw, float).reshape(-1, 4, 2)
     if not len(quads_raw):
         return []
-    _, corners, ok = _refine(gray, camera, quads_raw,
+    origin = np.zeros(2) if origin is None else np.asarray(origin, float)
+    _, corners, ok = _refine([(gray, origin, camera, len(quads_raw))], quads_raw,
                              np.asarray(quads_undistorted, float).reshape(-1, 4, 2), samples,
-                             step, origin)
+                             step)
     return [corners[q] if ok[q] else None for q in range(len(quads_raw))]
 
 
-def _refine(gray, camera, quads_raw, quads_undistorted, samples=24, step=0.25, origin=None):
+def _spans(views):
+    """Return each view's (start, stop) among the quads of all views, in order."""
+    spans, start = [], 0
+    for view in views:
+        spans.append((start, start + view[3]))
+        start += view[3]
+    return spans
+
+
+def _refine(views, quads_raw, quads_undistorted=None, samples=24, step=0.25):
     """
     Return (undistorted quads, refined corners, which are refined) for (Q, 4, 2) ``quads_raw``.
 
-    As :func:`refine_corners`; ``quads_undistorted`` None: the quads are undistorted here in
-    the edge points' call, and the sampling width taken from OpenCV's undistortion of them
-    (within 1e-12 px of the camera's on the shipped rigs; the width is 7 % of a side).
+    As :func:`refine_corners`, for the quads of several images at once: ``views`` are
+    (pixels, their origin, camera, number of quads) per image, the quads of each in order;
+    every step but the sampling of an image and the undistortion by its camera is one numpy
+    pass over all of them, and no quad's result depends on another's. ``quads_undistorted``
+    None: the quads are undistorted here in the edge points' call, and the sampling width
+    taken from OpenCV's undistortion of them (within 1e-12 px of the camera's on the shipped
+    rigs; the width is 7 % of a side).
     """
     count = len(quads_raw)
+    spans = _spans(views)
     given = quads_undistorted is not None
     if not given:
-        quads_undistorted = cv2.undistortPoints(
-            quads_raw.reshape(-1, 1, 2), camera.K, camera.dist, None, camera.K, None,
-            (cv2.TERM_CRITERIA_COUNT, UNDISTORT_ITERATIONS, 0.0)).reshape(-1, 4, 2)
+        quads_undistorted = _stack([_opencv_undistort(
+            camera, quads_raw[start:stop].reshape(-1, 2), UNDISTORT_ITERATIONS).reshape(-1, 4, 2)
+            for (start, stop), (_, _, camera, _) in zip(spans, views)])
     half = [min(max(0.07 * min(_sides(quad)), 1.0), 3.0)  # stay inside the black border cell
             for quad in quads_undistorted.tolist()]
-    points, good = _edge_points(gray, quads_raw, profile_offsets(half, step), samples, origin)
+    points, good = _edge_points(views, spans, quads_raw, profile_offsets(half, step), samples)
     edge_ok = good.sum(axis=2) >= samples // 2
     if given:
-        undistorted = undistort(camera, points.reshape(-1, 2)).reshape(points.shape)
+        undistorted = _stack([undistort(camera, points[start:stop].reshape(-1, 2))
+                              for (start, stop), (_, _, camera, _) in zip(spans, views)])
     else:
-        both = undistort(camera, np.concatenate([quads_raw.reshape(-1, 2),
-                                                 points.reshape(-1, 2)]))
-        quads_undistorted = both[:4 * count].reshape(-1, 4, 2)
-        undistorted = both[4 * count:].reshape(points.shape)
+        both = [undistort(camera, np.concatenate([quads_raw[start:stop].reshape(-1, 2),
+                                                  points[start:stop].reshape(-1, 2)]))
+                for (start, stop), (_, _, camera, _) in zip(spans, views)]
+        quads_undistorted = _stack([b[:4 * (stop - start)] for b, (start, stop)
+                                    in zip(both, spans)]).reshape(-1, 4, 2)
+        undistorted = _stack([b[4 * (stop - start):] for b, (start, stop) in zip(both, spans)])
+    undistorted = undistorted.reshape(points.shape)
     lines, residual = _fit_lines(undistorted, good)
     corners = _intersect(lines[:, PREVIOUS], lines)
     shift = np.abs(corners - quads_undistorted).reshape(count, -1).max(axis=1)  # NaN: not <=
     ok = (edge_ok.all(axis=1) & (residual <= MAX_EDGE_RESIDUAL).all(axis=1)
           & (shift <= MAX_SHIFT))
     return quads_undistorted, corners, ok
+
+
+def _stack(arrays):
+    """Return the arrays concatenated along their first axis (one array: itself)."""
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
 
 def profile_offsets(half, step):
@@ -380,7 +501,7 @@ def _along(samples):
     return np.linspace(0.15, 0.85, samples)
 
 
-def _edge_points(gray, quads, offsets, samples, origin=None):
+def _edge_points(views, spans, quads, offsets, samples):
     """
     Return the edge points (Q, 4, S, 2) in raw pixels and which are usable (Q, 4, S).
 
@@ -388,6 +509,7 @@ def _edge_points(gray, quads, offsets, samples, origin=None):
     centroid of the profile's |gradient| moves linearly with the edge's sub-pixel position
     under linear interpolation (a squared weight would snap it to pixel centres). x and y
     are kept apart: (Q, 4, S, M) arrays with contiguous rows, not a trailing axis of 2.
+    ``views`` / ``spans``: each image's pixels and origin (:func:`_refine`), and its quads.
     """
     edge = quads[:, NEXT] - quads
     length = _lengths(edge)
@@ -395,11 +517,15 @@ def _edge_points(gray, quads, offsets, samples, origin=None):
     along = _along(samples)
     bx = quads[..., 0, None] + along * edge[..., 0, None]   # (Q, 4, S)
     by = quads[..., 1, None] + along * edge[..., 1, None]
-    sx, sy = (bx - origin[0], by - origin[1]) if origin is not None and origin.any() \
-        else (bx, by)
+    sx, sy = bx, by
+    if any(view[1].any() for view in views):  # in the pixels of each image's source
+        origin = np.repeat([view[1] for view in views], [view[3] for view in views], axis=0)
+        sx, sy = bx - origin[:, 0, None, None], by - origin[:, 1, None, None]
     across = offsets[:, None, None, :]
-    profile = _bilinear(gray, sx[..., None] + across * nx[:, :, None, None],
-                        sy[..., None] + across * ny[:, :, None, None])
+    x = sx[..., None] + across * nx[:, :, None, None]
+    y = sy[..., None] + across * ny[:, :, None, None]
+    profile = _stack([_bilinear(view[0], x[start:stop], y[start:stop])
+                      for view, (start, stop) in zip(views, spans) if stop > start])
     weight = np.abs(profile[..., 1:] - profile[..., :-1])
     total = weight.sum(axis=-1)
     good = (total > 0) & (np.abs(profile[..., -1] - profile[..., 0]) > 20.0)

@@ -139,9 +139,12 @@ class StereoTracker:
                 raise ValueError(f'{name} image is {img.shape[1]}x{img.shape[0]} but its '
                                  f'camera_info says {cam.width}x{cam.height}')
         t0 = time.perf_counter()
-        left = self._detect('left', image_left, camera_left)
-        right = self._detect('right', image_right, camera_right)
+        left, right = self.detector.finish([self._locate('left', image_left),
+                                            self._locate('right', image_right)],
+                                           [camera_left, camera_right])
         tracks = self.tracks
+        tracks['left'].update(left)
+        tracks['right'].update(right)
         if tracks['left'].since_full == tracks['right'].since_full == 0 and \
                 self.full_frame_every > 2:
             # both images searched whole: the right camera's next whole search comes half a
@@ -161,26 +164,21 @@ class StereoTracker:
         del self.stats.processing_s[:-1000]
         return out, (left, right)
 
-    def _detect(self, side, image, camera):
+    def _locate(self, side, image):
         """Search one camera's image: in the windows when they can be used, else all of it."""
         track = self.tracks[side]
         windows = track.windows(self.roles) if track.since_full < self.full_frame_every - 1 \
             else None
-        found = None
         if windows is not None:
-            found = self.detector.detect(image, camera, windows, self._response[side])
-            if all(role in found for role in self.roles):
+            found = self.detector.locate(image, windows, self._response[side])
+            if all(role in found.roles for role in self.roles):
                 self.stats.count('window')
                 track.since_full += 1
-            else:  # lost in its window: it may have jumped, look everywhere
-                self.stats.count('window_missed')
-                found = None
-        if found is None:
-            found = self.detector.detect(image, camera, response=self._response[side])
-            self.stats.count('full')
-            track.since_full = 0
-        track.update(found)
-        return found
+                return found
+            self.stats.count('window_missed')  # lost in its window: it may have jumped
+        self.stats.count('full')
+        track.since_full = 0
+        return self.detector.locate(image, response=self._response[side])
 
     def reset(self):
         """Forget the tracks: the next pair is searched in full (e.g. after a camera change)."""
