@@ -328,7 +328,7 @@ def test_from_dict_errors_name_source():
 
 @pytest.mark.parametrize('K_mat,dist,model', CASES)
 def test_undistortion_from_a_start_gives_the_same_pixels(K_mat, dist, model):
-    from vcs_ibvs.vision.markers import undistort
+    from vcs_ibvs.vision.undistortion import undistort
     cam = PinholeCamera(K_mat, 640, 480, dist, model)
     uv = np.vstack([image_grid(), [[-400.0, -300.0], [1500.0, 1200.0]]])  # and far outside
     plain = cam.undistort_pixels(uv)
@@ -338,7 +338,7 @@ def test_undistortion_from_a_start_gives_the_same_pixels(K_mat, dist, model):
 
 
 def test_opencv_fixed_point_is_taken_as_it_is_only_for_cameras_where_it_settles():
-    from vcs_ibvs.vision.markers import opencv_settles
+    from vcs_ibvs.vision.undistortion import opencv_settles
     rig = StereoRig.from_yaml(config_path('stereo_verged.yaml'))
 
     def settles(cam):

@@ -8,7 +8,7 @@ import pytest
 from vcs_ibvs.core.marker import Marker
 from vcs_ibvs.core.rig import StereoRig
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.vision import markers
+from vcs_ibvs.vision import edges
 from vcs_ibvs.vision.bag_images import stereo_pairs
 from vcs_ibvs.vision.markers import MarkerDetector, merge_boxes
 from vcs_ibvs.vision.render import StereoRenderer
@@ -41,7 +41,7 @@ def reference_refinement(gray, camera, quad_raw, quad_undistorted, samples=24, s
         direction = (b - a) / np.linalg.norm(b - a)
         normal = np.array([-direction[1], direction[0]])
         base = a + np.linspace(0.15, 0.85, samples)[:, None] * (b - a)
-        profile = markers._sample(img, base[:, None, :] + offsets[None, :, None] * normal)
+        profile = edges._sample(img, base[:, None, :] + offsets[None, :, None] * normal)
         weight = np.abs(np.diff(profile, axis=1))
         total = weight.sum(axis=1)
         good = (total > 0) & (np.abs(profile[:, -1] - profile[:, 0]) > 20.0)
@@ -51,7 +51,7 @@ def reference_refinement(gray, camera, quad_raw, quad_undistorted, samples=24, s
         points = camera.undistort_pixels(base[good] + shift[:, None] * normal)
         center = points.mean(axis=0)
         _, sv, vt = np.linalg.svd(points - center)
-        if sv[-1] / np.sqrt(len(points)) > markers.MAX_EDGE_RESIDUAL:
+        if sv[-1] / np.sqrt(len(points)) > edges.MAX_EDGE_RESIDUAL:
             return None
         lines.append(np.array([vt[-1][0], vt[-1][1], -vt[-1] @ center]))
     corners = []
@@ -59,7 +59,7 @@ def reference_refinement(gray, camera, quad_raw, quad_undistorted, samples=24, s
         p = np.cross(lines[(k - 1) % 4], lines[k])
         corners.append(p[:2] / p[2])
     corners = np.array(corners)
-    if np.abs(corners - quad_undistorted).max() > markers.MAX_SHIFT:
+    if np.abs(corners - quad_undistorted).max() > edges.MAX_SHIFT:
         return None
     return corners
 

@@ -33,9 +33,11 @@ centre-to-corner directions: a radial bias is the trace of a wrong response.
 
 import cv2
 import numpy as np
+from vcs_ibvs.vision.edges import NEXT, refine_corners
 from vcs_ibvs.vision.families import subpixel_window
-from vcs_ibvs.vision.markers import linear_image, NEXT, refine_corners, undistort
+from vcs_ibvs.vision.markers import linear_image
 from vcs_ibvs.vision.response import CameraResponse, CODES
+from vcs_ibvs.vision.undistortion import undistort
 
 OFFSETS = (0.5, 1.0)      # px, the antisymmetry pairs across an edge
 ALONG = np.linspace(0.3, 0.7, 9)  # the middle of each edge, in corner steps

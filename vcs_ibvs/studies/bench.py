@@ -135,9 +135,12 @@ def tracker_figures(sequences, rounds=7, threads=1):
 
     Each round runs a fresh :class:`StereoTracker` (as the node: windows, a whole-image
     search every 10 images, refinement) over every pair, then two bare full-frame
-    ``detectMarkers`` (OpenCV's default parameters) on the same images; the medians over
-    the rounds are compared, with OpenCV at ``threads`` threads as in the nodes. Corner RMS
-    is against the exact corners where the sequence has them.
+    ``detectMarkers`` (OpenCV's default parameters) on the same images, each in its own
+    loop (a loop interleaving them pair by pair gives each the other's cache misses); a
+    round's ratio is its tracker time over its bare time, a fraction of a second apart, and
+    the medians over the rounds are reported (a shared machine's speed drifts between
+    rounds), with OpenCV at ``threads`` threads as in the nodes. Corner RMS is against the
+    exact corners where the sequence has them.
     """
     import cv2
     from vcs_ibvs.vision.tracker import StereoTracker
@@ -168,7 +171,7 @@ def tracker_figures(sequences, rounds=7, threads=1):
             tracker_ms, bare_ms = np.median(tracked) * 1e3, np.median(reference) * 1e3
             out[name] = {'pairs': len(pairs), 'tracker_ms_per_pair': float(tracker_ms),
                          'two_bare_detect_markers_ms': float(bare_ms),
-                         'ratio': float(tracker_ms / bare_ms),
+                         'ratio': float(np.median(np.divide(tracked, reference))),
                          'searches': dict(tracker.stats.searches),
                          'corner_rms_px': float(np.sqrt(np.mean(np.square(errors))))
                          if errors else None, 'opencv_threads': threads}

@@ -45,8 +45,8 @@ from vcs_ibvs.core.rotations import exp_so3, rot_y
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.resources import config_path
-from vcs_ibvs.vision.markers import undistort
 from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
+from vcs_ibvs.vision.undistortion import undistort
 
 ROLES = {'end_effector': 1, 'target': 2}
 RIG = 'stereo_verged.yaml'

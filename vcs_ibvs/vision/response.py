@@ -1,7 +1,7 @@
 """
 A camera's response: how its 8-bit codes relate to the light that reached the sensor.
 
-The edge refinement (:func:`vision.markers.refine_corners`) models a marker's edge as a
+The edge refinement (:func:`vision.edges.refine_corners`) models a marker's edge as a
 blurred step in *linear* intensity; a camera that encodes its images with a gamma (most USB
 and many GigE cameras, every sRGB JPEG) bends that step so that the black squares look smaller
 by up to a pixel. A :class:`CameraResponse` maps each code back to linear intensity,

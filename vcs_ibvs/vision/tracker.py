@@ -20,6 +20,7 @@ import time
 import numpy as np
 from vcs_ibvs.core.camera import camera_info_key, PinholeCamera
 from vcs_ibvs.vision import response
+from vcs_ibvs.vision.edges import side_lengths
 from vcs_ibvs.vision.markers import MarkerDetector
 
 WINDOW_MARGIN_PX = 16.0   # beyond the quad: the quiet zone and the thresholding neighbourhood
@@ -72,6 +73,10 @@ class Track:
                     + MOTION_GAIN * max(abs(mx), abs(my)))
             boxes.append((x0 - grow, y0 - grow, x1 + grow, y1 + grow))
         return boxes
+
+    def smallest_perimeter(self):
+        """Return the smallest perimeter in pixels of the tracked quads (0 when none is)."""
+        return min((sum(side_lengths(quad.tolist())) for quad in self.quads.values()), default=0.0)
 
     def update(self, found):
         """Keep the quads of this image; a role not found is no longer tracked."""
@@ -170,7 +175,8 @@ class StereoTracker:
         windows = track.windows(self.roles) if track.since_full < self.full_frame_every - 1 \
             else None
         if windows is not None:
-            found = self.detector.locate(image, windows, self._response[side])
+            found = self.detector.locate(image, windows, self._response[side],
+                                         track.smallest_perimeter())
             if all(role in found.roles for role in self.roles):
                 self.stats.count('window')
                 track.since_full += 1
