@@ -127,6 +127,24 @@ def test_one_pass_over_both_images_gives_each_images_own_corners(bag_pairs):
     assert compared >= 30 and detector.finish([detector.locate(blank)] * 2, [None] * 2) == [{}, {}]
 
 
+@pytest.mark.slow
+def test_windows_on_a_textured_background_give_the_whole_images_corners(rig):
+    """The bench's textured render (many small contours): windows skip them, same corners."""
+    from vcs_ibvs.studies.camera_response import scene_pairs
+    from vcs_ibvs.vision.render import Effects
+    whole = MarkerDetector(ROLES)
+    tracker = StereoTracker(ROLES, full_frame_every=1000)
+    for left, right, _ in scene_pairs(rig, Effects(blur_sigma=0.6, noise_sigma=2.0), 24,
+                                      supersample=2):
+        _, views = tracker.process(left, right, rig.left, rig.right)
+        for found, image, camera in ((views[0], left, rig.left), (views[1], right, rig.right)):
+            expected = whole.detect(image, camera)
+            assert sorted(found) == sorted(expected) == sorted(ROLES)
+            for role, detection in found.items():
+                assert np.abs(detection.corners - expected[role].corners).max() < 1e-9
+    assert tracker.stats.searches['window'] > 40  # of 48 images
+
+
 def test_a_whole_image_search_every_n_images(bag_pairs):
     left, right, camera_left, camera_right = bag_pairs['static'][0]
     tracker = StereoTracker(ROLES, full_frame_every=4)
