@@ -205,10 +205,11 @@ def _sample(img, pts):
 def _bilinear(img, x, y):
     """Bilinear samples of an image at pixel positions ``x``, ``y`` (same shape), edge-clamped."""
     height, width = img.shape
-    x = np.clip(x, 0.0, width - 1.001)
-    y = np.clip(y, 0.0, height - 1.001)
-    x0, y0 = x.astype(np.intp), y.astype(np.intp)  # floor: both are >= 0
-    fx, fy = x - x0, y - y0
+    fx = np.clip(x, 0.0, width - 1.001)
+    fy = np.clip(y, 0.0, height - 1.001)
+    x0, y0 = fx.astype(np.intp), fy.astype(np.intp)  # floor: both are >= 0
+    fx -= x0
+    fy -= y0
     gx = 1 - fx
     flat = img.ravel()
     at = y0 * width

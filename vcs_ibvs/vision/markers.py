@@ -15,6 +15,7 @@ pixels around the accepted quads are mapped again in float for both refinements.
 """
 
 from dataclasses import dataclass
+import math
 
 import cv2
 import numpy as np
@@ -246,6 +247,10 @@ class MarkerDetector:
         shifted = origin is not None and origin.any()
         start = np.ascontiguousarray(quads - origin if shifted else quads, np.float32)
         sizes = [subpixel_window(sum(side_lengths(quad)) / 4) for quad in quads.tolist()]
+        if len(set(sizes)) == 1:  # one window size: one call, no indexing
+            refined = cv2.cornerSubPix(gray, start.reshape(-1, 1, 2), (sizes[0], sizes[0]),
+                                       (-1, -1), SUBPIX_CRITERIA).reshape(quads.shape)
+            return refined + origin if shifted else refined.astype(float)
         refined = np.empty(quads.shape)
         for win in set(sizes):
             members = [q for q, size in enumerate(sizes) if size == win]
@@ -314,5 +319,5 @@ def merge_boxes(boxes, shape):
     """
     height, width = shape[:2]
     return merge_overlapping(
-        (max(int(np.floor(b[0])), 0), max(int(np.floor(b[1])), 0),
-         min(int(np.ceil(b[2])), width), min(int(np.ceil(b[3])), height)) for b in boxes)
+        (max(math.floor(b[0]), 0), max(math.floor(b[1]), 0),
+         min(math.ceil(b[2]), width), min(math.ceil(b[3]), height)) for b in boxes)

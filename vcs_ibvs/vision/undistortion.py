@@ -35,8 +35,7 @@ def undistort(camera, uv):
                          camera.width, camera.height)
     if box is None:
         return camera.undistort_pixels(uv, start)
-    (low_x, low_y), (high_x, high_y) = uv.min(axis=0).tolist(), uv.max(axis=0).tolist()
-    if low_x < box[0] or low_y < box[1] or high_x > box[2] or high_y > box[3]:
+    if uv.min() < min(box[0], box[1]) or uv.max() > min(box[2], box[3]):  # then per axis
         x, y = uv[:, 0], uv[:, 1]
         outside = (x < box[0]) | (x > box[2]) | (y < box[1]) | (y > box[3])
         start[outside] = camera.undistort_pixels(uv[outside], start[outside])
