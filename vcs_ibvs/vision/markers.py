@@ -220,8 +220,8 @@ class MarkerDetector:
             offset = np.float32((x0, y0))
             for quad, marker_id in zip(corners, ids.ravel().tolist()):
                 quad = quad.reshape(4, 2) + offset
-                (low_x, low_y), (high_x, high_y) = (quad.min(axis=0).tolist(),
-                                                    quad.max(axis=0).tolist())
+                xs, ys = zip(*quad.tolist())  # four corners: Python floats
+                low_x, low_y, high_x, high_y = min(xs), min(ys), max(xs), max(ys)
                 if windows is not None and (
                         min(low_x - x0, low_y - y0) < WINDOW_BORDER_PX
                         or high_x > x1 - 1 - WINDOW_BORDER_PX
