@@ -62,7 +62,8 @@ def opencv_settles(K, dist, model, width, height):
     within ``SETTLE_TOLERANCE_PX`` of the camera's own undistortion (its check and Newton).
     Each spare iteration shrinks the error by the distortion's contraction (well below 1 where
     the grid settles), so between the grid's points the error is far below the tolerance.
-    None: the camera's distortion is too strong for that; every pixel is then checked.
+    None: the camera's distortion is too strong for that; every pixel is then checked. The
+    check costs 10-20 ms, once per camera (in the tracker: at its first pair).
     """
     camera = PinholeCamera(np.frombuffer(K).reshape(3, 3), width, height, np.frombuffer(dist),
                            model)
