@@ -60,12 +60,12 @@ def refine_views(views, quads_raw, quads_undistorted=None, samples=24, step=0.25
     Return (undistorted quads, refined corners, which are refined) for (Q, 4, 2) ``quads_raw``.
 
     As :func:`refine_corners`, for the quads of several images at once: ``views`` are
-    (pixels, their origin, camera, number of quads) per image, the quads of each in order;
-    every step but the sampling of an image and the undistortion by its camera is one numpy
-    pass over all of them, and no quad's result depends on another's. ``quads_undistorted``
-    None: the quads are undistorted here in the edge points' call, and the sampling width
-    taken from OpenCV's undistortion of them (within 1e-12 px of the camera's on the shipped
-    rigs; the width is 7 % of a side).
+    (pixels, their origin, camera, number of quads, at least one) per image, in the order of
+    their quads; every step but the sampling of an image and the undistortion by its camera
+    is one numpy pass over all of them, and no quad's result depends on another's.
+    ``quads_undistorted`` None: the quads are undistorted here in the edge points' call, and
+    the sampling width taken from OpenCV's undistortion of them (within 1e-12 px of the
+    camera's on the shipped rigs; the width is 7 % of a side).
     """
     count = len(quads_raw)
     spans = view_spans(views)
@@ -180,7 +180,7 @@ def _edge_points(views, spans, quads, offsets, samples):
     x = sx[..., None] + across * nx[:, :, None, None]
     y = sy[..., None] + across * ny[:, :, None, None]
     profile = concatenated([_bilinear(view[0], x[start:stop], y[start:stop])
-                            for view, (start, stop) in zip(views, spans) if stop > start])
+                            for view, (start, stop) in zip(views, spans)])
     weight = profile[..., 1:] - profile[..., :-1]
     np.abs(weight, out=weight)
     total = weight @ _ones(weight.shape[-1])

@@ -171,7 +171,7 @@ class MarkerDetector:
             for (start, stop), (_, _, camera, _) in zip(view_spans(views), views):
                 mine = slice(start, stop) if ok[start:stop].all() \
                     else np.flatnonzero(ok[start:stop]) + start
-                if stop > start and ok[mine].any():
+                if ok[mine].any():
                     undistorted[mine] = refined[mine]
                     raw[mine] = camera.distort_pixels(
                         undistorted[mine].reshape(-1, 2)).reshape(-1, 4, 2)
