@@ -33,7 +33,7 @@ from vcs_ibvs import topics
 from vcs_ibvs.arm.scene import load_scene
 from vcs_ibvs.cli import ArgumentParser, checked, niceness, number
 from vcs_ibvs.core.visual_laws import LAWS
-from vcs_ibvs.demos import run_report
+from vcs_ibvs.demos import machine_speed, run_report
 from vcs_ibvs.demos.cpu_load import start_load, stop_load
 from vcs_ibvs.io import dds_profile, ros
 from vcs_ibvs.nodes.bag_record import BagRecorder
@@ -54,7 +54,9 @@ RUNS = os.path.join('runs', 'demo_ur')
 LOAD = '--load'  # the name of --load's processes in the CPU figures
 RECORDER_NICENESS = 10
 STANDIN_NICENESS = 5
-CAMERA_NICENESS = 5     # the camera simulator: a camera is its own hardware too
+# the camera simulator beside the nodes: behind them (5) it waited for them whenever the two
+# cores were short, a wait a camera of its own hardware never has (docs/perception.md)
+CAMERA_NICENESS = 0
 NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
          'visual_servo_controller')
 PERCEPTION = ('stereo_tracker', 'virtual_composite')  # vcs_ibvs_perception's two nodes
@@ -169,9 +171,10 @@ def build_parser():
                         'a robot of its own would do, ahead of them (< 0, as root)')
     parser.add_argument('--camera-nice', type=number(low=-20, high=19, integer=True),
                         default=CAMERA_NICENESS, metavar='N', help="the camera simulator's "
-                        'niceness: the cameras are their own hardware on a real cell; here '
-                        'they share the two cores, behind the nodes, as the stand-in does; 0: '
-                        "with them (docs/perception.md: the package's share p99 2 ms longer)")
+                        'niceness: the cameras are their own hardware on a real cell, whose '
+                        'images never wait for the nodes; here they share the two cores, '
+                        'beside the nodes (0); 5: behind them, where the images waited for '
+                        'the nodes on a slow machine (docs/perception.md)')
     parser.add_argument('--law', nargs='+', choices=tuple(LAWS), default=['composite_sosm'],
                         help="the visual loop's law (visual_servo_controller law); several: "
                         '--runs of each, in one table')
@@ -263,7 +266,9 @@ RUN_COLUMNS = (('law', 'law', ''), ('executor', 'executor', ''),
                ('driver_fault', 'driver fault', ''),
                ('servoing_fraction', 'servoing share', '.2f'),
                ('controller_end', 'controller at the end', ''),
-               ('load_average', 'load before', '.2f'))
+               ('load_average', 'load before', '.2f'),
+               ('reference_cpu_ms', 'fixed work (ms of CPU)', '.1f'),
+               ('steal_percent', 'steal (%)', '.1f'))
 
 
 def runs_table(results, args):
@@ -322,8 +327,10 @@ def run(args, out, executor='events'):
 
     Returns the figures the bag cannot hold: ``executor``, ``cpu_percent`` (of one core: every
     process of the cell, this one included, over the servoing), ``load_cpu_percent`` (that of
-    ``--load``'s processes, nan without) and ``load_average`` (the machine's, 1 minute, just
-    before servoing: what else was running).
+    ``--load``'s processes, nan without), ``load_average`` (the machine's, 1 minute, just
+    before servoing: what else was running), ``reference_cpu_ms`` (the machine's speed before
+    the cell starts: :mod:`machine_speed`) and ``steal_percent`` (the host's steal while
+    servoing).
     """
     bag = run_report.prepare(out)
     steps = os.path.abspath(os.path.join(out, 'joint_steps.csv'))
@@ -351,6 +358,7 @@ def run(args, out, executor='events'):
     spinner.add_node(progress)
     procs, standin = {}, None
     niceness = os.getpriority(os.PRIO_PROCESS, 0)  # the nodes' (inherited at their spawn)
+    reference_ms = machine_speed.reference_cpu_ms()  # the machine's speed, before the cell
     load = start_load(args.load)  # before the nodes: the whole run is under it
     try:
         # the heavy start-up of the Python nodes first, so that the driver's watchdog (which
@@ -391,7 +399,7 @@ def run(args, out, executor='events'):
         named = {'ur_demo': os.getpid(), 'ur_controller_sim': standin.pid,
                  **{name: p.pid for name, p in procs.items()},
                  **{f'{LOAD} {k}': p.pid for k, p in enumerate(load)}}
-        cpu0 = cpu_seconds(named)
+        cpu0, machine0 = cpu_seconds(named), machine_speed.cpu_times()
         start = time.monotonic()
         next_print = start + 1.0
         while time.monotonic() - start < args.seconds:
@@ -399,6 +407,7 @@ def run(args, out, executor='events'):
             print(progress.line(time.monotonic() - start), flush=True)
             next_print += 1.0
         elapsed = time.monotonic() - start
+        steal = machine_speed.steal_share(machine0, machine_speed.cpu_times())
         used = {name: (seconds - cpu0[name]) / elapsed * 100.0
                 for name, seconds in cpu_seconds(named).items()}
         # the load's processes are this one's children: not the cell's
@@ -433,6 +442,7 @@ def run(args, out, executor='events'):
                                         sorted(by_process.items(), key=lambda i: -i[1])),
             'load_cpu_percent': load_cpu,
             'load_average': load_average,
+            'reference_cpu_ms': reference_ms, 'steal_percent': steal * 100.0,
             'standin_torque_hold_ms_max': hold['max_ticks'] * hold['tick_ms'],
             'standin_torque_holds_over_4ms': hold['over_2_ticks'],
             'standin_torque_commands': hold['commands'],
