@@ -161,8 +161,8 @@ UNITS = {'max_joint_speed': 'rad/s', 'rms_joint_surface': 'rad/s (RMS of |dq - d
                            'parent), largest first',
          'load_average': "none (the machine's 1-minute load average before servoing)",
          'load_cpu_percent': '% of one core (the --load processes while servoing)',
-         'reference_cpu_ms': "ms of CPU (machine_speed's fixed work before the run: the "
-                             "machine's speed, lower is faster)",
+         'reference_cpu_ms': "ms of CPU (machine_speed's fixed work once a second while "
+                             "servoing, the median: the machine's speed, lower is faster)",
          'steal_percent': "% of the machine's CPU time its host took while servoing",
          'joint_loop_fallback': "none (why the driver left torque mode, '' if it did not)",
          'driver_fault': "none (the driver's first latched fault and why, '' if none)",
@@ -240,7 +240,7 @@ def table(figures):
                      f"{figures['cpu_percent']:.0f} % of one core ({figures['executor']} "
                      f"executor); {figures['load_average']:.2f}"))
     if 'reference_cpu_ms' in figures:
-        rows.append(("machine: fixed work's CPU before the run; steal while servoing",
+        rows.append(("machine: fixed work's CPU (median, once a second); host's steal",
                      f"{figures['reference_cpu_ms']:.1f} ms; {figures['steal_percent']:.1f} %"))
     if 'cpu_by_process' in figures:
         rows.append(('CPU by process (% of one core)', figures['cpu_by_process']))

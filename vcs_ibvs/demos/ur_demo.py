@@ -22,6 +22,7 @@ import json
 import math
 import os
 import re
+import statistics
 import sys
 import time
 
@@ -358,7 +359,6 @@ def run(args, out, executor='events'):
     spinner.add_node(progress)
     procs, standin = {}, None
     niceness = os.getpriority(os.PRIO_PROCESS, 0)  # the nodes' (inherited at their spawn)
-    reference_ms = machine_speed.reference_cpu_ms()  # the machine's speed, before the cell
     load = start_load(args.load)  # before the nodes: the whole run is under it
     try:
         # the heavy start-up of the Python nodes first, so that the driver's watchdog (which
@@ -400,11 +400,13 @@ def run(args, out, executor='events'):
                  **{name: p.pid for name, p in procs.items()},
                  **{f'{LOAD} {k}': p.pid for k, p in enumerate(load)}}
         cpu0, machine0 = cpu_seconds(named), machine_speed.cpu_times()
+        reference_ms = []  # the machine's speed while servoing: the fixed work once a second
         start = time.monotonic()
         next_print = start + 1.0
         while time.monotonic() - start < args.seconds:
             wait_for(spinner, lambda: time.monotonic() >= next_print, 5.0, 'clock', procs)
             print(progress.line(time.monotonic() - start), flush=True)
+            reference_ms.append(machine_speed.reference_cpu_ms(repeats=1))  # 0.5 % of a core
             next_print += 1.0
         elapsed = time.monotonic() - start
         steal = machine_speed.steal_share(machine0, machine_speed.cpu_times())
@@ -442,7 +444,8 @@ def run(args, out, executor='events'):
                                         sorted(by_process.items(), key=lambda i: -i[1])),
             'load_cpu_percent': load_cpu,
             'load_average': load_average,
-            'reference_cpu_ms': reference_ms, 'steal_percent': steal * 100.0,
+            'reference_cpu_ms': statistics.median(reference_ms) if reference_ms else math.nan,
+            'steal_percent': steal * 100.0,
             'standin_torque_hold_ms_max': hold['max_ticks'] * hold['tick_ms'],
             'standin_torque_holds_over_4ms': hold['over_2_ticks'],
             'standin_torque_commands': hold['commands'],
