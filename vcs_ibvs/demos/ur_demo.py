@@ -55,9 +55,10 @@ RUNS = os.path.join('runs', 'demo_ur')
 LOAD = '--load'  # the name of --load's processes in the CPU figures
 RECORDER_NICENESS = 10
 STANDIN_NICENESS = 5
-# the camera simulator beside the nodes: behind them (5) it waited for them whenever the two
-# cores were short, a wait a camera of its own hardware never has (docs/perception.md)
-CAMERA_NICENESS = 0
+# the camera simulator beside the nodes, at their niceness (None: not reniced): behind them
+# (5) it waited for them whenever the two cores were short, a wait a camera of its own
+# hardware never has (docs/perception.md)
+CAMERA_NICENESS = None
 NODES = ('ur_driver', 'stereo_camera_sim', 'stereo_tracker', 'virtual_composite',
          'visual_servo_controller')
 PERCEPTION = ('stereo_tracker', 'virtual_composite')  # vcs_ibvs_perception's two nodes
@@ -174,8 +175,9 @@ def build_parser():
                         default=CAMERA_NICENESS, metavar='N', help="the camera simulator's "
                         'niceness: the cameras are their own hardware on a real cell, whose '
                         'images never wait for the nodes; here they share the two cores, '
-                        'beside the nodes (0); 5: behind them, where the images waited for '
-                        'the nodes on a slow machine (docs/perception.md)')
+                        "beside the nodes (default: the nodes' niceness); 5: behind them, "
+                        'where the images waited for the nodes on a slow machine '
+                        '(docs/perception.md)')
     parser.add_argument('--law', nargs='+', choices=tuple(LAWS), default=['composite_sosm'],
                         help="the visual loop's law (visual_servo_controller law); several: "
                         '--runs of each, in one table')
@@ -276,7 +278,7 @@ def runs_table(results, args):
     """Return a Markdown table of the runs' figures."""
     lines = [f'\n{len(results)} runs: --mode {args.mode} --version {args.version} --load '
              f'{args.load:g} --standin-nice {args.standin_nice} --camera-nice '
-             f'{args.camera_nice}',
+             f"{'(the nodes)' if args.camera_nice is None else args.camera_nice}",
              '| run | ' + ' | '.join(h for _, h, _ in RUN_COLUMNS) + ' |',
              '|---' * (len(RUN_COLUMNS) + 1) + '|']
     for i, r in enumerate(results):
@@ -365,7 +367,8 @@ def run(args, out, executor='events'):
         # a starved driver lets expire, as it should) does not fire while they import
         for name, options in cell_processes(args.perception, overrides):
             procs[name] = node_process(name, args.config, executor, *options)
-        renice(procs['stereo_camera_sim'].pid, args.camera_nice)
+        if args.camera_nice is not None:
+            renice(procs['stereo_camera_sim'].pid, args.camera_nice)
         if args.foxglove is not None:  # the live view, for as long as the nodes run
             nice = [] if args.foxglove_nice is None else ['--nice', str(args.foxglove_nice)]
             procs['vcs_ibvs_foxglove'] = viewer_process(args.foxglove, '--transport',
