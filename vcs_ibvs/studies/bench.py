@@ -129,17 +129,19 @@ def bag_sequence(bag):
     return [(p.left, p.right, p.camera_left, p.camera_right, {}) for p in stereo_pairs(bag)]
 
 
-def tracker_figures(sequences, rounds=7, threads=1):
+def tracker_figures(sequences, rounds=15, threads=1):
     """
     Return, per image sequence, the tracker's time per pair beside two bare detectMarkers.
 
     Each round runs a fresh :class:`StereoTracker` (as the node: windows, a whole-image
-    search every 10 images, refinement) over every pair, then two bare full-frame
+    search every 10 images, refinement) over every pair, and two bare full-frame
     ``detectMarkers`` (OpenCV's default parameters) on the same images, each in its own
-    loop (a loop interleaving them pair by pair gives each the other's cache misses); a
-    round's ratio is its tracker time over its bare time, a fraction of a second apart, and
-    the medians over the rounds are reported (a shared machine's speed drifts between
-    rounds), with OpenCV at ``threads`` threads as in the nodes. Corner RMS is against the
+    loop (a loop interleaving them pair by pair gives each the other's cache misses), the
+    tracker first in even rounds and second in odd ones (a drift of the machine's speed
+    within a round then weighs on both alike); a round's ratio is its tracker time over its
+    bare time, a fraction of a second apart, and the medians over the rounds are reported (a
+    shared machine's speed drifts between rounds: with 7 rounds one run's ratio moved by
+    +-5 %), with OpenCV at ``threads`` threads as in the nodes. Corner RMS is against the
     exact corners where the sequence has them.
     """
     import cv2
@@ -154,7 +156,9 @@ def tracker_figures(sequences, rounds=7, threads=1):
                 cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
                 cv2.aruco.DetectorParameters())
             tracked, reference = [], []
-            for _ in range(rounds):
+            for k in range(rounds):
+                if k % 2:
+                    reference.append(_bare_per_pair(bare, pairs))
                 tracker = StereoTracker(roles)
                 errors = []
                 t0 = time.perf_counter()
@@ -163,11 +167,8 @@ def tracker_figures(sequences, rounds=7, threads=1):
                     errors += [np.vstack(found[r]) - np.vstack(exact[r])
                                for r in exact if r in found]
                 tracked.append((time.perf_counter() - t0) / len(pairs))
-                t0 = time.perf_counter()
-                for left, right, *_ in pairs:
-                    bare.detectMarkers(left)
-                    bare.detectMarkers(right)
-                reference.append((time.perf_counter() - t0) / len(pairs))
+                if not k % 2:
+                    reference.append(_bare_per_pair(bare, pairs))
             tracker_ms, bare_ms = np.median(tracked) * 1e3, np.median(reference) * 1e3
             out[name] = {'pairs': len(pairs), 'tracker_ms_per_pair': float(tracker_ms),
                          'two_bare_detect_markers_ms': float(bare_ms),
@@ -178,6 +179,15 @@ def tracker_figures(sequences, rounds=7, threads=1):
     finally:
         cv2.setNumThreads(before)
     return out
+
+
+def _bare_per_pair(detector, pairs):
+    """Return the seconds per pair of two bare ``detectMarkers`` over ``pairs``."""
+    t0 = time.perf_counter()
+    for left, right, *_ in pairs:
+        detector.detectMarkers(left)
+        detector.detectMarkers(right)
+    return (time.perf_counter() - t0) / len(pairs)
 
 
 def print_tracker_figures(figures):
