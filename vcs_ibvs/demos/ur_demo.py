@@ -331,9 +331,9 @@ def run(args, out, executor='events'):
     Returns the figures the bag cannot hold: ``executor``, ``cpu_percent`` (of one core: every
     process of the cell, this one included, over the servoing), ``load_cpu_percent`` (that of
     ``--load``'s processes, nan without), ``load_average`` (the machine's, 1 minute, just
-    before servoing: what else was running), ``reference_cpu_ms`` (the machine's speed before
-    the cell starts: :mod:`machine_speed`) and ``steal_percent`` (the host's steal while
-    servoing).
+    before servoing: what else was running), ``reference_cpu_ms`` (the machine's speed while
+    servoing: :mod:`machine_speed`'s fixed work once a second, the median) and
+    ``steal_percent`` (the host's steal while servoing).
     """
     bag = run_report.prepare(out)
     steps = os.path.abspath(os.path.join(out, 'joint_steps.csv'))
