@@ -11,14 +11,13 @@ preemption does not count, only a slower core; ``steal_share`` reads the CPU tim
 took from this machine, from /proc/stat.
 """
 
-import contextlib
+import functools
 import os
 import time
 
 import cv2
 import numpy as np
-
-REPEATS = 5  # the median of this many timings of the workload
+from vcs_ibvs.vision.opencv_threads import opencv_threads
 
 
 def _workload(image, matrix):
@@ -34,28 +33,24 @@ def _workload(image, matrix):
     return total, matrix
 
 
-def reference_cpu_ms(repeats=REPEATS):
-    """Return the median CPU time (ms, this thread's) of the fixed workload."""
+@functools.lru_cache(maxsize=1)
+def _inputs():
+    """Return the workload's image and matrix (made once: not part of what is timed)."""
     image = np.random.default_rng(0).integers(0, 256, (480, 640), dtype=np.uint8)
-    matrix = np.eye(6)
-    with cv2_threads(1):
+    image.flags.writeable = False
+    return image, np.eye(6)
+
+
+def reference_cpu_ms(repeats=1):
+    """Return the median CPU time (ms, this thread's) of ``repeats`` runs of the fixed work."""
+    image, matrix = _inputs()
+    with opencv_threads(1):
         times = []
         for _ in range(int(repeats)):
             start = time.thread_time()
             _workload(image, matrix)
             times.append((time.thread_time() - start) * 1e3)
     return float(np.median(times))
-
-
-@contextlib.contextmanager
-def cv2_threads(n):
-    """Run a block with OpenCV on ``n`` threads (with 1, its CPU time all in this thread)."""
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(n)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(before)
 
 
 def cpu_times(path='/proc/stat'):

@@ -409,7 +409,7 @@ def run(args, out, executor='events'):
         while time.monotonic() - start < args.seconds:
             wait_for(spinner, lambda: time.monotonic() >= next_print, 5.0, 'clock', procs)
             print(progress.line(time.monotonic() - start), flush=True)
-            reference_ms.append(machine_speed.reference_cpu_ms(repeats=1))  # 0.5 % of a core
+            reference_ms.append(machine_speed.reference_cpu_ms())  # 0.5 % of a core
             next_print += 1.0
         elapsed = time.monotonic() - start
         steal = machine_speed.steal_share(machine0, machine_speed.cpu_times())

@@ -145,12 +145,11 @@ def tracker_figures(sequences, rounds=15, threads=1):
     exact corners where the sequence has them.
     """
     import cv2
+    from vcs_ibvs.vision.opencv_threads import opencv_threads
     from vcs_ibvs.vision.tracker import StereoTracker
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(threads)
     roles = {'end_effector': 1, 'target': 2}
     out = {}
-    try:
+    with opencv_threads(threads):
         for name, pairs in sequences.items():
             bare = cv2.aruco.ArucoDetector(
                 cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
@@ -176,8 +175,6 @@ def tracker_figures(sequences, rounds=15, threads=1):
                          'searches': dict(tracker.stats.searches),
                          'corner_rms_px': float(np.sqrt(np.mean(np.square(errors))))
                          if errors else None, 'opencv_threads': threads}
-    finally:
-        cv2.setNumThreads(before)
     return out
 
 

@@ -45,6 +45,7 @@ from vcs_ibvs.core.rotations import exp_so3, rot_y
 from vcs_ibvs.io import ros
 from vcs_ibvs.io.bag import BagReader, BagWriter
 from vcs_ibvs.resources import config_path
+from vcs_ibvs.vision.opencv_threads import opencv_threads
 from vcs_ibvs.vision.render import Effects, Marker, StereoRenderer
 from vcs_ibvs.vision.undistortion import undistort
 
@@ -308,12 +309,10 @@ def bench_figures(rig, pairs=90, rounds=7, supersample=2, threads=1):
                  GAMMA: (scene_pairs(rig, Effects(**BASE, response=GAMMA), pairs, supersample),
                          GAMMA),
                  'mapping': (linear_pairs, GAMMA)}
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(threads)
     names = list(sequences)
     times = {name: [] for name in names}
     found = {}
-    try:
+    with opencv_threads(threads):
         for _ in range(rounds):
             trackers = {name: StereoTracker(ROLES, camera_response=sequences[name][1])
                         for name in names}
@@ -329,8 +328,6 @@ def bench_figures(rig, pairs=90, rounds=7, supersample=2, threads=1):
                     found[name] += len(out)
             for name in names:
                 times[name].append(spent[name] / pairs)
-    finally:
-        cv2.setNumThreads(before)
     base = np.array(times['linear'])
     ratios = {name: np.array(times[name]) / base for name in (GAMMA, 'mapping')}
     median = {name: int(np.argsort(r)[len(r) // 2]) for name, r in ratios.items()}
