@@ -214,8 +214,11 @@ def test_a_viewer_receives_every_channel_during_the_demo_and_its_bag_has_the_ima
         assert b'\xff\xd8\xff' in client.last[fv.image_channel('right')]  # a JPEG inside
         joints = client.json_message(fv.JOINTS)
         assert set(joints['velocity']) == set(fv.JOINT_NAMES)
-        state = client.json_message(fv.CONTROLLER)['state']
-        assert state in ('servoing', 'converged', 'holding'), state
+        # its first status may say 'waiting' (no visual pose yet), and may be all there is
+        # when the last of the other channels arrives: its state is waited for
+        assert wait_for(client, lambda c: c.json_message(fv.CONTROLLER)['state'] in
+                        ('servoing', 'converged', 'holding'), 120.0), \
+            client.json_message(fv.CONTROLLER)
         stages = {figure for _, figure in fc.STAGES}
         assert wait_for(client, lambda c: stages <= set(c.json_message(fv.LATENCY)), 120.0), \
             client.json_message(fv.LATENCY)

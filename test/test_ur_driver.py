@@ -648,3 +648,27 @@ def test_the_speed_slider_scales_the_joint_reference(standin, driver):
     assert float(d.status()['speed_scaling']) == pytest.approx(0.5)
     assert s.ctl('speed_slider 1.0') == 'ok'
     assert stream_until(d, s, pub, 0.4, 0.4)[-1] == pytest.approx(0.4, abs=0.005)
+
+
+def _running(pid):
+    """Return True while process ``pid`` runs (neither gone nor a zombie)."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except FileNotFoundError:
+        return False
+
+
+def test_a_driver_closed_as_it_starts_leaves_no_rtde_client_behind():
+    """close() right after start(): no client process is started after close() returned."""
+    import threading
+    from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess
+    for _ in range(5):  # close() while the supervisor has yet to start its first child
+        bridge = BridgeProcess(BridgeConfig('127.0.0.58'))  # nobody there: it would retry
+        bridge.start()
+        bridge.close()
+        wait_until(lambda: not any(t.name == 'ur_client' and t.is_alive()
+                                   for t in threading.enumerate()), 15.0,
+                   'the supervisor thread to end after close()')
+        assert bridge.pid is None or not _running(bridge.pid), bridge.pid
+        assert bridge.state == 'stopped'

@@ -65,6 +65,7 @@ class BridgeProcess:
         self.limits = limits or Limits.ur5()
         self.outlets = Outlets(on_state, on_event, log)
         self._send_lock = threading.Lock()
+        self._spawn_lock = threading.Lock()  # close() and a child's start, one at a time
         self._lock = threading.Lock()
         self._closing = threading.Event()
         self._ids = itertools.count(1)
@@ -94,17 +95,26 @@ class BridgeProcess:
             self._thread.start()
 
     def _spawn(self, reconnected):
-        """Start a child (``reconnected``: it holds after connecting); return its socket."""
-        parent, child = socket.socketpair()
-        # PR_SET_PDEATHSIG follows the thread that forks: this one lives as long as we do
-        proc = subprocess.Popen(
-            [sys.executable, '-m', 'vcs_ibvs.ur_driver.client', '--fd', str(child.fileno())],
-            pass_fds=(child.fileno(),), preexec_fn=lambda: die_with_parent(signal.SIGTERM))
-        child.close()
-        conn = Connection(parent.detach())
-        with self._send_lock:  # the setup goes first, before any command
-            conn.send(('setup', asdict(self.config), asdict(self.limits), reconnected))
-            self._proc, self._conn = proc, conn
+        """
+        Start a child (``reconnected``: it holds after connecting); return its socket.
+
+        Returns (None, None) once close() has begun: a child started after close() returned
+        would connect to the robot with nobody to end it.
+        """
+        with self._spawn_lock:
+            if self._closing.is_set():
+                return None, None
+            parent, child = socket.socketpair()
+            # PR_SET_PDEATHSIG follows the thread that forks: this one lives as long as we do
+            proc = subprocess.Popen(
+                [sys.executable, '-m', 'vcs_ibvs.ur_driver.client', '--fd',
+                 str(child.fileno())],
+                pass_fds=(child.fileno(),), preexec_fn=lambda: die_with_parent(signal.SIGTERM))
+            child.close()
+            conn = Connection(parent.detach())
+            with self._send_lock:  # the setup goes first, before any command
+                conn.send(('setup', asdict(self.config), asdict(self.limits), reconnected))
+                self._proc, self._conn = proc, conn
         return conn, proc
 
     def submit(self, kind, values):
@@ -187,16 +197,16 @@ class BridgeProcess:
 
     def close(self, timeout=8.0):
         """Let the child stop the arm and the script, then end it (killed if it hangs)."""
-        self._closing.set()
-        proc = self._proc
-        if proc is None:
-            return
-        self._send(('close',))
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        with self._spawn_lock:  # no child starts after this
+            self._closing.set()
+            proc = self._proc
+        if proc is not None:
+            self._send(('close',))
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
         if self._thread is not None:
             self._thread.join(1.0)
         with self._lock:
@@ -236,6 +246,8 @@ class BridgeProcess:
         reconnected = False
         while not self._closing.is_set():
             conn, proc = self._spawn(reconnected)
+            if conn is None:  # closed before it started
+                return
             while True:
                 try:
                     message = conn.recv()
