@@ -12,6 +12,7 @@ its own address in 127.0.0.40-49.
 import faulthandler
 import os
 import signal
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -30,6 +31,7 @@ from vcs_ibvs.core.rotations import rotation_angle
 from vcs_ibvs.io import ros
 from vcs_ibvs.nodes.inprocess import Harness
 from vcs_ibvs.nodes.ur_driver import URDriverNode
+from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess
 from waiting import wait_until
 
 pytestmark = pytest.mark.process
@@ -661,8 +663,6 @@ def _running(pid):
 
 def test_a_driver_closed_as_it_starts_leaves_no_rtde_client_behind():
     """close() right after start(): no client process is started after close() returned."""
-    import threading
-    from vcs_ibvs.ur_driver import BridgeConfig, BridgeProcess
     for _ in range(5):  # close() while the supervisor has yet to start its first child
         bridge = BridgeProcess(BridgeConfig('127.0.0.58'))  # nobody there: it would retry
         bridge.start()
