@@ -59,21 +59,42 @@ def test_a_best_effort_camera_reaches_the_tracker_process(raw_bag):
     best_effort = QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT)
     pubs = {t: h.publisher(type(m), t, best_effort) for t, m in first.items()}
     procs = {'stereo_tracker': node_process('stereo_tracker', None, 'events')}
+    before = {}
+
+    def counted(key):  # the status's count over the 60 counted pairs
+        return int(status.get(key, 0)) - int(before.get(key, 0))
+
+    def pair(k, start):  # the k-th pair at 30 Hz from ``start``; return its stamp
+        wait_for(h.executor, lambda: time.monotonic() >= start + k / 30.0, 1.0, '', procs)
+        stamp = time.time_ns()
+        for topic, msg in first.items():
+            msg.header.stamp = ros.from_ns(stamp)
+            pubs[topic].publish(msg)
+        return stamp
+
     try:
         wait_for(h.executor, lambda: all(p.get_subscription_count() for p in pubs.values()),
                  30.0, 'the tracker did not match the best-effort publishers', procs)
-        sent = []
+        # pairs until the probe hears features: the whole path is up (in a loaded run the
+        # probe heard none of the first 8 pairs' features, which the tracker published)
         start = time.monotonic()
-        for k in range(60):   # 2 s at 30 Hz
-            wait_for(h.executor, lambda: time.monotonic() >= start + k / 30.0, 1.0, '', procs)
-            stamp = time.time_ns()
-            for topic, msg in first.items():
-                msg.header.stamp = ros.from_ns(stamp)
-                pubs[topic].publish(msg)
-            sent.append(stamp)
+        warm_up = 0
+        while not features.stamps:
+            if warm_up >= 900:
+                raise AssertionError(f'no features heard for {warm_up} pairs: {status}')
+            pair(warm_up, start)
+            warm_up += 1
+        # the status's counts before the counted pairs: one published after the last
+        # warm-up pair was done with
+        wait_for(h.executor, lambda: time.monotonic() - features.last > 0.5, 10.0, '', procs)
+        status.clear()
+        wait_for(h.executor, lambda: 'sync_pairs' in status, 10.0, 'no tracker status', procs)
+        before = dict(status)
+        start = time.monotonic()
+        sent = [pair(k, start) for k in range(60)]  # 2 s at 30 Hz
         wait_for(h.executor, lambda: time.monotonic() - features.last > 1.0, 10.0,
                  'the features did not stop coming', procs)
-        h.spin_until(lambda: int(status.get('sync_pairs', 0)) >= len(sent), 5.0)  # 1 Hz
+        h.spin_until(lambda: counted('sync_pairs') >= len(sent), 5.0)  # 1 Hz
     finally:
         for proc in procs.values():
             stop(proc)
@@ -83,7 +104,7 @@ def test_a_best_effort_camera_reaches_the_tracker_process(raw_bag):
     # effort lost raw images: 42 of 60 pairs here, 29 in a CI run (the issue's plain
     # subscriber: 68 and 82 of 90); the package's profile (config/fastdds_images.xml) has
     # room for them. A pair the tracker skipped (slower than 30 Hz) has no features.
-    assert int(status.get('sync_pairs', 0)) >= len(sent) - 1, status
-    skipped = int(status['pairs_skipped'])
+    assert counted('sync_pairs') >= len(sent) - 1, (before, status)
+    skipped = counted('pairs_skipped')
     assert len(features.stamps & set(sent)) >= len(sent) - 1 - skipped, (len(features.stamps),
                                                                          status)
