@@ -455,3 +455,42 @@ def test_record_on_a_full_disk_ends_with_one_line_and_keeps_what_was_written(tmp
     assert lines[0].endswith(f'repair the bag with: bag_reindex {out}')
     kept = sum(1 for _ in BagReader(out).messages())  # the chunks written before: readable
     assert kept > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('acked', [True, False])
+def test_play_holds_the_second_frame_until_the_first_is_acknowledged(camera_bag, capfd,
+                                                                     acked):
+    """A subscriber matched late has heard the first frame once it has acknowledged it."""
+    from sensor_msgs.msg import CameraInfo, CompressedImage
+    h = Harness(lambda ctx, _: BagPlayer(camera_bag, context=ctx))
+    try:
+        player = h.nodes[0]
+        calls = []
+
+        def slow_ack(timeout):  # a subscriber's acknowledgment 0.4 s after the first frame
+            calls.append(player.played)
+            time.sleep(0.4)  # the stimulus: the acknowledgment's delay
+            return acked
+        player.pubs[CAMERA_TOPICS[1]].wait_for_all_acked = slow_ack
+        poses, sent = player.pubs['/poses'], []
+
+        def publish(data):  # when each frame is sent
+            sent.append(time.monotonic())
+            type(poses).publish(poses, data)
+        poses.publish = publish
+        for topic in CAMERA_TOPICS:
+            h.listen(CameraInfo if topic.endswith('info') else CompressedImage, topic)
+        h.listen(PoseStamped, '/poses')
+        assert h.spin_until(lambda: player.done, 20.0)
+        h.spin_for(0.3)
+    finally:
+        h.close()
+    assert calls == [5]  # once, after the first frame's five messages
+    assert [ros.to_ns(m.header.stamp) for m in h.received['/poses']] == \
+        [START + k * PERIOD for k in range(5)]  # every frame played
+    assert sent[1] - sent[0] >= 0.4  # held for the acknowledgment
+    assert all(b - a >= 0.045 for a, b in zip(sent[1:], sent[2:]))  # then at the bag's pace
+    err = capfd.readouterr().err
+    assert ('the first frame was not acknowledged within 5 s on '
+            '/stereo/left/image_raw/compressed: playing on' in err) == (not acked)

@@ -14,7 +14,9 @@ closed plays what is intact, with a warning of what was recovered.
 
 Every frame reaches the nodes: before the first message it waits until each of its camera
 topics (Image, CompressedImage, CameraInfo; ``--wait-for`` names others) has a matching
-subscription, then SETTLE_S more; after ``--wait-timeout`` seconds without one it plays
+subscription, then SETTLE_S more, and after the first frame's messages until every reliable
+subscriber has acknowledged them (up to ACK_TIMEOUT_S): a subscriber discovered late would
+lose the frames before it; after ``--wait-timeout`` seconds without one it plays
 nothing and exits 1, naming the topics nobody subscribes to (``--no-wait`` plays at once). A
 player that falls behind (a loaded machine) plays the rest later instead of in a burst
 (``--catch-up``: at once, as rosbag2), and it exits LINGER_S after the last message.
@@ -25,6 +27,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
@@ -45,6 +48,11 @@ WAIT_TIMEOUT = 30.0
 #: before that subscriber has matched the publisher, and best-effort messages sent in between
 #: are lost (30-80 ms measured with Fast DDS on this machine)
 SETTLE_S = 0.5
+#: seconds the first frame may wait for its reliable subscribers' acknowledgments: a
+#: subscriber that matches after the settling (its side of discovery late) gets again only
+#: what the publisher still keeps (depth 10). A full test run lost 21 of 90 raw pairs at
+#: --rate 2 as if so; acknowledged, the first frame says the subscriber hears from then on
+ACK_TIMEOUT_S = 5.0
 #: a message this late (s) moves the rest of the bag later instead (unless --catch-up)
 MAX_LATE_S = 0.02
 #: seconds the publishers stay after the last message: a subscriber that has not read the
@@ -120,6 +128,7 @@ class BagPlayer(Node):
         self.wait_timeout = float(wait_timeout)
         self._wait0 = time.monotonic()
         self._ready_at = None  # when every subscriber was matched
+        self._acked = not self.waiting  # the first frame acknowledged (or nothing waited for)
         self._found = {}
         if self.waiting:
             self.get_logger().info(
@@ -182,6 +191,22 @@ class BagPlayer(Node):
             self.timer.cancel()
         return False
 
+    def _wait_for_acks(self):
+        """Wait for the first frame's acknowledgments; play the rest that much later."""
+        self._acked = True
+        start = time.monotonic()
+        late = [self._shown(t) for t, p in self.pubs.items()
+                if not p.wait_for_all_acked(Duration(seconds=max(
+                    0.0, ACK_TIMEOUT_S - (time.monotonic() - start))))]
+        waited = time.monotonic() - start
+        self._wall0 += waited
+        if late:
+            self.get_logger().warning(
+                f'the first frame was not acknowledged within {ACK_TIMEOUT_S:g} s on '
+                f'{", ".join(late)}: playing on (a subscriber there may miss frames)')
+        elif waited > 0.05:
+            self.get_logger().info(f'the first frame acknowledged after {waited:.2f} s')
+
     def _restart(self):
         self._messages = (m for m in self.reader.messages(list(self.pubs))
                           if m[2] >= self.start_ns)
@@ -197,6 +222,8 @@ class BagPlayer(Node):
             topic, _, log_ns, data = self._next
             due = (log_ns - self.start_ns) / 1e9 / self.rate
             if due > now:
+                if not self._acked and self.played:
+                    self._wait_for_acks()
                 return
             if now - due > MAX_LATE_S and log_ns != self._last_ns and not self.catch_up:
                 # behind (a loaded machine): the rest of the bag moves later rather than
